@@ -1,0 +1,396 @@
+"""Analysis of given numeric controllers: closed loop, damping table, frequency responses,
+sampled sigma-max and exact (optionally band-limited) H-infinity norms."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .closed_loop import (NUMPY_OPS, Loop, check_well_posed, lft_state_space, loop_state_mask,
+                          reduced_blocks)
+from .errors import ModelError, UnstableClosedLoopError
+from .systems import GeneralizedPlant, Plant, block_diag
+
+__all__ = ["Channel", "ClosedLoop", "controller_ss", "damping", "damp_table", "hinf_norm",
+           "sigma_max", "NormResult"]
+
+
+@dataclass(frozen=True)
+class Channel:
+    """A closed-loop channel: exogenous inputs -> performance outputs (by name)."""
+
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    name: str = ""
+
+    def __post_init__(self):
+        for attr in ("inputs", "outputs"):
+            v = getattr(self, attr)
+            object.__setattr__(self, attr, (v,) if isinstance(v, str) else tuple(v))
+        if not self.name:
+            object.__setattr__(self, "name",
+                               f"{','.join(self.inputs)}->{','.join(self.outputs)}")
+
+    @classmethod
+    def coerce(cls, spec) -> "Channel":
+        if isinstance(spec, Channel):
+            return spec
+        if isinstance(spec, dict):
+            return cls(spec["inputs"], spec["outputs"], spec.get("name", ""))
+        if isinstance(spec, (tuple, list)) and len(spec) == 2:
+            return cls(spec[0], spec[1])
+        raise ModelError(f"cannot read a channel from {spec!r}: give (inputs, outputs)")
+
+
+def controller_ss(K) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of a numeric controller: a `control` system, a number, (num, den), a dict
+    with num/den, or a 4-tuple of matrices."""
+    import control
+
+    if isinstance(K, (int, float, np.floating, np.integer)):
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(K)]])
+    if isinstance(K, np.ndarray) and K.ndim == 2:
+        return (np.zeros((0, 0)), np.zeros((0, K.shape[1])), np.zeros((K.shape[0], 0)),
+                np.asarray(K, float))
+    if isinstance(K, dict):
+        if "num" in K:
+            K = (K["num"], K["den"])
+        elif "A" in K:
+            K = (K["A"], K["B"], K["C"], K["D"])
+        else:
+            raise ModelError(f"controller dict needs num/den or A/B/C/D, got keys {list(K)}")
+    if isinstance(K, (tuple, list)) and len(K) == 4:
+        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in K)
+        if A.size == 0:
+            A = np.zeros((0, 0))
+            B = np.zeros((0, D.shape[1]))
+            C = np.zeros((D.shape[0], 0))
+        return A, B, C, D
+    if isinstance(K, (tuple, list)) and len(K) == 2:
+        num = np.atleast_1d(np.asarray(K[0], float))
+        den = np.atleast_1d(np.asarray(K[1], float))
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ModelError("controller coefficients contain NaN or Inf")
+        K = control.tf(num, den)
+    if isinstance(K, control.TransferFunction):
+        if K.ninputs == 1 and K.noutputs == 1:
+            num = np.trim_zeros(np.asarray(K.num[0][0], float), "f")
+            den = np.trim_zeros(np.asarray(K.den[0][0], float), "f")
+            return tf2ss(num, den)
+        K = control.ss(K)
+    if isinstance(K, control.StateSpace):
+        return (np.asarray(K.A, float).reshape(K.nstates, K.nstates), np.asarray(K.B, float),
+                np.asarray(K.C, float), np.asarray(K.D, float))
+    raise ModelError(f"cannot read a controller from {type(K).__name__}")
+
+
+def tf2ss(num, den):
+    """Controllable canonical realisation of a proper SISO num/den (MATLAB tf2ss layout)."""
+    num = np.atleast_1d(np.asarray(num, float))
+    den = np.atleast_1d(np.asarray(den, float))
+    den = np.trim_zeros(den, "f")
+    if den.size == 0:
+        raise ModelError("controller denominator is zero")
+    num = np.trim_zeros(num, "f") if np.any(num) else np.zeros(1)
+    if num.size > den.size:
+        raise ModelError("controller is improper (numerator degree > denominator degree)")
+    n = den.size - 1
+    num = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
+    den = den / den[0]
+    D = np.array([[num[0]]])
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), D
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = (num[1:] - num[0] * den[1:]).reshape(1, n)
+    return A, B, C, D
+
+
+def damping(eigs: np.ndarray) -> np.ndarray:
+    """zeta = -Re(l)/|l| (MATLAB damp).  An eigenvalue at the origin is marginal: zeta = 0."""
+    eigs = np.asarray(eigs)
+    mag = np.abs(eigs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = np.where(mag > 0, -eigs.real / np.where(mag > 0, mag, 1.0), 0.0)
+    return z
+
+
+def damp_table(eigs: np.ndarray) -> list[dict]:
+    """Rows (eigenvalue, damping, frequency) sorted by frequency, like MATLAB's damp."""
+    eigs = np.asarray(eigs)
+    order = np.lexsort((eigs.imag, np.abs(eigs)))
+    z = damping(eigs)
+    return [{"eigenvalue": complex(eigs[i]), "damping": float(z[i]),
+             "frequency": float(abs(eigs[i]))} for i in order]
+
+
+def format_damp_table(rows: Sequence[dict]) -> str:
+    lines = [f"{'eigenvalue':>30s} {'damping':>10s} {'freq (rad/s)':>13s}"]
+    for r in rows:
+        e = r["eigenvalue"]
+        ev = f"{e.real:.5g} {'+' if e.imag >= 0 else '-'} {abs(e.imag):.5g}j" if e.imag else f"{e.real:.5g}"
+        lines.append(f"{ev:>30s} {r['damping']:10.4f} {r['frequency']:13.5g}")
+    return "\n".join(lines)
+
+
+def sigma_max(H: np.ndarray) -> np.ndarray:
+    """Largest singular value of each matrix of a (n_w, p, m) stack."""
+    H = np.asarray(H)
+    if H.shape[1] == 1 or H.shape[2] == 1:
+        return np.sqrt(np.sum(np.abs(H) ** 2, axis=(1, 2)))
+    return np.linalg.svd(H, compute_uv=False)[:, 0]
+
+
+@dataclass(frozen=True)
+class NormResult:
+    value: float
+    peak_frequency: float
+    band: tuple[float, float] | None = None
+
+    def as_dict(self):
+        return {"value": self.value, "peak_frequency": self.peak_frequency,
+                "band": list(self.band) if self.band else None}
+
+
+def hinf_norm(A, B, C, D, band: tuple[float, float] | None = None, *, tol: float = 1e-10,
+              check_stable: bool = True) -> NormResult:
+    """H-infinity norm with its peak frequency.
+
+    Without ``band``: slycot's ab13dd (through the same library python-control uses).  With
+    ``band = (w1, w2)``: max over w1 <= w <= w2 of sigma_max(G(jw)), computed by a dense sample
+    and the Bruinsma-Steinbuch Hamiltonian iteration restricted to the band (level-set
+    crossings outside the band are ignored), so the result is exact to ``tol`` relative.
+    """
+    A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (A, B, C, D))
+    n = A.shape[0] if A.size else 0
+    if n and check_stable:
+        ev = np.linalg.eigvals(A)
+        if np.max(ev.real) >= 0:
+            bad = ev[ev.real >= 0]
+            raise UnstableClosedLoopError(
+                f"the closed loop is unstable (eigenvalue(s) {', '.join(f'{e:.4g}' for e in bad[:6])}"
+                f" in the closed right half-plane): its H-infinity norm is infinite", bad)
+    if band is None:
+        if n == 0:
+            s = np.linalg.svd(D, compute_uv=False)
+            return NormResult(float(s[0]) if s.size else 0.0, float("inf"))
+        import slycot
+
+        gpeak, fpeak = slycot.ab13dd("C", "I", "N", "D", n, B.shape[1], C.shape[0], A,
+                                     np.eye(n), B, C, D, tol)
+        return NormResult(float(gpeak), float(fpeak))
+    w1, w2 = float(band[0]), float(band[1])
+    if not (0 <= w1 < w2):
+        raise ModelError(f"band must satisfy 0 <= w1 < w2, got {band}")
+    return _band_norm(A, B, C, D, w1, w2, tol)
+
+
+def _svmax_at(A, B, C, D, w):
+    H = _fr(A, B, C, D, np.atleast_1d(w))
+    return sigma_max(H)
+
+
+def _fr(A, B, C, D, omega):
+    from .systems import _freqresp
+
+    return _freqresp(A, B, C, D, omega)
+
+
+def _band_norm(A, B, C, D, w1, w2, tol):
+    n = A.shape[0]
+    lo = max(w1, 1e-12) if w2 > 1e-6 else w1
+    hi = w2 if np.isfinite(w2) else 1e8
+    grid = np.unique(np.concatenate([
+        np.geomspace(max(lo, 1e-8 * hi), hi, 400), [w1, min(w2, 1e8)],
+        np.abs(np.linalg.eigvals(A).imag) if n else []]))
+    grid = grid[(grid >= w1) & (grid <= min(w2, 1e8))]
+    s = _svmax_at(A, B, C, D, grid)
+    k = int(np.argmax(s))
+    best, wbest = float(s[k]), float(grid[k])
+    if n == 0 or best == 0.0:
+        return NormResult(best, wbest, (w1, w2))
+    for _ in range(60):
+        gamma = best * (1 + 2 * tol)
+        cross = _hamiltonian_crossings(A, B, C, D, gamma)
+        pts = np.unique(np.concatenate([[w1, min(w2, 1e8)], cross[(cross > w1) & (cross < w2)]]))
+        if pts.size < 2:
+            break
+        mids = np.sqrt(pts[:-1] * pts[1:]) if pts[0] > 0 else 0.5 * (pts[:-1] + pts[1:])
+        sm = _svmax_at(A, B, C, D, mids)
+        j = int(np.argmax(sm))
+        if sm[j] <= gamma:
+            break
+        best, wbest = float(sm[j]), float(mids[j])
+    return NormResult(best, wbest, (w1, w2))
+
+
+def _hamiltonian_crossings(A, B, C, D, gamma):
+    """Frequencies w >= 0 where gamma is a singular value of G(jw)."""
+    m, p = B.shape[1], C.shape[0]
+    R = D.T @ D - gamma ** 2 * np.eye(m)
+    S = D @ D.T - gamma ** 2 * np.eye(p)
+    try:
+        Ri = np.linalg.inv(R)
+        Si = np.linalg.inv(S)
+    except np.linalg.LinAlgError:  # gamma is a singular value of D: nudge the level
+        return _hamiltonian_crossings(A, B, C, D, gamma * (1 + 1e-9))
+    H = np.block([[A - B @ Ri @ D.T @ C, -gamma * B @ Ri @ B.T],
+                  [gamma * C.T @ Si @ C, -A.T + C.T @ D @ Ri @ B.T]])
+    ev = np.linalg.eigvals(H)
+    scale = max(1.0, np.max(np.abs(ev)))
+    on_axis = ev[(np.abs(ev.real) < 1e-7 * scale) & (ev.imag >= 0)]
+    return np.sort(on_axis.imag)
+
+
+class ClosedLoop:
+    """Numeric closed loop of a generalised plant with N given controllers."""
+
+    def __init__(self, gp: GeneralizedPlant, loops: Sequence[Loop], controllers: Sequence):
+        loops = list(loops)
+        controllers = list(controllers)
+        if len(loops) != len(controllers):
+            raise ModelError(f"{len(loops)} loops but {len(controllers)} controllers")
+        self.plant = gp
+        self.loops = loops
+        parts = []
+        for lp, K in zip(loops, controllers):
+            Ak, Bk, Ck, Dk = controller_ss(K)
+            if Bk.shape[1] != len(lp.measurements) or Ck.shape[0] != len(lp.controls):
+                raise ModelError(
+                    f"loop '{lp.name}': controller is {Ck.shape[0]}x{Bk.shape[1]} (outputs x "
+                    f"inputs) but the loop has {len(lp.controls)} control(s) and "
+                    f"{len(lp.measurements)} measurement(s)")
+            parts.append((Ak, Bk, Ck, Dk))
+        self.controller_parts = parts
+        Ak = block_diag([p[0] for p in parts])
+        Bk = block_diag([p[1] for p in parts])
+        Ck = block_diag([p[2] for p in parts])
+        Dk = block_diag([p[3] for p in parts])
+        P = reduced_blocks(gp, loops)
+        check_well_posed(P[8], Dk)
+        self.A, self.B, self.C, self.D = lft_state_space(NUMPY_OPS, P, Ak, Bk, Ck, Dk)
+        self.n_controller_states = Ak.shape[0]
+        ctrl_names = [f"{lp.name}.x{i + 1}" for lp, p in zip(loops, parts)
+                      for i in range(p[0].shape[0])]
+        self.state_names = tuple(gp.state_names) + tuple(ctrl_names)
+        self.loop_mask = loop_state_mask(gp, self.n_controller_states)
+        self._P = P
+        self._K = (Ak, Bk, Ck, Dk)
+
+    # ----- modes --------------------------------------------------------------------------
+    def eigenvalues(self, loop_only: bool = True) -> np.ndarray:
+        """Closed-loop eigenvalues; by default of the loop states (plant + controllers)."""
+        A = self.A[np.ix_(self.loop_mask, self.loop_mask)] if loop_only else self.A
+        return np.linalg.eigvals(A) if A.size else np.zeros(0, complex)
+
+    def damp_table(self, loop_only: bool = True) -> list[dict]:
+        return damp_table(self.eigenvalues(loop_only))
+
+    def min_damping(self, loop_only: bool = True) -> float:
+        ev = self.eigenvalues(loop_only)
+        return float(np.min(damping(ev))) if ev.size else 1.0
+
+    def is_stable(self) -> bool:
+        ev = np.linalg.eigvals(self.A) if self.A.size else np.zeros(0)
+        return bool(np.all(ev.real < 0))
+
+    # ----- channels -----------------------------------------------------------------------
+    def channel(self, channel) -> Plant:
+        ch = Channel.coerce(channel)
+        iw = self.plant.exogenous_index(ch.inputs)
+        iz = self.plant.performance_index(ch.outputs)
+        return Plant(self.A, self.B[:, iw], self.C[iz, :], self.D[np.ix_(iz, iw)],
+                     state_names=self.state_names, input_names=ch.inputs,
+                     output_names=ch.outputs, name=ch.name)
+
+    def frequency_response(self, omega, channel) -> np.ndarray:
+        return self.channel(channel).frequency_response(omega)
+
+    def frequency_response_lft(self, omega, channel) -> np.ndarray:
+        """The same response from P(jw) and K(jw): P11 + P12 K (I - P22 K)^-1 P21."""
+        from .systems import _freqresp
+
+        ch = Channel.coerce(channel)
+        iw = self.plant.exogenous_index(ch.inputs)
+        iz = self.plant.performance_index(ch.outputs)
+        A, B1, B2, C1, C2, D11, D12, D21, D22 = self._P
+        Pw = _freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
+                       np.block([[D11[np.ix_(iz, iw)], D12[iz]], [D21[:, iw], D22]]), omega)
+        K = _freqresp(*self._K, omega)
+        nz, nw = len(iz), len(iw)
+        P11, P12, P21, P22 = Pw[:, :nz, :nw], Pw[:, :nz, nw:], Pw[:, nz:, :nw], Pw[:, nz:, nw:]
+        I = np.eye(P22.shape[1])
+        X = np.linalg.solve(I[None] - P22 @ K, P21)
+        return P11 + P12 @ K @ X
+
+    def sigma_max(self, omega, channels) -> np.ndarray:
+        """max over channels of sigma_max(T_channel(j w)) for each w."""
+        chs = [channels] if isinstance(channels, (Channel, dict)) or _is_single(channels) else channels
+        out = None
+        for ch in chs:
+            s = sigma_max(self.frequency_response(omega, ch))
+            out = s if out is None else np.maximum(out, s)
+        return out
+
+    def objective(self, omega, channels) -> float:
+        return float(np.max(self.sigma_max(omega, channels)))
+
+    def hinf_norm(self, channels, band=None) -> NormResult:
+        """Exact H-infinity norm (max over channels) with its peak frequency."""
+        if not self.is_stable():
+            ev = np.linalg.eigvals(self.A)
+            bad = ev[ev.real >= 0]
+            raise UnstableClosedLoopError(
+                "the closed loop is unstable (eigenvalue(s) "
+                + ", ".join(f"{e:.4g}" for e in bad[:6])
+                + " in the closed right half-plane): its H-infinity norm is infinite", bad)
+        chs = [channels] if isinstance(channels, (Channel, dict)) or _is_single(channels) else channels
+        best = None
+        for ch in chs:
+            p = self.channel(ch)
+            r = hinf_norm(p.A, p.B, p.C, p.D, band, check_stable=False)
+            if best is None or r.value > best.value:
+                best = r
+        return best
+
+
+def _is_single(channels) -> bool:
+    """(inputs, outputs) with string members is one channel; a list of such is many."""
+    return (isinstance(channels, (tuple, list)) and len(channels) == 2
+            and all(isinstance(c, (str, tuple, list)) for c in channels)
+            and (isinstance(channels[0], str) or all(isinstance(x, str) for x in channels[0]))
+            and not isinstance(channels[0], (Channel, dict)))
+
+
+def grid_from_spec(spec) -> np.ndarray:
+    """Frequency grid from ``{"logspace": [a, b, n]}`` (decades, MATLAB logspace) or a list."""
+    if isinstance(spec, dict):
+        if "logspace" in spec:
+            a, b, n = spec["logspace"]
+            w = np.logspace(float(a), float(b), int(n))
+        elif "values" in spec:
+            w = np.asarray(spec["values"], float)
+        else:
+            raise ModelError(f"grid spec needs 'logspace' or 'values', got {list(spec)}")
+    else:
+        w = np.asarray(spec, float).ravel()
+    validate_grid(w)
+    return w
+
+
+def validate_grid(w: Iterable[float]) -> np.ndarray:
+    w = np.asarray(w, float).ravel()
+    if w.size == 0:
+        raise ModelError("frequency grid is empty")
+    if not np.all(np.isfinite(w)):
+        raise ModelError("frequency grid contains NaN or Inf")
+    if np.any(w <= 0):
+        raise ModelError(f"frequency grid must be positive (rad/s); min is {w.min():g}")
+    if np.any(np.diff(w) <= 0):
+        raise ModelError("frequency grid must be strictly increasing")
+    return w

@@ -1,0 +1,259 @@
+"""The thesis case studies (and user model files of the same format), read from models/.
+
+``names()`` lists the shipped cases; ``load(name_or_path)`` gives a `Case`: the plant, the
+generalised plant with the loops wired as the thesis scripts wire them, the weights, grids,
+thesis controllers, eigenvalue tables and reference values.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .analysis import Channel, ClosedLoop, grid_from_spec
+from .closed_loop import Loop
+from .errors import ModelError, SignalError
+from .systems import GeneralizedPlant, Plant, parse_linear_combination
+from .weights import augment
+
+__all__ = ["names", "load", "Case", "model_path"]
+
+FORMAT = "hinf_opt.model/1"
+
+
+def _models_dir() -> Path:
+    try:
+        d = resources.files("hinf_opt._models")
+        p = Path(str(d))
+        if p.is_dir() and any(p.glob("*.json")):
+            return p
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return Path(__file__).resolve().parent.parent / "models"  # source checkout
+
+
+def names() -> list[str]:
+    """Names of the shipped cases, in thesis order."""
+    order = ["smib", "ch3_siso", "wscc_3m9b", "eskom_2pss", "eskom_pss_gov"]
+    found = sorted(p.stem for p in _models_dir().glob("*.json"))
+    return [n for n in order if n in found] + [n for n in found if n not in order]
+
+
+def model_path(name_or_path) -> Path:
+    p = Path(str(name_or_path))
+    if p.suffix == ".json" or p.exists():
+        if not p.exists():
+            raise FileNotFoundError(f"model file {p} does not exist")
+        return p
+    cand = _models_dir() / f"{name_or_path}.json"
+    if not cand.exists():
+        raise ModelError(f"unknown case '{name_or_path}'; known cases: {', '.join(names())} "
+                         "(or give the path of a model file)")
+    return cand
+
+
+def load(name_or_path) -> "Case":
+    """A shipped case by name, or a model file by path."""
+    path = model_path(name_or_path)
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"not valid JSON ({exc})", source=str(path)) from None
+    return Case.from_dict(doc, source=str(path))
+
+
+def _require(d: dict, key: str, src: str, where: str = ""):
+    if not isinstance(d, dict) or key not in d:
+        raise ModelError("missing", source=src, field=f"{where}{key}")
+    return d[key]
+
+
+@dataclass
+class Case:
+    name: str
+    title: str
+    plant: Plant
+    generalized: GeneralizedPlant
+    loops: list[Loop]
+    weights: dict
+    problems: dict
+    controllers: dict
+    tables: dict
+    targets: dict
+    provenance: dict = field(default_factory=dict)
+    ocr_corrections: list = field(default_factory=list)
+    loop_specs: list = field(default_factory=list)
+    source: str = ""
+
+    # ----- construction -------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, doc: dict, source: str = "<dict>") -> "Case":
+        src = source
+        fmt = doc.get("format", FORMAT)
+        if fmt != FORMAT:
+            raise ModelError(f"unsupported format '{fmt}' (expected '{FORMAT}')", source=src,
+                             field="format")
+        name = str(_require(doc, "name", src))
+        pl = _require(doc, "plant", src)
+        plant = Plant(_require(pl, "A", src, "plant."), _require(pl, "B", src, "plant."),
+                      _require(pl, "C", src, "plant."), pl.get("D", np.zeros((
+                          len(pl["C"]), len(pl["B"][0]) if pl["B"] else 0))),
+                      state_names=pl.get("states"), input_names=pl.get("inputs"),
+                      output_names=pl.get("outputs"), name=name, source=src)
+        w = doc.get("weights") or {}
+        gp = augment(plant, w.get("W1"), w.get("W2"), w.get("W3"), name=name)
+        loop_specs = _require(doc, "loops", src)
+        if not isinstance(loop_specs, list) or not loop_specs:
+            raise ModelError("must be a non-empty list", source=src, field="loops")
+        loops = []
+        seen = set()
+        for i, ls in enumerate(loop_specs):
+            where = f"loops[{i}]"
+            lname = str(ls.get("name", f"K{i + 1}"))
+            if lname in seen:
+                raise ModelError(f"duplicate loop name '{lname}'", source=src, field=where)
+            seen.add(lname)
+            try:
+                gp, meas = _wire_measurement(gp, plant, ls, lname)
+                ctrl = plant.input_names[plant.input_index(_require(ls, "to_input", src,
+                                                                    where + "."))[0]]
+            except SignalError as exc:
+                raise ModelError(str(exc), source=src, field=where) from None
+            loops.append(Loop((meas,), (ctrl,), lname))
+        case = cls(name=name, title=doc.get("title", name), plant=plant, generalized=gp,
+                   loops=loops, weights=w, problems=doc.get("problems", {}),
+                   controllers=doc.get("controllers", {}), tables=doc.get("tables", {}),
+                   targets=doc.get("targets", {}), provenance=doc.get("provenance", {}),
+                   ocr_corrections=doc.get("ocr_corrections", []), loop_specs=loop_specs,
+                   source=src)
+        case._validate_controllers()
+        return case
+
+    def _validate_controllers(self):
+        lnames = [lp.name for lp in self.loops]
+        for cname, c in self.controllers.items():
+            loops = c.get("loops", {})
+            missing = [n for n in lnames if n not in loops]
+            extra = [n for n in loops if n not in lnames]
+            if missing or extra:
+                raise ModelError(f"controller set '{cname}' must give one controller per loop "
+                                 f"{lnames}; missing {missing}, unknown {extra}",
+                                 source=self.source, field=f"controllers.{cname}")
+
+    # ----- thesis reference -------------------------------------------------------------------
+    def reference_names(self) -> list[str]:
+        return list(self.controllers)
+
+    def reference(self, name: str) -> list:
+        """The thesis controller set ``name`` as `control.TransferFunction` objects, loop order."""
+        import control
+
+        c = self._controller_set(name)
+        return [control.tf(c["loops"][lp.name]["num"], c["loops"][lp.name]["den"])
+                for lp in self.loops]
+
+    def _controller_set(self, name: str) -> dict:
+        if name not in self.controllers:
+            raise ModelError(f"case '{self.name}' has no controller '{name}'; it has: "
+                             f"{', '.join(self.controllers) or 'none'}")
+        return self.controllers[name]
+
+    # ----- problems --------------------------------------------------------------------------
+    def variants(self) -> list[str]:
+        return list(self.problems)
+
+    def default_variant(self) -> str | None:
+        return next(iter(self.problems), None)
+
+    def problem_spec(self, variant: str | None = None) -> dict:
+        if not self.problems:
+            raise ModelError(f"case '{self.name}' defines no optimisation problem",
+                             source=self.source, field="problems")
+        variant = variant or self.default_variant()
+        if variant not in self.problems:
+            raise ModelError(f"case '{self.name}' has no variant '{variant}'; variants: "
+                             f"{', '.join(self.problems)}")
+        return self.problems[variant]
+
+    def grid(self, variant: str | None = None) -> np.ndarray:
+        return grid_from_spec(self.problem_spec(variant)["grid"])
+
+    def channels(self, variant: str | None = None) -> list[Channel]:
+        return [Channel.coerce(c) for c in self.problem_spec(variant)["channels"]]
+
+    # ----- analysis -----------------------------------------------------------------------
+    def closed_loop(self, controllers) -> ClosedLoop:
+        """Closed loop with a named thesis controller set, or a list (one per loop)."""
+        if isinstance(controllers, str):
+            controllers = self.reference(controllers) if controllers != "none" else None
+        if controllers is None:
+            controllers = [0.0] * len(self.loops)
+        return ClosedLoop(self.generalized, self.loops, controllers)
+
+    def analyse(self, controllers, variant: str | None = None) -> dict:
+        """The thesis objective on the case's grid, exact norm, peak frequency, damping table."""
+        cl = self.closed_loop(controllers)
+        chans = self.channels(variant)
+        w = self.grid(variant)
+        out: dict[str, Any] = {"case": self.name, "variant": variant or self.default_variant()}
+        out["objective"] = float(cl.objective(w, chans))
+        out["stable"] = cl.is_stable()
+        if out["stable"]:
+            r = cl.hinf_norm(chans)
+            rb = cl.hinf_norm(chans, band=(float(w[0]), float(w[-1])))
+            out.update(hinf_exact=r.value, peak_frequency=r.peak_frequency,
+                       hinf_band=rb.value, hinf_band_peak_frequency=rb.peak_frequency,
+                       band=[float(w[0]), float(w[-1])])
+        else:
+            out.update(hinf_exact=float("inf"), peak_frequency=None)
+        out["min_damping"] = cl.min_damping()
+        out["eigenvalues"] = cl.damp_table()
+        return out
+
+
+def _wire_measurement(gp: GeneralizedPlant, plant: Plant, spec: dict, lname: str):
+    """Turn a loop's plant-side description into a measurement of the generalised plant.
+
+    ``from_output`` with ``sign`` -1 (negative feedback on y) is the augw measurement e_k = w_k -
+    y_k; ``measurement`` (e.g. ``"w1 - y2"``) overrides it.  Plant outputs may be written y<k>
+    or by name; with e = w - y they become w_k - e_k.
+    """
+    if "from_output" not in spec and "measurement" not in spec:
+        raise ModelError(f"loop '{lname}' needs 'from_output' (or 'measurement')")
+    if "measurement" in spec:
+        expr = spec["measurement"]
+    else:
+        k = plant.output_index(spec["from_output"])[0] + 1
+        sign = spec.get("sign", -1)
+        if sign not in (-1, 1):
+            raise ModelError(f"loop '{lname}': sign must be -1 or +1, got {sign}")
+        if sign == -1:
+            return gp, f"e{k}"
+        expr = f"y{k} - w{k}"
+    terms = parse_linear_combination(expr) if isinstance(expr, str) else dict(expr)
+    combo: dict[str, float] = {}
+    for sig, c in terms.items():
+        k = None
+        if sig in plant.output_names:
+            k = plant.output_names.index(sig) + 1
+        elif sig.startswith("y") and sig[1:].isdigit():
+            k = int(sig[1:])
+            if not 1 <= k <= plant.n_outputs:
+                raise SignalError(f"loop '{lname}': {sig} names a missing plant output "
+                                  f"(the plant has {plant.n_outputs})")
+        if k is not None:  # y_k = w_k - e_k
+            combo[f"w{k}"] = combo.get(f"w{k}", 0.0) + c
+            combo[f"e{k}"] = combo.get(f"e{k}", 0.0) - c
+        else:
+            combo[sig] = combo.get(sig, 0.0) + c
+    combo = {k: v for k, v in combo.items() if v != 0.0}
+    if len(combo) == 1 and next(iter(combo.values())) == 1.0 and next(iter(combo)) in \
+            gp.measurements:
+        return gp, next(iter(combo))
+    name = f"{lname}_in"
+    return gp.with_measurement(name, combo), name

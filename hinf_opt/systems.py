@@ -1,0 +1,369 @@
+"""Plants and generalised plants: validated state-space matrices with signal names.
+
+`Plant` is an LTI system ``x' = A x + B u, y = C x + D u`` whose states, inputs and outputs carry
+names.  `GeneralizedPlant` partitions its inputs into exogenous inputs ``w`` and controls ``u``
+and its outputs into performance outputs ``z`` and measurements ``y``::
+
+    x' = A x + B1 w + B2 u
+    z  = C1 x + D11 w + D12 u
+    y  = C2 x + D21 w + D22 u
+
+Controllers close ``u = K(s) y`` (positive feedback in this standard form; see `hinf_opt.cases`
+for how the thesis' negative-feedback loops map onto it).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .errors import ModelError, SignalError
+
+__all__ = ["Plant", "GeneralizedPlant", "as_matrix"]
+
+
+def as_matrix(value, name: str, *, source: str | None = None, shape=None) -> np.ndarray:
+    """A finite real 2-D float array, or a `ModelError` naming ``name`` and the problem."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"not a numeric matrix ({exc})", source=source, field=name) from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        arr = arr.reshape(1, -1) if arr.size else arr.reshape(0, 0)
+    if arr.ndim != 2:
+        raise ModelError(f"must be 2-D, got {arr.ndim}-D", source=source, field=name)
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ModelError(
+            f"contains NaN or Inf (first at row {bad[0] + 1}, column {bad[1] + 1})",
+            source=source, field=name,
+        )
+    if shape is not None:
+        want = tuple(s if s is not None else arr.shape[i] for i, s in enumerate(shape))
+        if arr.size == 0 and 0 in want:
+            arr = arr.reshape(want)
+        if arr.shape != want:
+            raise ModelError(f"has shape {arr.shape}, expected {want}", source=source, field=name)
+    return arr
+
+
+def _names(names, n: int, default: str, field_name: str, source) -> tuple[str, ...]:
+    if names is None:
+        return tuple(f"{default}{i + 1}" for i in range(n))
+    names = tuple(str(s) for s in names)
+    if len(names) != n:
+        raise ModelError(f"has {len(names)} names for {n} signals", source=source, field=field_name)
+    seen = set()
+    for s in names:
+        if not s:
+            raise ModelError("contains an empty name", source=source, field=field_name)
+        if s in seen:
+            raise ModelError(f"duplicate signal name '{s}'", source=source, field=field_name)
+        seen.add(s)
+    return names
+
+
+def _index(names: Sequence[str], wanted, kind: str, owner: str) -> list[int]:
+    if isinstance(wanted, (str, int, np.integer)):
+        wanted = [wanted]
+    out = []
+    for w in wanted:
+        if isinstance(w, (int, np.integer)):
+            if not 0 <= int(w) < len(names):
+                raise SignalError(f"{owner}: {kind} index {w} out of range 0..{len(names) - 1}")
+            out.append(int(w))
+            continue
+        try:
+            out.append(names.index(w))
+        except ValueError:
+            raise SignalError(
+                f"{owner}: unknown {kind} '{w}'; known {kind}s: {', '.join(names)}"
+            ) from None
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Plant:
+    """A validated LTI plant with named states, inputs and outputs."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    state_names: tuple[str, ...] = None
+    input_names: tuple[str, ...] = None
+    output_names: tuple[str, ...] = None
+    name: str = ""
+    source: str | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        src = self.source
+        A = as_matrix(self.A, "A", source=src)
+        if A.shape[0] != A.shape[1]:
+            raise ModelError(f"must be square, got {A.shape[0]}x{A.shape[1]}", source=src, field="A")
+        n = A.shape[0]
+        B = as_matrix(self.B, "B", source=src, shape=(n, None))
+        C = as_matrix(self.C, "C", source=src, shape=(None, n))
+        D = as_matrix(self.D, "D", source=src, shape=(C.shape[0], B.shape[1]))
+        set_ = object.__setattr__
+        for k, v in dict(A=A, B=B, C=C, D=D).items():
+            v.setflags(write=False)
+            set_(self, k, v)
+        set_(self, "state_names", _names(self.state_names, n, "x", "state_names", src))
+        set_(self, "input_names", _names(self.input_names, B.shape[1], "u", "input_names", src))
+        set_(self, "output_names", _names(self.output_names, C.shape[0], "y", "output_names", src))
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.C.shape[0]
+
+    def input_index(self, names) -> list[int]:
+        return _index(list(self.input_names), names, "input", self.name or "plant")
+
+    def output_index(self, names) -> list[int]:
+        return _index(list(self.output_names), names, "output", self.name or "plant")
+
+    def poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.A)
+
+    def frequency_response(self, omega) -> np.ndarray:
+        """G(j omega) as an array of shape (len(omega), n_outputs, n_inputs)."""
+        return _freqresp(self.A, self.B, self.C, self.D, omega)
+
+    def to_control(self):
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_names),
+                          inputs=list(self.input_names), outputs=list(self.output_names),
+                          name=self.name or None)
+
+    @classmethod
+    def from_control(cls, sys, name: str = "") -> "Plant":
+        """From a `control.StateSpace` (or anything `control.ss` accepts); keeps its signal names."""
+        import control
+
+        s = control.ss(sys)
+        if not s.isctime():
+            raise ModelError("only continuous-time systems are supported", field="dt")
+        return cls(s.A, s.B, s.C, s.D, state_names=s.state_labels, input_names=s.input_labels,
+                   output_names=s.output_labels, name=name or "")
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralizedPlant:
+    """A plant whose inputs are [w; u] and outputs [z; y], with names for each signal."""
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    n_w: int
+    n_z: int
+    state_names: tuple[str, ...] = None
+    exogenous: tuple[str, ...] = None
+    controls: tuple[str, ...] = None
+    performance: tuple[str, ...] = None
+    measurements: tuple[str, ...] = None
+    name: str = ""
+    source: str | None = field(default=None, repr=False)
+    #: plant states whose closed-loop modes count in damping constraints (None = all); the
+    #: others (e.g. weight states) must not feed the loop back
+    damping_states: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        p = Plant(self.A, self.B, self.C, self.D, source=self.source)  # shape + finiteness checks
+        src = self.source
+        set_ = object.__setattr__
+        for k in "ABCD":
+            set_(self, k, getattr(p, k))
+        if not 0 <= self.n_w <= p.n_inputs:
+            raise ModelError(f"n_w={self.n_w} outside 0..{p.n_inputs}", source=src, field="n_w")
+        if not 0 <= self.n_z <= p.n_outputs:
+            raise ModelError(f"n_z={self.n_z} outside 0..{p.n_outputs}", source=src, field="n_z")
+        n_u, n_y = p.n_inputs - self.n_w, p.n_outputs - self.n_z
+        set_(self, "state_names", _names(self.state_names, p.n_states, "x", "state_names", src))
+        set_(self, "exogenous", _names(self.exogenous, self.n_w, "w", "exogenous", src))
+        set_(self, "controls", _names(self.controls, n_u, "u", "controls", src))
+        set_(self, "performance", _names(self.performance, self.n_z, "z", "performance", src))
+        set_(self, "measurements", _names(self.measurements, n_y, "y", "measurements", src))
+        for a, b, fa in [(self.exogenous, self.controls, "controls"),
+                         (self.performance, self.measurements, "measurements")]:
+            dup = set(a) & set(b)
+            if dup:
+                raise ModelError(f"name(s) {sorted(dup)} used twice", source=src, field=fa)
+        if self.damping_states is not None:
+            keep = tuple(self.damping_states)
+            unknown = [s for s in keep if s not in self.state_names]
+            if unknown:
+                raise ModelError(f"unknown state(s) {unknown}", source=src, field="damping_states")
+            mask = np.isin(np.array(self.state_names), keep)
+            if np.any(self.A[np.ix_(mask, ~mask)]) or np.any(self.C[self.n_z:][:, ~mask]):
+                raise ModelError("states left out of the damping set feed the loop back (A or C2 "
+                                 "couple them); their modes would be missed", source=src,
+                                 field="damping_states")
+            set_(self, "damping_states", keep)
+
+    # ----- blocks ---------------------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_u(self) -> int:
+        return self.B.shape[1] - self.n_w
+
+    @property
+    def n_y(self) -> int:
+        return self.C.shape[0] - self.n_z
+
+    B1 = property(lambda s: s.B[:, : s.n_w])
+    B2 = property(lambda s: s.B[:, s.n_w:])
+    C1 = property(lambda s: s.C[: s.n_z, :])
+    C2 = property(lambda s: s.C[s.n_z:, :])
+    D11 = property(lambda s: s.D[: s.n_z, : s.n_w])
+    D12 = property(lambda s: s.D[: s.n_z, s.n_w:])
+    D21 = property(lambda s: s.D[s.n_z:, : s.n_w])
+    D22 = property(lambda s: s.D[s.n_z:, s.n_w:])
+
+    @classmethod
+    def from_blocks(cls, A, B1, B2, C1, C2, D11=None, D12=None, D21=None, D22=None, *,
+                    exogenous=None, controls=None, performance=None, measurements=None,
+                    state_names=None, name: str = "", source=None) -> "GeneralizedPlant":
+        """Build from the nine blocks; missing D blocks are zero."""
+        A = as_matrix(A, "A", source=source)
+        n = A.shape[0]
+        B1 = as_matrix(B1, "B1", source=source, shape=(n, None))
+        B2 = as_matrix(B2, "B2", source=source, shape=(n, None))
+        C1 = as_matrix(C1, "C1", source=source, shape=(None, n))
+        C2 = as_matrix(C2, "C2", source=source, shape=(None, n))
+        nw, nu, nz, ny = B1.shape[1], B2.shape[1], C1.shape[0], C2.shape[0]
+
+        def blk(M, nm, r, c):
+            return np.zeros((r, c)) if M is None else as_matrix(M, nm, source=source, shape=(r, c))
+
+        D = np.block([[blk(D11, "D11", nz, nw), blk(D12, "D12", nz, nu)],
+                      [blk(D21, "D21", ny, nw), blk(D22, "D22", ny, nu)]])
+        return cls(A, np.hstack([B1, B2]), np.vstack([C1, C2]), D, nw, nz,
+                   state_names=state_names, exogenous=exogenous, controls=controls,
+                   performance=performance, measurements=measurements, name=name, source=source)
+
+    def exogenous_index(self, names) -> list[int]:
+        return _index(list(self.exogenous), names, "exogenous input", self.name or "plant")
+
+    def control_index(self, names) -> list[int]:
+        return _index(list(self.controls), names, "control input", self.name or "plant")
+
+    def performance_index(self, names) -> list[int]:
+        return _index(list(self.performance), names, "performance output", self.name or "plant")
+
+    def measurement_index(self, names) -> list[int]:
+        return _index(list(self.measurements), names, "measurement", self.name or "plant")
+
+    def with_measurement(self, name: str, terms: Mapping[str, float] | str) -> "GeneralizedPlant":
+        """A copy with one more measurement: a linear combination of existing measurements and
+        exogenous inputs, e.g. ``{"e2": 1, "w1": 1, "w2": -1}`` or the string ``"e2 + w1 - w2"``.
+
+        This is how the thesis' SMIB/3M9B scripts feed the PSS ``w1 - y2``: with e = w - y that
+        is ``e2 - w2 + w1``.
+        """
+        if name in self.measurements or name in self.performance:
+            raise SignalError(f"{self.name or 'plant'}: output name '{name}' already exists")
+        if isinstance(terms, str):
+            terms = parse_linear_combination(terms)
+        c2 = np.zeros(self.n_states)
+        d21 = np.zeros(self.n_w)
+        d22 = np.zeros(self.n_u)
+        for sig, coef in terms.items():
+            if sig in self.measurements:
+                i = self.measurements.index(sig)
+                c2 = c2 + coef * self.C2[i]
+                d21 = d21 + coef * self.D21[i]
+                d22 = d22 + coef * self.D22[i]
+            elif sig in self.exogenous:
+                d21[self.exogenous.index(sig)] += coef
+            else:
+                raise SignalError(
+                    f"{self.name or 'plant'}: measurement term '{sig}' is neither a measurement "
+                    f"({', '.join(self.measurements)}) nor an exogenous input "
+                    f"({', '.join(self.exogenous)})")
+        C = np.vstack([self.C, c2])
+        D = np.vstack([self.D, np.concatenate([d21, d22])])
+        return GeneralizedPlant(self.A, self.B, C, D, self.n_w, self.n_z,
+                                state_names=self.state_names, exogenous=self.exogenous,
+                                controls=self.controls, performance=self.performance,
+                                measurements=tuple(self.measurements) + (name,), name=self.name,
+                                source=self.source, damping_states=self.damping_states)
+
+    def frequency_response(self, omega) -> np.ndarray:
+        """P(j omega), shape (len(omega), n_z + n_y, n_w + n_u)."""
+        return _freqresp(self.A, self.B, self.C, self.D, omega)
+
+    def to_control(self):
+        import control
+
+        return control.ss(self.A, self.B, self.C, self.D, states=list(self.state_names),
+                          inputs=list(self.exogenous) + list(self.controls),
+                          outputs=list(self.performance) + list(self.measurements))
+
+
+_TERM = re.compile(r"\s*([+-]?)\s*(?:(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?)\s*\*?\s*)?([A-Za-z_][\w.]*)")
+
+
+def parse_linear_combination(text: str) -> dict[str, float]:
+    """Parse ``"e2 + w1 - 0.5*w2"`` into ``{"e2": 1.0, "w1": 1.0, "w2": -0.5}``."""
+    out: dict[str, float] = {}
+    pos, s = 0, text.strip()
+    if not s:
+        raise ModelError("empty signal expression")
+    first = True
+    while pos < len(s):
+        m = _TERM.match(s, pos)
+        if not m or (not first and not m.group(1)):
+            raise ModelError(f"cannot parse signal expression '{text}' at position {pos}")
+        sign = -1.0 if m.group(1) == "-" else 1.0
+        coef = float(m.group(2)) if m.group(2) else 1.0
+        out[m.group(3)] = out.get(m.group(3), 0.0) + sign * coef
+        pos = m.end()
+        while pos < len(s) and s[pos].isspace():
+            pos += 1
+        first = False
+    return out
+
+
+def _freqresp(A, B, C, D, omega) -> np.ndarray:
+    """C (j w I - A)^-1 B + D for every w, via a Hessenberg-free batched solve."""
+    omega = np.asarray(omega, dtype=float).ravel()
+    n = A.shape[0]
+    if n == 0:
+        return np.broadcast_to(D.astype(complex), (omega.size,) + D.shape).copy()
+    # eigen-decomposition is fast but unsafe for defective A; batched solves are robust
+    M = 1j * omega[:, None, None] * np.eye(n) - A[None]
+    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (omega.size,) + B.shape))
+    return C[None] @ X + D[None]
+
+
+def block_diag(mats: Iterable[np.ndarray]) -> np.ndarray:
+    mats = [np.atleast_2d(np.asarray(m, dtype=float)) if np.size(m) else np.zeros(np.shape(m) or (0, 0))
+            for m in mats]
+    r = sum(m.shape[0] for m in mats)
+    c = sum(m.shape[1] for m in mats)
+    out = np.zeros((r, c))
+    i = j = 0
+    for m in mats:
+        out[i:i + m.shape[0], j:j + m.shape[1]] = m
+        i += m.shape[0]
+        j += m.shape[1]
+    return out
