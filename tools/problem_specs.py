@@ -53,7 +53,13 @@ PROBLEMS = {
             "pbil": {"bits": 22, "learning_rate": 0.1, "mutation_prob": 0.02,
                      "mutation_shift": 0.05, "population": 30, "generations": 100},
             "notes": ["Time constants in [0, 100] in the script; the denominator's are kept >= 1e-4 "
-                      "so that the realisation stays proper (T3 T4 divides)."],
+                      "so that the realisation stays proper (T3 T4 divides).",
+                      "The script has no fixed damping threshold: a sample replaces the "
+                      "generation's best only if it is stable with a lower norm AND a higher "
+                      "minimum damping. Our floor 0.202 is the thesis PBIL design's damping; "
+                      "override with min_damping (the thesis SQP design has 0.2494).",
+                      "Mutation shift: the script uses the learning rate (0.1) as the shift; "
+                      "Table 13 lists MS = 0.05, which we use."],
         },
         "unconstrained": {
             "source": "App. G.3 (PBIL, 30 x 100; keeps only samples with objective >= 1 and a "
@@ -67,15 +73,18 @@ PROBLEMS = {
             "pbil": {"bits": 22, "learning_rate": 0.1, "mutation_prob": 0.02,
                      "mutation_shift": 0.05, "population": 30, "generations": 100},
             "notes": ["No damping floor; the script's 'norm >= 1' rule is kept as an objective "
-                      "lower bound."],
+                      "lower bound (K = 0 gives objective 0 on this channel).",
+                      "As printed the script calls [z,opdamp]=pbilobjunc(xx), so 'opdamp' is the "
+                      "norm and no stability test is made; we read the intended F-style call: "
+                      "stable, norm >= 1, smallest norm."],
         },
     },
     "eskom_2pss": {
         "thesis": {
             "source": "App. H.3 (PBIL 80 x 80, 6 variables)",
             "loops": {"pss1": {"structure": {"type": "FirstOrder", "args": {},
-                                             "bounds": {"k": [1e-5, 100], "a": [1e-5, 20],
-                                                        "b": [1e-5, 20]}}},
+                                             "bounds": {"k": [1e-3, 100], "a": [2e-4, 20],
+                                                        "b": [2e-4, 20]}}},
                       "pss2": {"structure": {"type": "FirstOrder", "args": {},
                                              "bounds": {"k": [1e-5, 100], "a": [1e-5, 20],
                                                         "b": [1e-5, 20]}}}},
@@ -86,24 +95,33 @@ PROBLEMS = {
             "notes": ["The script keeps the sample with the largest minimum damping: in effect it "
                       "maximises damping and only records the norm. As an optimisation problem we "
                       "minimise the norm subject to the thesis design's damping (0.2342); the "
-                      "objective is dominated by the DC value of W1 = 1000 (999.79 with no PSS)."],
+                      "objective is dominated by the DC value of W1 = 1000 (999.79 with no PSS).",
+                      "Lower bounds 1e-3 (gain) and 2e-4 (zero, pole): the script adds 1e-5 before "
+                      "scaling by 100 or 20."],
         },
     },
     "eskom_pss_gov": {
         "thesis": {
             "source": "App. I.3 (PBIL 80 x 80)",
-            "loops": {"pss": {"structure": {"type": "GainZerosPoles",
-                                            "args": {"real_zeros": 2, "real_poles": 2},
-                                            "bounds": {}}},
-                      "governor": {"structure": {"type": "GainZerosPoles",
-                                                 "args": {"real_zeros": 1, "real_poles": 2},
-                                                 "bounds": {}}}},
+            "loops": {"pss": {"structure": {"type": "SecondOrder", "args": {},
+                                            "bounds": {"k": [1e-3, 100], "a": [1e-3, 100],
+                                                       "b": [1e-3, 100], "c": [1e-3, 100],
+                                                       "d": [1e-3, 100]}}},
+                      "governor": {"structure": {"type": "Governor", "args": {},
+                                                 "bounds": {"k": [1e-3, 100], "a": [1e-3, 100],
+                                                            "b": [1e-3, 100],
+                                                            "c": [1e-3, 100]}}}},
             "channels": ESKOM_CHANNELS, "grid": GRID_G, "min_damping": 0.2141,
             "selection": "max_min_damping",
             "pbil": {"bits": 22, "learning_rate": 0.1, "mutation_prob": 0.02,
                      "mutation_shift": 0.05, "population": 80, "generations": 80},
-            "notes": ["The printed script passes only 3 of the PSS's 5 parameters, so it cannot be "
-                      "what produced the thesis result; we tune all of them."],
+            "notes": ["The printed script passes pss=[pss1 pss4 pss5] and gov=[gov1 gov2 gov4] "
+                      "(3 of 5 and 3 of 4 parameters; it would stop with an index error), so it "
+                      "cannot be what produced the thesis result; we tune all 9 decoded variables.",
+                      "Lower bounds 1e-3: the script adds 1e-5 before scaling by 100.",
+                      "The script keeps the sample with the largest minimum damping (floor 0.01, "
+                      "later ties win); we minimise the norm subject to the thesis design's "
+                      "damping 0.2141."],
         },
     },
     "ch3_siso": {
@@ -112,12 +130,23 @@ PROBLEMS = {
             "loops": {"K": {"structure": {"type": "GainZerosPoles",
                                           "args": {"real_zeros": 5, "zero_pairs": 1,
                                                    "real_poles": 6, "pole_pairs": 1},
-                                          "bounds": {}}}},
+                                          "bounds": {"k": [0, 500], "zp1_re": [0, 20],
+                                                     "zp1_im": [0, 15], "z1": [0, 300],
+                                                     "z2": [0, 300], "z3": [0, 300],
+                                                     "z4": [0, 300], "z5": [0, 300],
+                                                     "pp1_re": [0, 20], "pp1_im": [0, 15],
+                                                     "p1": [0, 20], "p2": [0, 15],
+                                                     "p3": [0, 300], "p4": [0, 300],
+                                                     "p5": [0, 300], "p6": [0, 300]}}}},
             "channels": [{"inputs": ["w1"], "outputs": ["z1", "z3"], "name": "T11"}],
             "grid": GRID_G, "min_damping": 0.149,
             "pbil": {"bits": 22, "learning_rate": 0.1, "mutation_prob": 0.02,
                      "mutation_shift": 0.05, "population": 60, "generations": 150},
-            "notes": ["Damping floor: the plant's own minimum damping (0.149), as the script.",
+            "notes": ["Damping floor: the plant's own minimum damping (0.149), as the script. The "
+                      "script also accepts only samples with damping < 0.25 (App. E.2.3, OCR line "
+                      "6598; three nested ifs with one body printed): not used here.",
+                      "Script order xZ(1..16) = [zp1_re, zp1_im, z1..z4, pp1_re, pp1_im, p1..p6, k, "
+                      "z5]; bounds as scaled there (qd*(20), qd*(15), qd*(300), kG = qd*(500)).",
                       "The script's gamma scales W1's numerator and denominator alike: inert, "
                       "dropped."],
         },
