@@ -186,6 +186,60 @@ class Case:
     def channels(self, variant: str | None = None) -> list[Channel]:
         return [Channel.coerce(c) for c in self.problem_spec(variant)["channels"]]
 
+    def problem(self, variant: str | None = None, *, min_damping=..., bounds=None,
+                structures=None, grid=None, channels=None, controller_pole_margin=1e-6,
+                objective_lower_bound=...):
+        """The thesis optimisation problem ``variant`` as a `TuningProblem`.
+
+        ``min_damping``, ``objective_lower_bound``, ``grid`` and ``channels`` override the
+        thesis values; ``bounds`` is ``{loop: {param: (lo, hi)}}``; ``structures`` replaces a
+        loop's structure (``{loop: Structure}``).
+        """
+        from . import structures as st
+        from .problem import TuningProblem
+
+        spec = self.problem_spec(variant)
+        variant = variant or self.default_variant()
+        loops = []
+        x0 = []
+        have_x0 = True
+        for lp in self.loops:
+            ls = spec["loops"].get(lp.name)
+            if structures and lp.name in structures:
+                s = structures[lp.name]
+            elif ls is None:
+                raise ModelError(f"variant '{variant}' gives no structure for loop '{lp.name}'",
+                                 source=self.source, field=f"problems.{variant}.loops")
+            else:
+                sd = ls["structure"]
+                cls = getattr(st, sd["type"], None)
+                if cls is None:
+                    raise ModelError(f"unknown structure type '{sd['type']}'", source=self.source,
+                                     field=f"problems.{variant}.loops.{lp.name}")
+                s = cls(**sd.get("args", {}), **{k: tuple(v) for k, v in
+                                                  sd.get("bounds", {}).items()})
+                if sd.get("log_scale"):
+                    s = s.with_log_scale(*sd["log_scale"])
+            if bounds and lp.name in bounds:
+                s = s.bounds(**{k: tuple(v) for k, v in bounds[lp.name].items()})
+            if ls is not None and "x0" in ls and not (structures and lp.name in structures):
+                x0.append(np.asarray(ls["x0"], float))
+            else:
+                have_x0 = have_x0 and False
+                x0.append(s.x0)
+            loops.append(lp.with_structure(s))
+        md = spec.get("min_damping") if min_damping is ... else min_damping
+        olb = spec.get("objective_lower_bound") if objective_lower_bound is ... else \
+            objective_lower_bound
+        theta0 = np.concatenate(x0)
+        return TuningProblem(
+            self.generalized, loops, channels if channels is not None else self.channels(variant),
+            grid if grid is not None else self.grid(variant), min_damping=md,
+            controller_pole_margin=controller_pole_margin, objective_lower_bound=olb,
+            name=self.name, variant=variant, notes=spec.get("notes", []),
+            x0=np.clip(theta0, np.concatenate([lp.structure.lower for lp in loops]),
+                       np.concatenate([lp.structure.upper for lp in loops])))
+
     # ----- analysis -----------------------------------------------------------------------
     def closed_loop(self, controllers) -> ClosedLoop:
         """Closed loop with a named thesis controller set, or a list (one per loop)."""

@@ -1,0 +1,515 @@
+"""TuningProblem: the closed loop built once, symbolically, compiled into CasADi Functions.
+
+Parameters theta (the free parameters of every loop's structure, concatenated) are searched in
+unit coordinates u in [0, 1]^p: theta = lo + (hi - lo) u, or log-uniformly between the bounds
+where a parameter has ``log_scale``.  Every solver uses the same compiled functions:
+
+* ``sigma2(u)``: squared sigma-max of every channel at every grid frequency (one row), from the
+  plant's frequency response (computed once) and the controllers' (the LFT);
+* ``objective(u)``: the sampled sigma-max (max over channels and frequencies) and its gradient;
+* ``a_loop(u)``: the closed-loop A restricted to plant + controller states (for damping);
+* ``a_ctrl(u)``: the block-diagonal controller A (for controller stability);
+* ``closed_loop(u)``: the symbolic closed-loop state space (A_cl, B_cl, C_cl, D_cl);
+* ``batch(U)``: objective and the A matrices of a whole population at once (CasADi map), with
+  damping from batched numpy eigenvalues.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .analysis import Channel, ClosedLoop, validate_grid
+from .closed_loop import Loop, casadi_ops, lft_state_space, loop_state_mask, reduced_blocks
+from .errors import ModelError
+from .objectives import CRow, EigenConstraint, cmat_mul, cmat_solve, damping_of, leverrier, sigma2_rows
+from .systems import GeneralizedPlant, _freqresp
+
+__all__ = ["TuningProblem", "Evaluation"]
+
+
+@dataclass
+class Evaluation:
+    """Numbers for one candidate (theta space)."""
+
+    objective: float
+    min_damping: float
+    controller_max_real: float
+    violation: float
+    feasible: bool
+    worst_mode: complex | None = None
+
+
+class TuningProblem:
+    """A fixed-structure H-infinity tuning problem over a generalised plant with N loops.
+
+    Parameters
+    ----------
+    plant : GeneralizedPlant
+    loops : sequence of Loop, each with a ``structure``
+    channels : sequence of channel specs ((inputs, outputs) or `Channel`)
+    grid : frequencies in rad/s, positive and strictly increasing
+    min_damping : floor on the closed-loop damping ratio of plant + controller modes, or None
+    controller_pole_margin : controller poles must have real part <= -margin
+    objective_lower_bound : optional lower bound on the objective (the thesis' "norm >= 1")
+    """
+
+    def __init__(self, plant: GeneralizedPlant, loops: Sequence[Loop], channels, grid, *,
+                 min_damping: float | None = None, controller_pole_margin: float = 1e-6,
+                 objective_lower_bound: float | None = None, name: str = "",
+                 variant: str | None = None, x0=None, notes: Sequence[str] = ()):
+        self.plant = plant
+        self.loops = list(loops)
+        self.name = name
+        self.variant = variant
+        self.notes = list(notes)
+        if not self.loops:
+            raise ModelError("a tuning problem needs at least one loop")
+        for lp in self.loops:
+            s = lp.structure
+            if s is None:
+                raise ModelError(f"loop '{lp.name}' has no controller structure to tune")
+            if s.n_inputs != len(lp.measurements) or s.n_outputs != len(lp.controls):
+                raise ModelError(
+                    f"loop '{lp.name}': structure {type(s).__name__} is {s.n_outputs}x"
+                    f"{s.n_inputs} (outputs x inputs) but the loop has {len(lp.controls)} "
+                    f"control(s) and {len(lp.measurements)} measurement(s); the structure does "
+                    "not fit the loop")
+        if isinstance(channels, (Channel, dict)) or (
+                isinstance(channels, tuple) and len(channels) == 2 and
+                isinstance(channels[0], (str, list, tuple)) and
+                not isinstance(channels[0], (Channel, dict))):
+            channels = [channels]
+        self.channels = [Channel.coerce(c) for c in channels]
+        if not self.channels:
+            raise ModelError("at least one objective channel is needed")
+        for ch in self.channels:  # raises SignalError naming the unknown signal
+            plant.exogenous_index(ch.inputs)
+            plant.performance_index(ch.outputs)
+        self.grid = validate_grid(grid)
+        if min_damping is not None:
+            min_damping = float(min_damping)
+            if not (-1.0 < min_damping < 1.0) or math.isnan(min_damping):
+                raise ModelError(f"min_damping must lie in (-1, 1), got {min_damping}")
+        self.min_damping = min_damping
+        if controller_pole_margin is not None and controller_pole_margin < 0:
+            raise ModelError("controller_pole_margin must be >= 0")
+        self.controller_pole_margin = controller_pole_margin
+        self.objective_lower_bound = objective_lower_bound
+        # parameters
+        self.param_names = [f"{lp.name}.{n}" for lp in self.loops for n in lp.structure.names]
+        self.lower = np.concatenate([lp.structure.lower for lp in self.loops]).astype(float)
+        self.upper = np.concatenate([lp.structure.upper for lp in self.loops]).astype(float)
+        self.log_scale = np.concatenate([lp.structure.log_scale for lp in self.loops]).astype(bool)
+        self.sizes = [lp.structure.n_params for lp in self.loops]
+        bad = np.flatnonzero(~(self.lower <= self.upper))
+        if bad.size:
+            i = bad[0]
+            raise ModelError(f"inverted bounds for {self.param_names[i]}: lower "
+                             f"{self.lower[i]} > upper {self.upper[i]}")
+        if not (np.all(np.isfinite(self.lower)) and np.all(np.isfinite(self.upper))):
+            i = int(np.flatnonzero(~(np.isfinite(self.lower) & np.isfinite(self.upper)))[0])
+            raise ModelError(f"bounds of {self.param_names[i]} must be finite for tuning")
+        self.x0 = self.check_theta(np.concatenate([lp.structure.x0 for lp in self.loops])
+                                   if x0 is None else x0, "x0")
+        self._build()
+        self._maps: dict[int, ca.Function] = {}
+
+    # ----- coordinates ---------------------------------------------------------------------
+    @property
+    def n_params(self) -> int:
+        return len(self.param_names)
+
+    def check_theta(self, theta, what: str = "theta") -> np.ndarray:
+        theta = np.asarray(theta, float).ravel()
+        if theta.size != self.n_params:
+            raise ModelError(f"{what} has {theta.size} entries, the problem has {self.n_params} "
+                             f"parameters ({', '.join(self.param_names)})")
+        if not np.all(np.isfinite(theta)):
+            raise ModelError(f"{what} contains NaN or Inf")
+        tol = 1e-12 * np.maximum(1.0, np.abs(self.upper - self.lower))
+        out = np.flatnonzero((theta < self.lower - tol) | (theta > self.upper + tol))
+        if out.size:
+            i = out[0]
+            raise ModelError(f"{what}: {self.param_names[i]} = {theta[i]:g} is outside its bounds "
+                             f"[{self.lower[i]:g}, {self.upper[i]:g}]")
+        return theta
+
+    def _log_parts(self):
+        lo = np.where(self.log_scale, np.log10(np.where(self.log_scale, self.lower, 1.0)), 0.0)
+        hi = np.where(self.log_scale, np.log10(np.where(self.log_scale, self.upper, 1.0)), 0.0)
+        return lo, hi
+
+    def from_unit(self, u) -> np.ndarray:
+        u = np.asarray(u, float)
+        lin = self.lower + (self.upper - self.lower) * u
+        llo, lhi = self._log_parts()
+        return np.where(self.log_scale, 10.0 ** (llo + (lhi - llo) * u), lin)
+
+    def to_unit(self, theta) -> np.ndarray:
+        theta = np.asarray(theta, float)
+        span = np.where(self.upper > self.lower, self.upper - self.lower, 1.0)
+        lin = (theta - self.lower) / span
+        llo, lhi = self._log_parts()
+        lspan = np.where(lhi > llo, lhi - llo, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lg = (np.log10(np.where(self.log_scale, np.maximum(theta, 1e-300), 1.0)) - llo) / lspan
+        return np.clip(np.where(self.log_scale, lg, lin), 0.0, 1.0)
+
+    def split(self, theta) -> list[np.ndarray]:
+        theta = np.asarray(theta, float)
+        return np.split(theta, np.cumsum(self.sizes)[:-1])
+
+    # ----- symbolic construction -------------------------------------------------------------
+    def _build(self):
+        p = self.n_params
+        u = ca.MX.sym("u", p)
+        llo, lhi = self._log_parts()
+        lin = ca.DM(self.lower) + ca.DM(self.upper - self.lower) * u
+        logv = 10 ** (ca.DM(llo) + ca.DM(lhi - llo) * u)
+        mask = ca.DM(self.log_scale.astype(float))
+        theta = (1 - mask) * lin + mask * logv
+        self._u, self._theta = u, theta
+        parts = ca.vertsplit(theta, list(np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)))
+        ss = [lp.structure.ss_symbolic(parts[i]) for i, lp in enumerate(self.loops)]
+        Ak = ca.diagcat(*[s[0] for s in ss])
+        Bk = ca.diagcat(*[s[1] for s in ss])
+        Ck = ca.diagcat(*[s[2] for s in ss])
+        Dk = ca.diagcat(*[s[3] for s in ss])
+        self.n_controller_states = int(Ak.shape[0])
+        P = reduced_blocks(self.plant, self.loops)
+        self._P = P
+        d22_zero = not np.any(P[8])
+        A_cl, B_cl, C_cl, D_cl = lft_state_space(casadi_ops(), tuple(ca.DM(m) for m in P),
+                                                 Ak, Bk, Ck, Dk, D22_zero=d22_zero)
+        self.loop_mask = loop_state_mask(self.plant, self.n_controller_states)
+        idx = list(np.flatnonzero(self.loop_mask))
+        A_loop = A_cl[idx, idx]
+        self.n_loop_states = len(idx)
+        # the frequency-domain objective (LFT of the plant's response and the controllers')
+        S2 = self._sigma2_lft(parts, P)
+        self.n_sigma = int(S2.shape[1])
+        f = ca.sqrt(ca.mmax(S2))
+        self.sigma2 = ca.Function("sigma2", [u], [S2], ["u"], ["sigma2"])
+        self.objective_fn = ca.Function("objective", [u], [f], ["u"], ["f"])
+        self.value_and_grad = ca.Function("objective_grad", [u], [f, ca.gradient(f, u)],
+                                          ["u"], ["f", "grad"])
+        self.a_loop = ca.Function("a_loop", [u], [ca.vec(A_loop)], ["u"], ["a"])
+        self.a_ctrl = ca.Function("a_ctrl", [u], [ca.vec(Ak)], ["u"], ["a"])
+        self.closed_loop_fn = ca.Function("closed_loop", [u], [A_cl, B_cl, C_cl, D_cl], ["u"],
+                                          ["A", "B", "C", "D"])
+        self.theta_fn = ca.Function("theta", [u], [theta])
+        self._batch_outputs = ca.Function("batch1", [u], [f, ca.vec(A_loop), ca.vec(Ak)])
+        self._damping_cb = None
+        self._ctrl_cb = None
+
+    def _controller_response(self, parts):
+        """K(j w) of every loop as a block-diagonal matrix of CRow entries (None = 0)."""
+        w = self.grid
+        jw = 1j * w
+        max_deg = max(max(lp.structure.n_states for lp in self.loops), 0) + 1
+        pw = np.vstack([jw ** k for k in range(max_deg + 1)])  # (deg+1, nw), lowest power first
+        R, I = ca.DM(pw.real), ca.DM(pw.imag)
+
+        def peval(coeffs_low):  # coefficients lowest power first -> CRow
+            c = ca.horzcat(*coeffs_low) if isinstance(coeffs_low, list) else coeffs_low
+            k = c.shape[1]
+            return CRow(ca.mtimes(c, R[:k, :]), ca.mtimes(c, I[:k, :]))
+
+        nu = sum(len(lp.controls) for lp in self.loops)
+        ny = sum(len(lp.measurements) for lp in self.loops)
+        K = [[None] * ny for _ in range(nu)]
+        r0 = c0 = 0
+        for i, lp in enumerate(self.loops):
+            s = lp.structure
+            if hasattr(s, "num_den_function"):
+                num, den = s.num_den_function(parts[i])
+                num_low = num[:, list(range(num.shape[1] - 1, -1, -1))]
+                den_low = den[:, list(range(den.shape[1] - 1, -1, -1))]
+                Kij = peval(num_low) / peval(den_low)
+                K[r0][c0] = Kij
+            else:
+                Ak, Bk, Ck, Dk = s.ss_symbolic(parts[i])
+                num_low, den_low = leverrier(Ak, Bk, Ck, Dk)
+                d = peval([ca.MX(x) if not isinstance(x, (ca.MX, ca.SX)) else x
+                           for x in den_low]) if s.n_states else None
+                for a in range(s.n_outputs):
+                    for b in range(s.n_inputs):
+                        coeffs = [m[a, b] for m in num_low]
+                        if s.n_states:
+                            K[r0 + a][c0 + b] = peval(coeffs) / d
+                        else:
+                            K[r0 + a][c0 + b] = CRow(coeffs[0] * ca.DM.ones(1, w.size),
+                                                     ca.DM.zeros(1, w.size))
+            r0 += s.n_outputs
+            c0 += s.n_inputs
+        return K
+
+    def _sigma2_lft(self, parts, P):
+        A, B1, B2, C1, C2, D11, D12, D21, D22 = P
+        w = self.grid
+        gp = self.plant
+        ny, nu = C2.shape[0], B2.shape[1]
+        # plant response once: inputs [w (all); u_loops], outputs [z (all); y_loops]
+        Pw = _freqresp(A, np.hstack([B1, B2]), np.vstack([C1, C2]),
+                       np.block([[D11, D12], [D21, D22]]), w)
+        nz, nw = C1.shape[0], B1.shape[1]
+
+        def crow(x):
+            return CRow(ca.DM(x.real.reshape(1, -1)), ca.DM(x.imag.reshape(1, -1)))
+
+        def nz_or_none(x):
+            return crow(x) if np.any(x) else None
+
+        K = self._controller_response(parts)
+        # M = I - P22 K  (ny x ny), solved against the P21 columns of every channel input
+        P22 = [[nz_or_none(Pw[:, nz + i, nw + j]) for j in range(nu)] for i in range(ny)]
+        P22K = cmat_mul(P22, K)
+        ones = CRow(ca.DM.ones(1, w.size), ca.DM.zeros(1, w.size))
+        M = [[(ones if i == j else None) for j in range(ny)] for i in range(ny)]
+        for i in range(ny):
+            for j in range(ny):
+                if P22K[i][j] is not None:
+                    M[i][j] = (M[i][j] - P22K[i][j]) if M[i][j] is not None else \
+                        CRow(0, 0) - P22K[i][j]
+        in_cols = sorted({i for ch in self.channels for i in gp.exogenous_index(ch.inputs)})
+        P21 = [[nz_or_none(Pw[:, nz + i, c]) for c in in_cols] for i in range(ny)]
+        X = cmat_solve(M, P21)
+        KX = cmat_mul(K, X)  # nu x len(in_cols)
+        rows = []
+        for ch in self.channels:
+            iw = gp.exogenous_index(ch.inputs)
+            iz = gp.performance_index(ch.outputs)
+            T = []
+            for zi in iz:
+                P12 = [[nz_or_none(Pw[:, zi, nw + j]) for j in range(nu)]]
+                term = cmat_mul(P12, [[KX[j][in_cols.index(c)] for c in iw] for j in range(nu)])
+                row = []
+                for a, c in enumerate(iw):
+                    p11 = nz_or_none(Pw[:, zi, c])
+                    t = term[0][a]
+                    row.append(p11 if t is None else (t if p11 is None else p11 + t))
+                T.append(row)
+            if all(x is None for r in T for x in r):
+                rows.append(ca.DM.zeros(1, w.size))
+            else:
+                rows.append(sigma2_rows(T))
+        return ca.horzcat(*rows)
+
+    # ----- numeric evaluation ---------------------------------------------------------------
+    def objective(self, theta) -> float:
+        """Sampled sigma-max (max over channels and grid) at theta."""
+        return float(self.objective_fn(self.to_unit(self.check_theta(theta))))
+
+    def sigma_rows(self, theta) -> np.ndarray:
+        """sigma-max per channel per frequency, shape (n_channels, n_grid)."""
+        s2 = np.asarray(self.sigma2(self.to_unit(self.check_theta(theta)))).ravel()
+        return np.sqrt(np.maximum(s2, 0)).reshape(len(self.channels), -1)
+
+    def closed_loop_ss(self, theta):
+        A, B, C, D = self.closed_loop_fn(self.to_unit(self.check_theta(theta)))
+        return tuple(np.asarray(m) for m in (A, B, C, D))
+
+    def loop_eigenvalues(self, theta) -> np.ndarray:
+        a = np.asarray(self.a_loop(self.to_unit(self.check_theta(theta)))).ravel()
+        n = self.n_loop_states
+        return np.linalg.eigvals(a.reshape(n, n, order="F"))
+
+    def controller_poles(self, theta) -> np.ndarray:
+        a = np.asarray(self.a_ctrl(self.to_unit(self.check_theta(theta)))).ravel()
+        n = self.n_controller_states
+        return np.linalg.eigvals(a.reshape(n, n, order="F")) if n else np.zeros(0, complex)
+
+    def batch_map(self, n: int) -> ca.Function:
+        if n not in self._maps:
+            self._maps[n] = self._batch_outputs.map(n, "serial")
+            if len(self._maps) > 8:  # keep a few population sizes only
+                self._maps.pop(next(iter(self._maps)))
+        return self._maps[n]
+
+    def evaluate_unit_batch(self, U: np.ndarray) -> dict:
+        """Objective, min damping, controller stability and violation for many unit points.
+
+        ``U`` has shape (N, p).  One CasADi map call for the objective and the A matrices, then
+        batched numpy eigenvalues; no per-candidate Python loop.
+        """
+        U = np.atleast_2d(np.asarray(U, float))
+        N = U.shape[0]
+        f, aloop, actrl = self.batch_map(N)(U.T)
+        f = np.asarray(f).ravel()
+        n = self.n_loop_states
+        Al = np.asarray(aloop).T.reshape(N, n, n).transpose(0, 2, 1)  # column-major vec
+        finite = np.all(np.isfinite(Al.reshape(N, -1)), axis=1) & np.isfinite(f)
+        lam = np.full((N, n), np.nan + 0j)
+        if finite.any():
+            lam[finite] = np.linalg.eigvals(Al[finite])
+        zeta = damping_of(lam)
+        mind = np.where(finite, np.nanmin(np.where(np.isnan(zeta), np.inf, zeta), axis=1),
+                        -np.inf)
+        nk = self.n_controller_states
+        if nk:
+            Ak = np.asarray(actrl).T.reshape(N, nk, nk).transpose(0, 2, 1)
+            okk = np.all(np.isfinite(Ak.reshape(N, -1)), axis=1)
+            kre = np.full(N, np.inf)
+            if okk.any():
+                kre[okk] = np.max(np.linalg.eigvals(Ak[okk]).real, axis=1)
+        else:
+            kre = np.full(N, -np.inf)
+        viol = self._violation(f, mind, kre)
+        f = np.where(finite, f, np.inf)
+        return {"objective": f, "min_damping": mind, "controller_max_real": kre,
+                "violation": viol}
+
+    def evaluate_batch(self, thetas: np.ndarray) -> dict:
+        thetas = np.atleast_2d(np.asarray(thetas, float))
+        return self.evaluate_unit_batch(self.to_unit(thetas))
+
+    def _violation(self, f, mind, kre):
+        v = np.zeros_like(np.asarray(f, float))
+        if self.min_damping is not None:
+            v = v + np.maximum(0.0, self.min_damping - mind)
+        else:  # stability of the loop is always required
+            v = v + np.maximum(0.0, -mind)
+        if self.controller_pole_margin is not None:
+            v = v + np.maximum(0.0, kre + self.controller_pole_margin)
+        if self.objective_lower_bound is not None:
+            v = v + np.maximum(0.0, self.objective_lower_bound - f)
+        v = np.where(np.isfinite(v), v, np.inf)
+        return v
+
+    def evaluate(self, theta) -> Evaluation:
+        theta = self.check_theta(theta)
+        r = self.evaluate_batch(theta[None])
+        lam = self.loop_eigenvalues(theta)
+        zeta = damping_of(lam)
+        worst = complex(lam[int(np.argmin(zeta))]) if lam.size else None
+        v = float(r["violation"][0])
+        return Evaluation(float(r["objective"][0]), float(r["min_damping"][0]),
+                          float(r["controller_max_real"][0]), v, v <= 1e-6, worst)
+
+    # ----- constraint callbacks (shared by IPOPT) --------------------------------------------
+    def damping_callback(self, zeta: float | None = None, ratio: bool = False) -> EigenConstraint:
+        zeta = self.min_damping if zeta is None else zeta
+        return EigenConstraint("damping", self.n_loop_states, 0.0 if zeta is None else zeta,
+                               ratio=ratio)
+
+    def controller_callback(self) -> EigenConstraint | None:
+        if not self.n_controller_states or self.controller_pole_margin is None:
+            return None
+        return EigenConstraint("controller_poles", self.n_controller_states, 0.0,
+                               self.controller_pole_margin)
+
+    # ----- controllers and reports --------------------------------------------------------
+    def controllers(self, theta) -> list:
+        """One `control` system per loop (TransferFunction for SISO structures)."""
+        out = []
+        for lp, th in zip(self.loops, self.split(self.check_theta(theta))):
+            out.append(lp.structure.tf(th) if hasattr(lp.structure, "num_den") else
+                       lp.structure.to_control(th))
+        return out
+
+    def controller_dicts(self, theta) -> list[dict]:
+        out = []
+        for lp, th in zip(self.loops, self.split(self.check_theta(theta))):
+            s = lp.structure
+            d = {"loop": lp.name, "structure": type(s).__name__,
+                 "parameters": dict(zip(s.names, map(float, th)))}
+            if hasattr(s, "num_den"):
+                num, den = s.num_den(th)
+                d.update(num=[float(x) for x in num], den=[float(x) for x in den],
+                         text=s.describe(th))
+            else:
+                A, B, C, D = s.ss(th)
+                d.update(A=A.tolist(), B=B.tolist(), C=C.tolist(), D=D.tolist())
+            out.append(d)
+        return out
+
+    def numeric_closed_loop(self, theta) -> ClosedLoop:
+        """The independent numeric closed loop (analysis path) for the controllers at theta."""
+        ks = []
+        for lp, th in zip(self.loops, self.split(self.check_theta(theta))):
+            ks.append(tuple(lp.structure.ss(th)))
+        return ClosedLoop(self.plant, self.loops, ks)
+
+    def report(self, theta) -> dict:
+        """Objective on the grid, exact and band-limited H-inf norms, damping, feasibility."""
+        theta = self.check_theta(theta)
+        ev = self.evaluate(theta)
+        cl = self.numeric_closed_loop(theta)
+        out = {"objective": ev.objective, "min_damping": ev.min_damping,
+               "controller_max_real": ev.controller_max_real, "violation": ev.violation,
+               "feasible": ev.feasible,
+               "worst_mode": None if ev.worst_mode is None else [ev.worst_mode.real,
+                                                                  ev.worst_mode.imag]}
+        if cl.is_stable():
+            r = cl.hinf_norm(self.channels)
+            rb = cl.hinf_norm(self.channels, band=(float(self.grid[0]), float(self.grid[-1])))
+            out.update(hinf_exact=r.value, peak_frequency=r.peak_frequency, hinf_band=rb.value,
+                       band_peak_frequency=rb.peak_frequency)
+        else:
+            out.update(hinf_exact=float("inf"), peak_frequency=None, hinf_band=float("inf"),
+                       band_peak_frequency=None)
+        out["unmet"] = self.unmet_constraints(theta, ev)
+        return out
+
+    def unmet_constraints(self, theta, ev: Evaluation | None = None) -> list[str]:
+        ev = ev or self.evaluate(theta)
+        msgs = []
+        if self.min_damping is not None and ev.min_damping < self.min_damping - 1e-6:
+            m = ev.worst_mode
+            msgs.append(f"damping floor {self.min_damping:g} not met: mode {m.real:.4g}"
+                        f"{m.imag:+.4g}j has damping {ev.min_damping:.4g}")
+        elif self.min_damping is None and ev.min_damping <= 0:
+            msgs.append(f"closed loop unstable: mode {ev.worst_mode:.4g}")
+        if self.controller_pole_margin is not None and \
+                ev.controller_max_real > -self.controller_pole_margin + 1e-6:
+            msgs.append(f"controller pole with real part {ev.controller_max_real:.4g} > "
+                        f"-{self.controller_pole_margin:g}")
+        if self.objective_lower_bound is not None and \
+                ev.objective < self.objective_lower_bound - 1e-6:
+            msgs.append(f"objective {ev.objective:.4g} below its lower bound "
+                        f"{self.objective_lower_bound:g}")
+        return msgs
+
+    def make_result(self, theta, *, solver: str, status: str, message: str, evaluations: int,
+                    wall_time_s: float, seed=None, settings=None, history=None, extra=None):
+        """The common `Result` for a final design (exact norms computed here)."""
+        from .result import Result
+
+        theta = self.check_theta(np.clip(theta, self.lower, self.upper))
+        rep = self.report(theta)
+        return Result(
+            solver=solver, status=status, message=message, problem=self.name,
+            variant=self.variant, names=list(self.param_names), theta=theta.tolist(),
+            controllers=self.controller_dicts(theta), objective=rep["objective"],
+            hinf_exact=rep["hinf_exact"], peak_frequency=rep["peak_frequency"],
+            hinf_band=rep["hinf_band"], band_peak_frequency=rep["band_peak_frequency"],
+            min_damping=rep["min_damping"], feasible=bool(rep["feasible"]),
+            violation=rep["violation"], unmet=rep["unmet"], evaluations=int(evaluations),
+            wall_time_s=float(wall_time_s), seed=seed,
+            settings={"problem": self.settings(), "solver": settings or {}},
+            history=history or [], extra=extra or {})
+
+    def settings(self) -> dict:
+        return {"problem": self.name, "variant": self.variant,
+                "min_damping": self.min_damping,
+                "controller_pole_margin": self.controller_pole_margin,
+                "objective_lower_bound": self.objective_lower_bound,
+                "grid": {"n": int(self.grid.size), "min": float(self.grid[0]),
+                         "max": float(self.grid[-1])},
+                "channels": [{"inputs": list(c.inputs), "outputs": list(c.outputs)}
+                             for c in self.channels],
+                "parameters": self.param_names,
+                "lower": self.lower.tolist(), "upper": self.upper.tolist(),
+                "log_scale": self.log_scale.tolist(),
+                "structures": {lp.name: lp.structure.to_dict() for lp in self.loops}}
+
+    def __repr__(self):
+        return (f"TuningProblem({self.name or 'unnamed'}{'/' + self.variant if self.variant else ''}"
+                f": {self.n_params} parameters, {len(self.channels)} channel(s), "
+                f"{self.grid.size} frequencies, min_damping={self.min_damping})")
+

@@ -1,0 +1,143 @@
+"""One Result type for every solver, saved to and loaded from JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Result", "compare"]
+
+
+def _clean(o):
+    """JSON-safe: numpy -> python, complex -> [re, im], inf/nan -> strings."""
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _clean(o.tolist())
+    if isinstance(o, (np.floating,)):
+        o = float(o)
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.bool_,)):
+        return bool(o)
+    if isinstance(o, complex):
+        return [_clean(o.real), _clean(o.imag)]
+    if isinstance(o, float) and not math.isfinite(o):
+        return "inf" if o > 0 else ("-inf" if o < 0 else "nan")
+    return o
+
+
+def _unclean(o):
+    if isinstance(o, dict):
+        return {k: _unclean(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [_unclean(v) for v in o]
+    if o in ("inf", "-inf", "nan"):
+        return float(o)
+    return o
+
+
+@dataclass
+class Result:
+    """The outcome of a tuning run, whatever the solver.
+
+    ``theta`` are the structure parameters in problem order (``names``); ``controllers`` one
+    dict per loop (``loop``, ``num``/``den`` or ``A..D``, ``parameters``, ``text``).
+    """
+
+    solver: str
+    status: str
+    message: str
+    problem: str
+    variant: str | None
+    names: list[str]
+    theta: list[float]
+    controllers: list[dict]
+    objective: float
+    hinf_exact: float
+    peak_frequency: float | None
+    hinf_band: float
+    band_peak_frequency: float | None
+    min_damping: float
+    feasible: bool
+    violation: float
+    unmet: list[str]
+    evaluations: int
+    wall_time_s: float
+    seed: int | None
+    settings: dict = field(default_factory=dict)
+    history: list[dict] = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.asarray(self.theta, float)
+
+    @property
+    def success(self) -> bool:
+        return self.feasible and self.status in ("success", "acceptable", "converged", "budget")
+
+    def transfer_functions(self) -> list:
+        import control
+
+        out = []
+        for c in self.controllers:
+            if "num" in c:
+                out.append(control.tf(c["num"], c["den"]))
+            else:
+                out.append(control.ss(c["A"], c["B"], c["C"], c["D"]))
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return _clean(asdict(self))
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        tmp.replace(path)  # atomic: an interrupted save never leaves half a file
+        return path
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Result":
+        d = _unclean(dict(d))
+        known = {f for f in cls.__dataclass_fields__}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+    @classmethod
+    def load(cls, path) -> "Result":
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def summary(self) -> str:
+        lines = [f"{self.solver} on {self.problem}{'/' + self.variant if self.variant else ''}: "
+                 f"{self.status} ({self.message})",
+                 f"  objective {self.objective:.6g}   exact H-inf {self.hinf_exact:.6g}"
+                 + (f" at {self.peak_frequency:.4g} rad/s" if self.peak_frequency is not None
+                    else "")
+                 + f"   min damping {self.min_damping:.4f}   feasible {self.feasible}",
+                 f"  {self.evaluations} evaluations, {self.wall_time_s:.2f} s, seed {self.seed}"]
+        for c in self.controllers:
+            lines.append(f"  {c['loop']}: {c.get('text', c.get('structure'))}")
+        for u in self.unmet:
+            lines.append(f"  unmet: {u}")
+        return "\n".join(lines)
+
+
+def compare(results) -> str:
+    """A table of results side by side."""
+    rows = [f"{'solver':18s} {'status':16s} {'objective':>11s} {'H-inf':>11s} {'peak w':>8s} "
+            f"{'min zeta':>9s} {'feas':>5s} {'evals':>8s} {'time s':>8s}"]
+    for r in results:
+        pw = "" if r.peak_frequency is None else f"{r.peak_frequency:.3g}"
+        rows.append(f"{r.solver:18s} {r.status:16s} {r.objective:11.5g} {r.hinf_exact:11.5g} "
+                    f"{pw:>8s} {r.min_damping:9.4f} {str(r.feasible):>5s} {r.evaluations:8d} "
+                    f"{r.wall_time_s:8.2f}")
+    return "\n".join(rows)

@@ -1,0 +1,10 @@
+"""Solvers: all take a TuningProblem and return the common Result."""
+
+from .ipopt import IpoptMultistart
+
+__all__ = ["IpoptMultistart", "solve"]
+
+
+def solve(problem, solver):
+    """Run ``solver`` (an object with ``solve(problem)``) on ``problem``."""
+    return solver.solve(problem)

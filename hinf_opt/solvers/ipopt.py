@@ -1,0 +1,279 @@
+"""Multistart IPOPT on the epigraph NLP (the local, "SQP" baseline).
+
+    min_{u, s}  s
+    s.t.        c * sigma_k(u)^2 - s <= 0          for every grid frequency and channel
+                Re(l_i) + zeta_min |l_i| <= 0      for every plant + controller mode
+                Re(l_j(Ak)) + eps <= 0             for every controller pole
+                0 <= u <= 1                        (unit coordinates of the bounds)
+
+``c`` scales the squared objective to about 1 at the problem's x0.  The eigenvalue constraints
+come with exact derivatives (eigenvector sensitivity).  Starts: the user's x0 and seeded Sobol
+or Latin-hypercube points inside the bounds, solved in parallel processes; every start's outcome
+is kept.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..errors import ModelError
+
+__all__ = ["IpoptMultistart"]
+
+STATUS = {"Solve_Succeeded": "success", "Solved_To_Acceptable_Level": "acceptable",
+          "Maximum_Iterations_Exceeded": "iteration_limit",
+          "Maximum_CpuTime_Exceeded": "time_limit",
+          "Infeasible_Problem_Detected": "infeasible",
+          "Restoration_Failed": "restoration_failed",
+          "Search_Direction_Becomes_Too_Small": "step_too_small",
+          "Error_In_Step_Computation": "step_error",
+          "Invalid_Number_Detected": "invalid_number",
+          "User_Requested_Stop": "interrupted"}
+
+
+@dataclass
+class IpoptMultistart:
+    """Multistart IPOPT.
+
+    Parameters
+    ----------
+    starts : number of random starts (besides x0 when ``include_x0``)
+    seed : seed of the numpy Generator that draws the start points
+    sampler : "sobol" (scrambled) or "lhs"
+    processes : worker processes (default: the machine's cores, at most ``starts``)
+    max_iter, tol : IPOPT settings; ``hessian`` "limited-memory" (the eigenvalue constraints
+        have no second derivatives)
+    polish : re-solve the best ``polish`` endings with tighter tolerances
+    verbose : print one line per start on stderr
+    """
+
+    starts: int = 20
+    seed: int | None = 0
+    sampler: str = "sobol"
+    include_x0: bool = True
+    processes: int | None = None
+    max_iter: int = 500
+    tol: float = 1e-8
+    constr_viol_tol: float = 1e-8
+    hessian: str = "limited-memory"
+    polish: int = 0
+    damping_form: str = "ratio"
+    verbose: bool = False
+    ipopt_options: dict = field(default_factory=dict)
+
+    name = "ipopt"
+
+    def settings(self) -> dict:
+        return {"starts": self.starts, "seed": self.seed, "sampler": self.sampler,
+                "include_x0": self.include_x0, "processes": self.processes,
+                "max_iter": self.max_iter, "tol": self.tol,
+                "constr_viol_tol": self.constr_viol_tol, "hessian": self.hessian,
+                "polish": self.polish, "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options)}
+
+    # ---------------------------------------------------------------------------------------
+    def start_points(self, problem) -> np.ndarray:
+        """Unit-coordinate start points: x0 first (if included), then the seeded samples."""
+        from scipy.stats import qmc
+
+        if self.starts < 0:
+            raise ModelError("starts must be >= 0")
+        p = problem.n_params
+        rng = np.random.default_rng(self.seed)
+        pts = []
+        if self.include_x0:
+            pts.append(problem.to_unit(problem.x0))
+        if self.starts:
+            if self.sampler == "sobol":
+                eng = qmc.Sobol(d=p, scramble=True, seed=rng)
+                m = int(np.ceil(np.log2(max(self.starts, 1))))
+                sample = eng.random_base2(m)[: self.starts]
+            elif self.sampler == "lhs":
+                sample = qmc.LatinHypercube(d=p, seed=rng).random(self.starts)
+            elif self.sampler == "uniform":
+                sample = rng.uniform(size=(self.starts, p))
+            else:
+                raise ModelError(f"unknown sampler '{self.sampler}' (sobol, lhs, uniform)")
+            pts.extend(sample)
+        return np.array(pts, float).reshape(-1, p)
+
+    def solve(self, problem, x0=None):
+        """Run every start; return the common `Result` (best feasible ending)."""
+        if x0 is not None:
+            problem.x0 = problem.check_theta(x0, "x0")
+        t0 = time.perf_counter()
+        U0 = self.start_points(problem)
+        if U0.shape[0] == 0:
+            raise ModelError("no start points: set starts > 0 or include_x0")
+        outcomes = self._run_all(problem, U0)
+        interrupted = any(o.get("status") == "interrupted" for o in outcomes) or \
+            len(outcomes) < U0.shape[0]
+        if self.polish and outcomes:
+            outcomes = self._polish(problem, outcomes)
+        wall = time.perf_counter() - t0
+        return self._result(problem, outcomes, wall, interrupted, U0.shape[0])
+
+    # ---------------------------------------------------------------------------------------
+    def _run_all(self, problem, U0):
+        nproc = self.processes or min(os.cpu_count() or 1, 2)
+        nproc = max(1, min(nproc, U0.shape[0]))
+        outcomes = []
+        if nproc == 1 or sys.platform == "win32":
+            solver = _Solver(problem, self)
+            try:
+                for i, u0 in enumerate(U0):
+                    o = solver.run(u0, i)
+                    outcomes.append(o)
+                    self._progress(o, len(outcomes), U0.shape[0])
+            except KeyboardInterrupt:
+                outcomes.append({"start": len(outcomes), "status": "interrupted"})
+            return [o for o in outcomes if "theta" in o] + \
+                [o for o in outcomes if "theta" not in o]
+        global _WORKER
+        _WORKER = (problem, self)
+        ctx = mp.get_context("fork")
+        pool = ctx.Pool(nproc)
+        try:
+            it = pool.imap_unordered(_work, list(enumerate(U0)))
+            for o in it:
+                outcomes.append(o)
+                self._progress(o, len(outcomes), U0.shape[0])
+            pool.close()
+        except KeyboardInterrupt:
+            pool.terminate()
+            outcomes.append({"start": -1, "status": "interrupted"})
+        finally:
+            pool.join()
+            _WORKER = None
+        done = sorted([o for o in outcomes if "theta" in o], key=lambda o: o["start"])
+        return done + [o for o in outcomes if "theta" not in o]
+
+    def _progress(self, o, k, n):
+        if self.verbose and "theta" in o:
+            print(f"[ipopt] start {o['start']:3d} ({k}/{n}): {o['status']:16s} objective "
+                  f"{o['objective']:.6g} min damping {o['min_damping']:.4f} "
+                  f"{'feasible' if o['feasible'] else 'infeasible'} {o['iterations']} it "
+                  f"{o['seconds']:.2f} s", file=sys.stderr, flush=True)
+
+    def _polish(self, problem, outcomes):
+        good = sorted([o for o in outcomes if "theta" in o],
+                      key=lambda o: (not o["feasible"], o["objective"]))[: self.polish]
+        tight = IpoptMultistart(**{**self.__dict__, "tol": self.tol * 1e-2,
+                                   "max_iter": 2 * self.max_iter})
+        solver = _Solver(problem, tight)
+        for o in good:
+            r = solver.run(problem.to_unit(np.asarray(o["theta"])), o["start"])
+            if (r["feasible"], -r["objective"]) > (o["feasible"], -o["objective"]):
+                r["polished_from"] = o["objective"]
+                outcomes[outcomes.index(o)] = r
+        return outcomes
+
+    def _result(self, problem, outcomes, wall, interrupted, n_starts):
+        done = [o for o in outcomes if "theta" in o]
+        if not done:
+            raise KeyboardInterrupt("interrupted before any start finished")
+        feas = [o for o in done if o["feasible"]]
+        if feas:
+            best = min(feas, key=lambda o: o["objective"])
+        else:
+            best = min(done, key=lambda o: (o["violation"], o["objective"]))
+        evals = sum(o["evaluations"] for o in done)
+        if interrupted:
+            status = "interrupted"
+        elif not feas:
+            status = "infeasible"
+        else:
+            status = best["status"] if best["status"] in ("success", "acceptable") else \
+                "feasible_" + best["status"]
+        n_conv = sum(o["status"] in ("success", "acceptable") for o in done)
+        msg = (f"{len(done)}/{n_starts} starts done, {n_conv} converged, {len(feas)} feasible; "
+               f"best from start {best['start']} ({best['status']})")
+        history = [{k: v for k, v in o.items()} for o in done]
+        r = problem.make_result(np.asarray(best["theta"]), solver=self.name, status=status,
+                                message=msg, evaluations=evals, wall_time_s=wall,
+                                seed=self.seed, settings=self.settings(), history=history)
+        return r
+
+
+_WORKER = None
+
+
+def _work(args):
+    i, u0 = args
+    problem, opts = _WORKER
+    cache = globals().setdefault("_SOLVER_CACHE", {})
+    key = (id(problem), id(opts), os.getpid())
+    if key not in cache:
+        cache[key] = _Solver(problem, opts)
+    try:
+        return cache[key].run(u0, i)
+    except KeyboardInterrupt:
+        return {"start": i, "status": "interrupted"}
+
+
+class _Solver:
+    """The epigraph NLP for one problem, built once per process."""
+
+    def __init__(self, problem, opts: IpoptMultistart):
+        self.problem = problem
+        p = problem.n_params
+        u = ca.MX.sym("u", p)
+        s = ca.MX.sym("s")
+        S2 = problem.sigma2(u)
+        f0 = float(np.max(np.asarray(problem.sigma2(problem.to_unit(problem.x0)))))
+        self.scale = 1.0 / max(f0, 1e-12)
+        g = [ca.vec(S2) * self.scale - s]
+        self.n_sigma = int(S2.numel())
+        self.damp_cb = problem.damping_callback(ratio=opts.damping_form == "ratio")
+        g.append(self.damp_cb(problem.a_loop(u)))
+        self.ctrl_cb = problem.controller_callback()
+        if self.ctrl_cb is not None:
+            g.append(self.ctrl_cb(problem.a_ctrl(u)))
+        if problem.objective_lower_bound is not None:
+            g.append(problem.objective_lower_bound ** 2 * self.scale - ca.mmax(S2) * self.scale)
+        G = ca.vertcat(*g)
+        self.ng = int(G.numel())
+        nlp = {"x": ca.vertcat(u, s), "f": s, "g": G}
+        ipopt = {"print_level": 0, "sb": "yes", "max_iter": opts.max_iter, "tol": opts.tol,
+                 "constr_viol_tol": opts.constr_viol_tol,
+                 "hessian_approximation": opts.hessian, "mu_strategy": "adaptive",
+                 "acceptable_tol": 1e-6, "acceptable_constr_viol_tol": 1e-7,
+                 "acceptable_iter": 10}
+        ipopt.update(opts.ipopt_options)
+        self.solver = ca.nlpsol("epigraph", "ipopt", nlp,
+                                {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        self.lbx = np.concatenate([np.zeros(p), [0.0]])
+        self.ubx = np.concatenate([np.ones(p), [np.inf]])
+
+    def run(self, u0, index: int) -> dict:
+        pr = self.problem
+        t0 = time.perf_counter()
+        u0 = np.clip(np.asarray(u0, float), 0, 1)
+        s0 = float(np.max(np.asarray(pr.sigma2(u0)))) * self.scale
+        if not np.isfinite(s0):
+            s0 = 1e3
+        try:
+            sol = self.solver(x0=np.concatenate([u0, [1.01 * s0 + 1e-9]]), lbx=self.lbx,
+                              ubx=self.ubx, lbg=-np.inf, ubg=0.0)
+            stats = self.solver.stats()
+            x = np.asarray(sol["x"]).ravel()
+            raw = stats.get("return_status", "unknown")
+        except RuntimeError as exc:  # a start that crashes IPOPT is reported, not fatal
+            x = np.concatenate([u0, [s0]])
+            stats, raw = {}, f"error: {exc}"
+        theta = pr.from_unit(np.clip(x[:-1], 0, 1))
+        ev = pr.evaluate(theta)
+        evals = int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0))
+        return {"start": index, "status": STATUS.get(raw, raw), "ipopt_status": raw,
+                "objective": ev.objective, "min_damping": ev.min_damping,
+                "violation": ev.violation, "feasible": ev.feasible,
+                "controller_max_real": ev.controller_max_real,
+                "iterations": int(stats.get("iter_count", 0)), "evaluations": evals,
+                "seconds": time.perf_counter() - t0, "theta": theta.tolist(),
+                "theta0": pr.from_unit(u0).tolist()}

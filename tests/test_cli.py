@@ -1,0 +1,73 @@
+"""The hinf-opt command line."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+import hinf_opt as ho
+from hinf_opt.cli import main
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cases_prints_one_name_per_line(capsys):
+    code, out, _ = run(capsys, "cases")
+    assert code == 0
+    names = [line.split()[0] for line in out.strip().splitlines()]
+    assert names == ho.cases.names() == ["smib", "ch3_siso", "wscc_3m9b", "eskom_2pss",
+                                         "eskom_pss_gov"]
+
+
+def test_analyse_json(capsys, all_cases):
+    code, out, _ = run(capsys, "analyse", "smib", "--controller", "conventional", "--json")
+    assert code == 0
+    d = json.loads(out)
+    t = all_cases["smib"].targets["conventional"]
+    assert d["objective"] == pytest.approx(t["objective"]["D"], rel=1e-6)
+    assert d["hinf_exact"] == pytest.approx(t["hinf_exact"], rel=1e-6)
+    assert d["peak_frequency"] == pytest.approx(t["peak_frequency"], rel=1e-4)
+    assert d["min_damping"] == pytest.approx(t["min_damping"], rel=1e-6)
+    assert len(d["eigenvalues"]) == 10
+
+
+def test_analyse_two_controller_set(capsys, all_cases):
+    code, out, _ = run(capsys, "analyse", "eskom_2pss", "--controller", "thesis", "--json")
+    d = json.loads(out)
+    assert d["objective"] == pytest.approx(1017.4505, rel=1e-6)
+    assert d["min_damping"] == pytest.approx(0.23417, rel=1e-4)
+
+
+def test_analyse_text_table(capsys):
+    code, out, _ = run(capsys, "analyse", "smib", "--controller", "sqp")
+    assert code == 0
+    assert "minimum damping" in out and "0.2717" in out and "3.21391" in out
+
+
+def test_analyse_a_model_file_path(capsys, tmp_path):
+    p = tmp_path / "my_system.json"
+    shutil.copy(ho.cases.model_path("wscc_3m9b"), p)
+    code, out, _ = run(capsys, "analyse", str(p), "--controller", "conventional", "--json")
+    assert code == 0 and json.loads(out)["objective"] == pytest.approx(4.3898, rel=1e-4)
+
+
+def test_analyse_unknown_controller_is_a_clean_error(capsys):
+    code, _, err = run(capsys, "analyse", "smib", "--controller", "pbil")
+    assert code == 2 and "has no controller 'pbil'" in err and "conventional, sqp" in err
+
+
+def test_console_script_is_installed():
+    exe = shutil.which("hinf-opt")
+    if exe is None:
+        pytest.skip("console script not on PATH (package not installed)")
+    r = subprocess.run([exe, "cases"], capture_output=True, text=True, check=True)
+    assert r.stdout.split()[0] == "smib"
+    r = subprocess.run([sys.executable, "-m", "hinf_opt.cli", "cases"], capture_output=True,
+                       text=True, check=True)
+    assert r.stdout.split()[0] == "smib"
