@@ -304,3 +304,83 @@ class _EigenJacobian(ca.Callback):
         _, J = eig_constraint_values(A, self.zeta, self.shift, with_jacobian=True,
                                      ratio=self.ratio)
         return [J]
+
+
+class ModeConstraint(ca.Callback):
+    """Mode constraints as a function of the parameters u directly: u -> sorted g (m).
+
+    ``a_fun(u) -> vec(A)`` and ``a_jac(u) -> d vec(A)/du`` are compiled CasADi functions; the
+    Jacobian dg/du = dg/dvec(A) dvec(A)/du is exact (eigenvector sensitivity).  The Jacobian
+    callback is finite-differenced by CasADi where second derivatives are asked for (an exact
+    Lagrangian Hessian for IPOPT): p directions, cheap for fixed-structure controllers.
+    """
+
+    def __init__(self, name: str, a_fun: ca.Function, a_jac: ca.Function, n: int, zeta: float,
+                 shift: float = 0.0, ratio: bool = False, fd_hessian: bool = True):
+        ca.Callback.__init__(self)
+        self.a_fun, self.a_jac = a_fun, a_jac
+        self.n, self.p = int(n), int(a_fun.size1_in(0))
+        self.zeta, self.shift, self.ratio = float(zeta), float(shift), ratio
+        self.fd_hessian = fd_hessian
+        self.m = n_mode_constraints(self.n)
+        self._jac = None
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.p, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.m, 1)
+
+    def _A(self, u):
+        return np.asarray(self.a_fun(u)).reshape(self.n, self.n, order="F")
+
+    def eval(self, arg):
+        A = self._A(arg[0])
+        if not np.all(np.isfinite(A)):
+            return [np.full(self.m, np.inf)]
+        return [eig_constraint_values(A, self.zeta, self.shift, ratio=self.ratio)]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _ModeJacobian(name, self)
+        return self._jac
+
+
+class _ModeJacobian(ca.Callback):
+    def __init__(self, name, parent: ModeConstraint):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        opts = {"enable_fd": parent.fd_hessian}
+        if parent.fd_hessian:
+            opts.update({"fd_method": "central", "fd_options": {"h": 1e-6}})
+        self.construct(name, opts)
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        pr = self.parent
+        return ca.Sparsity.dense(pr.p, 1) if i == 0 else ca.Sparsity.dense(pr.m, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.parent.m, self.parent.p)
+
+    def eval(self, arg):
+        pr = self.parent
+        A = pr._A(arg[0])
+        if not np.all(np.isfinite(A)):
+            return [np.zeros((pr.m, pr.p))]
+        _, J = eig_constraint_values(A, pr.zeta, pr.shift, with_jacobian=True, ratio=pr.ratio)
+        return [J @ np.asarray(pr.a_jac(arg[0]))]

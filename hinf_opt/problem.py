@@ -397,6 +397,25 @@ class TuningProblem:
         return EigenConstraint("damping", self.n_loop_states, 0.0 if zeta is None else zeta,
                                ratio=ratio)
 
+    def mode_constraint(self, which: str = "loop", zeta: float | None = None, *,
+                        ratio: bool = False, fd_hessian: bool = True):
+        """u -> sorted mode constraints (plant + controller modes, or controller poles)."""
+        from .objectives import ModeConstraint
+
+        u = ca.MX.sym("u", self.n_params)
+        if which == "loop":
+            fun, n = self.a_loop, self.n_loop_states
+            zeta = (self.min_damping if self.min_damping is not None else 0.0) if zeta is None \
+                else zeta
+            shift = 0.0
+        else:
+            fun, n = self.a_ctrl, self.n_controller_states
+            zeta, shift = 0.0, self.controller_pole_margin or 0.0
+            if n == 0:
+                return None
+        jac = ca.Function(f"{fun.name()}_jac", [u], [ca.jacobian(fun(u), u)])
+        return ModeConstraint(f"modes_{which}", fun, jac, n, zeta, shift, ratio, fd_hessian)
+
     def controller_callback(self) -> EigenConstraint | None:
         if not self.n_controller_states or self.controller_pole_margin is None:
             return None

@@ -64,7 +64,8 @@ class IpoptMultistart:
     constr_viol_tol: float = 1e-8
     hessian: str = "limited-memory"
     polish: int = 0
-    damping_form: str = "ratio"
+    stall_iterations: int | None = 60
+    damping_form: str = "linear"
     verbose: bool = False
     ipopt_options: dict = field(default_factory=dict)
 
@@ -75,7 +76,8 @@ class IpoptMultistart:
                 "include_x0": self.include_x0, "processes": self.processes,
                 "max_iter": self.max_iter, "tol": self.tol,
                 "constr_viol_tol": self.constr_viol_tol, "hessian": self.hessian,
-                "polish": self.polish, "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options)}
+                "polish": self.polish, "stall_iterations": self.stall_iterations,
+                "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options)}
 
     # ---------------------------------------------------------------------------------------
     def start_points(self, problem) -> np.ndarray:
@@ -165,13 +167,15 @@ class IpoptMultistart:
         good = sorted([o for o in outcomes if "theta" in o],
                       key=lambda o: (not o["feasible"], o["objective"]))[: self.polish]
         tight = IpoptMultistart(**{**self.__dict__, "tol": self.tol * 1e-2,
-                                   "max_iter": 2 * self.max_iter})
+                                   "max_iter": self.max_iter, "stall_iterations": None})
         solver = _Solver(problem, tight)
         for o in good:
             r = solver.run(problem.to_unit(np.asarray(o["theta"])), o["start"])
+            r["polished_from"] = o["objective"]
             if (r["feasible"], -r["objective"]) > (o["feasible"], -o["objective"]):
-                r["polished_from"] = o["objective"]
                 outcomes[outcomes.index(o)] = r
+            else:
+                o["polish_attempt"] = {k: r[k] for k in ("status", "objective", "feasible")}
         return outcomes
 
     def _result(self, problem, outcomes, wall, interrupted, n_starts):
@@ -230,16 +234,22 @@ class _Solver:
         self.scale = 1.0 / max(f0, 1e-12)
         g = [ca.vec(S2) * self.scale - s]
         self.n_sigma = int(S2.numel())
-        self.damp_cb = problem.damping_callback(ratio=opts.damping_form == "ratio")
-        g.append(self.damp_cb(problem.a_loop(u)))
-        self.ctrl_cb = problem.controller_callback()
-        if self.ctrl_cb is not None:
-            g.append(self.ctrl_cb(problem.a_ctrl(u)))
+        exact = opts.hessian == "exact"
+        self.damp_cb = problem.mode_constraint("loop", ratio=opts.damping_form == "ratio",
+                                               fd_hessian=exact)
+        g.append(self.damp_cb(u))
+        if problem.controller_pole_margin is not None:
+            self.ctrl_cb = problem.mode_constraint("controller", fd_hessian=exact)
+            if self.ctrl_cb is not None:
+                g.append(self.ctrl_cb(u))
         if problem.objective_lower_bound is not None:
             g.append(problem.objective_lower_bound ** 2 * self.scale - ca.mmax(S2) * self.scale)
         G = ca.vertcat(*g)
         self.ng = int(G.numel())
         nlp = {"x": ca.vertcat(u, s), "f": s, "g": G}
+        # the damping optimum typically sits where modes coalesce (a non-Lipschitz point), so
+        # IPOPT may wander near it: keep the best feasible iterate it visits
+        self.tracker = _Tracker(self, opts.stall_iterations)
         ipopt = {"print_level": 0, "sb": "yes", "max_iter": opts.max_iter, "tol": opts.tol,
                  "constr_viol_tol": opts.constr_viol_tol,
                  "hessian_approximation": opts.hessian, "mu_strategy": "adaptive",
@@ -247,7 +257,8 @@ class _Solver:
                  "acceptable_iter": 10}
         ipopt.update(opts.ipopt_options)
         self.solver = ca.nlpsol("epigraph", "ipopt", nlp,
-                                {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+                                {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
+                                 "iteration_callback": self.tracker})
         self.lbx = np.concatenate([np.zeros(p), [0.0]])
         self.ubx = np.concatenate([np.ones(p), [np.inf]])
 
@@ -258,6 +269,7 @@ class _Solver:
         s0 = float(np.max(np.asarray(pr.sigma2(u0)))) * self.scale
         if not np.isfinite(s0):
             s0 = 1e3
+        self.tracker.reset()
         try:
             sol = self.solver(x0=np.concatenate([u0, [1.01 * s0 + 1e-9]]), lbx=self.lbx,
                               ubx=self.ubx, lbg=-np.inf, ubg=0.0)
@@ -269,11 +281,81 @@ class _Solver:
             stats, raw = {}, f"error: {exc}"
         theta = pr.from_unit(np.clip(x[:-1], 0, 1))
         ev = pr.evaluate(theta)
+        tracked = False
+        if self.tracker.best is not None:
+            th2 = pr.from_unit(np.clip(self.tracker.best[:-1], 0, 1))
+            ev2 = pr.evaluate(th2)
+            if (ev2.feasible, -ev2.objective) > (ev.feasible, -ev.objective):
+                theta, ev, tracked = th2, ev2, True
         evals = int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0))
-        return {"start": index, "status": STATUS.get(raw, raw), "ipopt_status": raw,
+        status = STATUS.get(raw, raw)
+        if status == "interrupted" and self.tracker.stalled:
+            status = "stalled"  # stopped by us: no progress in stall_iterations at a feasible point
+        return {"start": index, "status": status, "ipopt_status": raw,
                 "objective": ev.objective, "min_damping": ev.min_damping,
                 "violation": ev.violation, "feasible": ev.feasible,
                 "controller_max_real": ev.controller_max_real,
                 "iterations": int(stats.get("iter_count", 0)), "evaluations": evals,
                 "seconds": time.perf_counter() - t0, "theta": theta.tolist(),
+                "best_iterate": tracked,
                 "theta0": pr.from_unit(u0).tolist()}
+
+
+class _Tracker(ca.Callback):
+    """IPOPT iteration callback: remembers the best feasible iterate (objective from g)."""
+
+    def __init__(self, solver: "_Solver", stall: int | None):
+        ca.Callback.__init__(self)
+        self.stall = stall
+        self.nx = solver.problem.n_params + 1
+        self.ng = solver.ng
+        self.n_sigma = solver.n_sigma
+        self.best = None
+        self.best_f = np.inf
+        self.construct("best_iterate", {})
+
+    def reset(self):
+        self.best, self.best_f = None, np.inf
+        self.iter = 0
+        self.last_improvement = 0
+        self.stalled = False
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.iter += 1
+        d = dict(zip(ca.nlpsol_out(), arg))
+        x = np.asarray(d["x"]).ravel()
+        g = np.asarray(d["g"]).ravel()
+        rest = g[self.n_sigma:]
+        if rest.size == 0 or np.max(rest) <= 0.0:
+            f = np.max(g[: self.n_sigma]) + x[-1]  # scaled sigma^2 max
+            if f < self.best_f and np.all(x[:-1] >= 0) and np.all(x[:-1] <= 1):
+                if f < self.best_f * (1 - 1e-6):
+                    self.last_improvement = self.iter
+                self.best_f, self.best = f, x.copy()
+        if self.stall and self.best is not None and \
+                self.iter - self.last_improvement >= self.stall:
+            self.stalled = True
+            return [1]  # ask IPOPT to stop: no progress at a feasible point
+        return [0]
