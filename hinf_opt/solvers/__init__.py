@@ -1,8 +1,9 @@
 """Solvers: all take a TuningProblem and return the common Result."""
 
 from .ipopt import IpoptMultistart
+from .pbil import PBIL
 
-__all__ = ["IpoptMultistart", "solve"]
+__all__ = ["IpoptMultistart", "PBIL", "solve"]
 
 
 def solve(problem, solver):

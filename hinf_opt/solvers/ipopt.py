@@ -109,10 +109,16 @@ class IpoptMultistart:
         """Run every start; return the common `Result` (best feasible ending)."""
         if x0 is not None:
             problem.x0 = problem.check_theta(x0, "x0")
+        return self.solve_from(problem, self.start_points(problem))
+
+    def solve_from(self, problem, U0):
+        """Run IPOPT from the given unit-coordinate start points (rows of U0)."""
         t0 = time.perf_counter()
-        U0 = self.start_points(problem)
+        U0 = np.atleast_2d(np.asarray(U0, float))
         if U0.shape[0] == 0:
             raise ModelError("no start points: set starts > 0 or include_x0")
+        if U0.shape[1] != problem.n_params or np.any(U0 < 0) or np.any(U0 > 1):
+            raise ModelError("start points must be unit coordinates in [0, 1]^n_params")
         outcomes = self._run_all(problem, U0)
         interrupted = any(o.get("status") == "interrupted" for o in outcomes) or \
             len(outcomes) < U0.shape[0]

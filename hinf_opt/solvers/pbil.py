@@ -1,0 +1,209 @@
+"""PBIL (the thesis' global search) on a TuningProblem, with an optional IPOPT polish.
+
+The search runs in the problem's unit coordinates (so log-scaled parameters are searched
+log-uniformly); a whole generation is evaluated at once through the problem's compiled batched
+map plus batched eigenvalues.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ModelError
+from .pbil_core import BinaryEncoding, run_pbil
+
+__all__ = ["PBIL", "CandidatePool", "thesis_pbil_settings"]
+
+
+def thesis_pbil_settings(case, variant=None) -> dict:
+    """The thesis script's PBIL settings of a case variant (bits, rates, population, ...)."""
+    spec = case.problem_spec(variant).get("pbil", {})
+    out = {k: spec[k] for k in ("bits", "learning_rate", "mutation_prob", "mutation_shift",
+                                "population", "generations") if k in spec}
+    return out
+
+
+class CandidatePool:
+    """The best few distinct feasible candidates seen (for the polish)."""
+
+    def __init__(self, size: int, min_distance: float = 0.02):
+        self.size, self.min_distance = size, min_distance
+        self.items: list[tuple[float, np.ndarray]] = []
+
+    def offer(self, U, objective, violation):
+        if self.size <= 0:
+            return
+        ok = np.flatnonzero((violation <= 0) & np.isfinite(objective))
+        if ok.size == 0:
+            return
+        order = ok[np.argsort(objective[ok])][: 4 * self.size]
+        for i in order:
+            f, u = float(objective[i]), U[i]
+            if len(self.items) >= self.size and f >= self.items[-1][0]:
+                break
+            close = [j for j, (_, v) in enumerate(self.items)
+                     if np.max(np.abs(v - u)) < self.min_distance]
+            if close:
+                j = close[0]
+                if f < self.items[j][0]:
+                    self.items[j] = (f, u.copy())
+            else:
+                self.items.append((f, u.copy()))
+            self.items.sort(key=lambda t: t[0])
+            del self.items[self.size:]
+
+
+def _progress_printer(total_gens: int, enabled: bool):
+    if not enabled:
+        return None
+    t0 = time.perf_counter()
+
+    def show(info):
+        g = info.generation
+        frac = g / total_gens
+        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+        best = info.best.objective if info.best is not None else np.nan
+        print(f"\r[pbil] [{bar}] {g}/{total_gens} best {best:.6g} "
+              f"{time.perf_counter() - t0:6.1f} s", end="", file=sys.stderr, flush=True)
+        if g >= total_gens:
+            print(file=sys.stderr)
+    return show
+
+
+@dataclass
+class PBIL:
+    """PBIL with the thesis' defaults and the options that make it competitive.
+
+    ``polish`` > 0 re-solves the best ``polish`` distinct feasible candidates with IPOPT on the
+    same compiled functions (the PBIL -> IPOPT hybrid).  ``policy`` is "feasibility" (Deb's
+    rules, default), "thesis_damping" (keep the largest minimum damping, App. H/I) or
+    "thesis_filtered" (lowest norm among stable samples, App. F).
+    """
+
+    bits: int = 22
+    population: int = 30
+    generations: int = 100
+    learning_rate: float = 0.1
+    negative_learning_rate: float = 0.0
+    n_best: int = 1
+    mutation_prob: float = 0.02
+    mutation_shift: float = 0.05
+    elitism: bool = False
+    gray: bool = False
+    policy: str = "feasibility"
+    restarts: int = 0
+    restart_entropy: float | None = None
+    restart_patience: int | None = None
+    restart_keep_elite: bool = False
+    seed: int | None = 0
+    polish: int = 0
+    polish_options: dict = field(default_factory=dict)
+    progress: bool | None = None
+    callback: object = None
+
+    @property
+    def name(self) -> str:
+        return "pbil+ipopt" if self.polish else "pbil"
+
+    def settings(self) -> dict:
+        d = {k: getattr(self, k) for k in (
+            "bits", "population", "generations", "learning_rate", "negative_learning_rate",
+            "n_best", "mutation_prob", "mutation_shift", "elitism", "gray", "policy", "restarts",
+            "restart_entropy", "restart_patience", "restart_keep_elite", "seed", "polish")}
+        d["polish_options"] = dict(self.polish_options)
+        return d
+
+    def _validate(self):
+        if self.population < 2:
+            raise ModelError("population must be >= 2")
+        if self.generations < 1:
+            raise ModelError("generations must be >= 1")
+        if not (0 < self.learning_rate <= 1):
+            raise ModelError("learning_rate must be in (0, 1]")
+        if not (0 <= self.mutation_prob <= 1 and 0 <= self.mutation_shift <= 1):
+            raise ModelError("mutation_prob and mutation_shift must be in [0, 1]")
+
+    def solve(self, problem):
+        self._validate()
+        t0 = time.perf_counter()
+        p = problem.n_params
+        enc = BinaryEncoding(np.zeros(p), np.ones(p), self.bits, gray=self.gray)
+        pool = CandidatePool(self.polish)
+        counter = {"n": 0}
+
+        def evaluate(U):
+            r = problem.evaluate_unit_batch(U)
+            counter["n"] += U.shape[0]
+            pool.offer(U, r["objective"], r["violation"])
+            return r["objective"], r["violation"], {"damping": r["min_damping"]}
+
+        show = _progress_printer(self.generations,
+                                 sys.stderr.isatty() if self.progress is None else self.progress)
+        user_cb = self.callback
+
+        def callback(info):
+            if show:
+                show(info)
+            if user_cb is not None:
+                return user_cb(info)
+            return None
+
+        res = run_pbil(evaluate, enc, self.generations, self.population, seed=self.seed,
+                       restarts=self.restarts, callback=callback,
+                       restart_entropy=self.restart_entropy,
+                       restart_patience=self.restart_patience,
+                       restart_keep_elite=self.restart_keep_elite,
+                       learning_rate=self.learning_rate,
+                       negative_learning_rate=self.negative_learning_rate, n_best=self.n_best,
+                       mutation_prob=self.mutation_prob, mutation_shift=self.mutation_shift,
+                       elitism=self.elitism, policy=self.policy)
+        u_best = np.asarray(res.x, float)
+        history = _history_rows(res.history)
+        extra = {"pbil_objective": float(res.objective), "pbil_violation": float(res.violation),
+                 "restarts": res.restarts, "stop_reason": res.stop_reason}
+        evals = res.evaluations
+        status = "interrupted" if res.interrupted else "budget"
+        message = (f"PBIL {res.generations} generations x {self.population}, "
+                   f"{res.restarts} restart(s); best objective {res.objective:.6g}, violation "
+                   f"{res.violation:.3g}")
+        if self.polish and pool.items and not res.interrupted:
+            from .ipopt import IpoptMultistart
+
+            opts = {"processes": None, **self.polish_options}
+            ms = IpoptMultistart(starts=0, include_x0=False, seed=self.seed, **opts)
+            starts = np.array([u for _, u in pool.items])
+            pol = ms.solve_from(problem, starts)
+            evals += pol.evaluations
+            extra["polish"] = [{k: h[k] for k in ("status", "objective", "min_damping",
+                                                  "feasible", "iterations")}
+                               for h in pol.history]
+            pe = problem.evaluate(pol.theta)
+            be = problem.evaluate(problem.from_unit(u_best))
+            if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
+                u_best = problem.to_unit(np.asarray(pol.theta))
+                message += f"; IPOPT polish of {len(pool.items)} candidates -> {pe.objective:.6g}"
+            else:
+                message += f"; IPOPT polish of {len(pool.items)} candidates did not improve"
+        theta = problem.from_unit(u_best)
+        return problem.make_result(theta, solver=self.name, status=status, message=message,
+                                   evaluations=evals, wall_time_s=time.perf_counter() - t0,
+                                   seed=res.seed, settings=self.settings(), history=history,
+                                   extra=extra)
+
+
+def _history_rows(h) -> list[dict]:
+    if isinstance(h, dict):
+        keys = list(h)
+        n = len(h[keys[0]]) if keys else 0
+        return [{k: _py(h[k][i]) for k in keys} for i in range(n)]
+    return [dict(r) for r in h]
+
+
+def _py(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
