@@ -203,9 +203,17 @@ class TuningProblem:
         self.closed_loop_fn = ca.Function("closed_loop", [u], [A_cl, B_cl, C_cl, D_cl], ["u"],
                                           ["A", "B", "C", "D"])
         self.theta_fn = ca.Function("theta", [u], [theta])
-        self._batch_outputs = ca.Function("batch1", [u], [f, ca.vec(A_loop), ca.vec(Ak)])
-        self._damping_cb = None
-        self._ctrl_cb = None
+        # batched path: CasADi returns the objective and the (small) controller matrices only;
+        # the loop A matrices are assembled in numpy (converting 24x24 DM stacks costs more
+        # than the whole objective)
+        self._k_shapes = [tuple(m.shape) for m in (Ak, Bk, Ck, Dk)]
+        self._batch_outputs = ca.Function(
+            "batch1", [u], [ca.vertcat(f, ca.vec(Ak), ca.vec(Bk), ca.vec(Ck), ca.vec(Dk))])
+        keep = self.loop_mask[: self.plant.n_states]
+        A, B1, B2, C1, C2, D11, D12, D21, D22 = P
+        self._loop_plant = (A[np.ix_(keep, keep)], B2[keep], C2[:, keep], D22)
+        self._d22_zero = d22_zero
+        self._ctrl_blocks = [lp.structure.n_states for lp in self.loops]
 
     def _controller_response(self, parts):
         """K(j w) of every loop as a block-diagonal matrix of CRow entries (None = 0)."""
@@ -339,10 +347,15 @@ class TuningProblem:
         """
         U = np.atleast_2d(np.asarray(U, float))
         N = U.shape[0]
-        f, aloop, actrl = self.batch_map(N)(U.T)
-        f = np.asarray(f).ravel()
+        out = np.asarray(self.batch_map(N)(U.T))  # (1 + controller entries, N)
+        f = out[0]
+        Ks, k = [], 1
+        for r, c in self._k_shapes:  # CasADi vec() is column-major
+            Ks.append(out[k:k + r * c].T.reshape(N, c, r).transpose(0, 2, 1))
+            k += r * c
+        Ak, Bk, Ck, Dk = Ks
+        Al = self._loop_matrices(Ak, Bk, Ck, Dk)
         n = self.n_loop_states
-        Al = np.asarray(aloop).T.reshape(N, n, n).transpose(0, 2, 1)  # column-major vec
         finite = np.all(np.isfinite(Al.reshape(N, -1)), axis=1) & np.isfinite(f)
         lam = np.full((N, n), np.nan + 0j)
         if finite.any():
@@ -350,19 +363,55 @@ class TuningProblem:
         zeta = damping_of(lam)
         mind = np.where(finite, np.nanmin(np.where(np.isnan(zeta), np.inf, zeta), axis=1),
                         -np.inf)
-        nk = self.n_controller_states
-        if nk:
-            Ak = np.asarray(actrl).T.reshape(N, nk, nk).transpose(0, 2, 1)
-            okk = np.all(np.isfinite(Ak.reshape(N, -1)), axis=1)
-            kre = np.full(N, np.inf)
-            if okk.any():
-                kre[okk] = np.max(np.linalg.eigvals(Ak[okk]).real, axis=1)
-        else:
-            kre = np.full(N, -np.inf)
+        kre = self._controller_max_real(Ak)
         viol = self._violation(f, mind, kre)
         f = np.where(finite, f, np.inf)
         return {"objective": f, "min_damping": mind, "controller_max_real": kre,
                 "violation": viol}
+
+    def _loop_matrices(self, Ak, Bk, Ck, Dk) -> np.ndarray:
+        """Closed-loop A on plant + controller states for a stack of controllers (numpy)."""
+        A, B2, C2, D22 = self._loop_plant
+        N = Ak.shape[0]
+        n, nk = A.shape[0], Ak.shape[1]
+        if self._d22_zero:
+            Y_x, Y_k = np.broadcast_to(C2, (N,) + C2.shape), None
+        else:
+            Q = np.eye(D22.shape[0])[None] - D22[None] @ Dk
+            Y_x = np.linalg.solve(Q, np.broadcast_to(C2, (N,) + C2.shape))
+            Y_k = np.linalg.solve(Q, D22[None] @ Ck)
+        U_x = Dk @ Y_x
+        U_k = Ck if Y_k is None else Ck + Dk @ Y_k
+        out = np.empty((N, n + nk, n + nk))
+        out[:, :n, :n] = A[None] + B2[None] @ U_x
+        out[:, :n, n:] = B2[None] @ U_k
+        out[:, n:, :n] = Bk @ Y_x
+        out[:, n:, n:] = Ak if Y_k is None else Ak + Bk @ Y_k
+        return out
+
+    def _controller_max_real(self, Ak) -> np.ndarray:
+        """Largest real part of the controller poles, per candidate (block by block)."""
+        N = Ak.shape[0]
+        kre = np.full(N, -np.inf)
+        i = 0
+        for nb in self._ctrl_blocks:
+            if nb == 0:
+                continue
+            blk = Ak[:, i:i + nb, i:i + nb]
+            i += nb
+            ok = np.all(np.isfinite(blk.reshape(N, -1)), axis=1)
+            r = np.full(N, np.inf)
+            if nb == 1:
+                r[ok] = blk[ok, 0, 0]
+            elif nb == 2:
+                tr = blk[ok, 0, 0] + blk[ok, 1, 1]
+                det = blk[ok, 0, 0] * blk[ok, 1, 1] - blk[ok, 0, 1] * blk[ok, 1, 0]
+                disc = tr * tr / 4 - det
+                r[ok] = tr / 2 + np.sqrt(np.maximum(disc, 0.0))
+            elif ok.any():
+                r[ok] = np.max(np.linalg.eigvals(blk[ok]).real, axis=1)
+            kre = np.maximum(kre, r)
+        return kre
 
     def evaluate_batch(self, thetas: np.ndarray) -> dict:
         thetas = np.atleast_2d(np.asarray(thetas, float))

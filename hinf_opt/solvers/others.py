@@ -1,0 +1,123 @@
+"""Honest competitors through the same problem and Result: CMA-ES (``cma``, with IPOP restarts)
+and scipy's differential evolution.  Both search the unit box and handle constraints by a
+penalty that ranks every infeasible candidate behind every feasible one (Deb-style): value =
+objective if feasible, else BIG * (1 + violation)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ModelError
+
+__all__ = ["CMAES", "DifferentialEvolution"]
+
+BIG = 1e12
+
+
+def _penalised(problem, U, counter, best):
+    r = problem.evaluate_unit_batch(U)
+    counter["n"] += U.shape[0]
+    f, v = r["objective"], r["violation"]
+    val = np.where((v <= 0) & np.isfinite(f), f, BIG * (1 + np.where(np.isfinite(v), v, 1e6)))
+    i = int(np.argmin(val))
+    if val[i] < best["val"]:
+        best.update(val=float(val[i]), u=U[i].copy())
+    return val
+
+
+@dataclass
+class CMAES:
+    """CMA-ES from the ``cma`` package with IPOP restarts (population doubled each restart)."""
+
+    evaluations: int = 3000
+    population: int | None = None
+    sigma0: float = 0.3
+    restarts: int = 4
+    seed: int | None = 0
+    name = "cmaes"
+
+    def settings(self):
+        return {"evaluations": self.evaluations, "population": self.population,
+                "sigma0": self.sigma0, "restarts": self.restarts, "seed": self.seed}
+
+    def solve(self, problem):
+        import cma
+
+        if self.evaluations < 1:
+            raise ModelError("evaluations must be >= 1")
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(self.seed)
+        counter, best = {"n": 0}, {"val": np.inf, "u": problem.to_unit(problem.x0)}
+        p = problem.n_params
+        popsize = self.population or 4 + int(3 * np.log(p))
+        history, interrupted = [], False
+        x0 = problem.to_unit(problem.x0)
+        try:
+            for k in range(self.restarts + 1):
+                left = self.evaluations - counter["n"]
+                if left < popsize:
+                    break
+                es = cma.CMAEvolutionStrategy(
+                    x0, self.sigma0, {"bounds": [0, 1], "popsize": popsize, "verbose": -9,
+                                      "seed": int(rng.integers(1, 2**31 - 1)),
+                                      "maxfevals": left})
+                while not es.stop() and counter["n"] + popsize <= self.evaluations:
+                    X = np.array(es.ask())
+                    es.tell(list(X), list(_penalised(problem, X, counter, best)))
+                    history.append({"restart": k, "evaluations": counter["n"],
+                                    "best": best["val"]})
+                x0 = rng.uniform(size=p)
+                popsize *= 2
+        except KeyboardInterrupt:
+            interrupted = True
+        theta = problem.from_unit(best["u"])
+        return problem.make_result(
+            theta, solver=self.name, status="interrupted" if interrupted else "budget",
+            message=f"CMA-ES, {counter['n']} evaluations", evaluations=counter["n"],
+            wall_time_s=time.perf_counter() - t0, seed=self.seed, settings=self.settings(),
+            history=history)
+
+
+@dataclass
+class DifferentialEvolution:
+    """scipy.optimize.differential_evolution (vectorised, no polish) within a budget."""
+
+    evaluations: int = 3000
+    popsize: int = 15
+    seed: int | None = 0
+    strategy: str = "best1bin"
+    name = "de"
+
+    def settings(self):
+        return {"evaluations": self.evaluations, "popsize": self.popsize, "seed": self.seed,
+                "strategy": self.strategy}
+
+    def solve(self, problem):
+        from scipy.optimize import differential_evolution
+
+        t0 = time.perf_counter()
+        p = problem.n_params
+        counter, best = {"n": 0}, {"val": np.inf, "u": problem.to_unit(problem.x0)}
+        npop = self.popsize * p
+        maxiter = max(1, self.evaluations // npop - 1)
+
+        def fun(X):  # scipy passes (p, S) when vectorized
+            return _penalised(problem, np.atleast_2d(X.T), counter, best)
+
+        interrupted = False
+        try:
+            differential_evolution(fun, [(0.0, 1.0)] * p, popsize=self.popsize, maxiter=maxiter,
+                                   tol=0, atol=0, polish=False, vectorized=True,
+                                   updating="deferred", seed=np.random.default_rng(self.seed),
+                                   strategy=self.strategy)
+        except KeyboardInterrupt:
+            interrupted = True
+        theta = problem.from_unit(best["u"])
+        return problem.make_result(
+            theta, solver=self.name, status="interrupted" if interrupted else "budget",
+            message=f"differential evolution, {counter['n']} evaluations",
+            evaluations=counter["n"], wall_time_s=time.perf_counter() - t0, seed=self.seed,
+            settings=self.settings())

@@ -1,0 +1,244 @@
+"""The tuning core: compiled LFT objective vs the symbolic closed-loop state space and vs
+python-control; eigenvalue-sensitivity derivatives vs finite differences; determinism; bad input.
+
+Tolerances: LFT vs state space 1e-9 relative (two exact formulas in double precision; the
+measured agreement is 1e-11..1e-16); vs python-control 1e-8 (its realisation of the controller
+transfer functions differs from ours, which costs a few digits on the high-order ch3 controller);
+derivatives vs central differences (h = 1e-6 in unit coordinates) 1e-4 relative to the
+largest entry of the row (the differences themselves carry ~1e-5 of truncation error on the
+18-state Eskom modes; the objective gradient agrees to 1e-5).
+"""
+
+import json
+
+import control
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import hinf_opt as ho
+from hinf_opt.systems import _freqresp
+
+VARIANTS = [("smib", "thesis"), ("ch3_siso", "thesis"), ("wscc_3m9b", "constrained"),
+            ("eskom_2pss", "thesis"), ("eskom_pss_gov", "thesis")]
+
+
+@pytest.fixture(scope="module")
+def problems():
+    out = {}
+    for case, variant in VARIANTS:
+        c = ho.cases.load(case)
+        # a coarser grid keeps the state-space reference cheap; the LFT code path is the same
+        out[case] = c.problem(variant, grid=np.logspace(-2, 2.2, 150))
+    return out
+
+
+def sigma_from_state_space(p, theta):
+    A, B, C, D = p.closed_loop_ss(theta)
+    rows = []
+    for ch in p.channels:
+        iw = p.plant.exogenous_index(ch.inputs)
+        iz = p.plant.performance_index(ch.outputs)
+        H = _freqresp(A, B[:, iw], C[iz], D[np.ix_(iz, iw)], p.grid)
+        rows.append(np.linalg.svd(H, compute_uv=False)[:, 0])
+    return np.array(rows)
+
+
+def sigma_from_python_control(p, theta):
+    """Independent: python-control's LFT of the generalised plant with the structures' TFs."""
+    gp = p.plant
+    S_y = np.zeros((len(p.loops), gp.n_y))
+    S_u = np.zeros((gp.n_u, len(p.loops)))
+    for i, lp in enumerate(p.loops):
+        S_y[i, gp.measurement_index(lp.measurements)[0]] = 1
+        S_u[gp.control_index(lp.controls)[0], i] = 1
+    B = np.hstack([gp.B1, gp.B2 @ S_u])
+    C = np.vstack([gp.C1, S_y @ gp.C2])
+    D = np.block([[gp.D11, gp.D12 @ S_u], [S_y @ gp.D21, S_y @ gp.D22 @ S_u]])
+    P = control.ss(gp.A, B, C, D)
+    Ks = p.controllers(theta)
+    K = Ks[0] if len(Ks) == 1 else control.append(*[control.ss(k) for k in Ks])
+    T = P.lft(control.ss(K), len(p.loops), len(p.loops))
+    H = np.moveaxis(T.frequency_response(p.grid).frdata, -1, 0)
+    rows = []
+    for ch in p.channels:
+        iw = gp.exogenous_index(ch.inputs)
+        iz = gp.performance_index(ch.outputs)
+        rows.append(np.linalg.svd(H[:, iz][:, :, iw], compute_uv=False)[:, 0])
+    return np.array(rows)
+
+
+def rel(a, b):
+    return np.max(np.abs(a - b) / np.maximum(np.abs(b), 1e-12 * np.max(np.abs(b))))
+
+
+@pytest.mark.parametrize("case", [c for c, _ in VARIANTS])
+def test_lft_objective_equals_symbolic_state_space(problems, case):
+    p = problems[case]
+    rng = np.random.default_rng(7)
+    for k in range(4):
+        theta = p.x0 if k == 0 else p.from_unit(rng.uniform(size=p.n_params))
+        assert rel(p.sigma_rows(theta), sigma_from_state_space(p, theta)) < 1e-9
+        assert p.objective(theta) == pytest.approx(np.max(sigma_from_state_space(p, theta)),
+                                                   rel=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(case=st.sampled_from([c for c, _ in VARIANTS]), seed=st.integers(0, 2**32 - 1))
+def test_lft_objective_equals_python_control(problems, case, seed):
+    p = problems[case]
+    theta = p.from_unit(np.random.default_rng(seed).uniform(size=p.n_params))
+    assert rel(p.sigma_rows(theta), sigma_from_python_control(p, theta)) < 1e-8
+
+
+@pytest.mark.parametrize("case", ["smib", "wscc_3m9b", "eskom_pss_gov"])
+def test_mode_constraint_jacobian_matches_finite_differences(problems, case):
+    import casadi as ca
+
+    p = problems[case]
+    rng = np.random.default_rng(3)
+    for which in ("loop", "controller"):
+        cb = p.mode_constraint(which, zeta=0.2, fd_hessian=False)
+        u = ca.MX.sym("u", p.n_params)
+        g = cb(u)
+        F = ca.Function("F", [u], [g, ca.jacobian(g, u)])
+        for _ in range(3):
+            u0 = rng.uniform(0.2, 0.8, p.n_params)
+            g0, J = (np.asarray(x) for x in F(u0))
+            h = 1e-6
+            Jfd = np.column_stack([
+                (np.asarray(F(u0 + h * e)[0]) - np.asarray(F(u0 - h * e)[0])).ravel() / (2 * h)
+                for e in np.eye(p.n_params)])
+            # generic points: modes distinct, ordering locally constant
+            scale = np.maximum(np.abs(J).max(axis=1, keepdims=True), 1e-8)
+            assert np.max(np.abs(J - Jfd) / scale) < 1e-4
+
+
+def test_mode_constraint_values_are_damping(problems):
+    p = problems["smib"]
+    theta = p.x0
+    cb = p.mode_constraint("loop", zeta=0.274, ratio=True, fd_hessian=False)
+    g = np.asarray(cb(p.to_unit(theta))).ravel()
+    lam = p.loop_eigenvalues(theta)
+    zeta = -lam.real / np.abs(lam)
+    assert g[0] == pytest.approx(0.274 - zeta.min(), abs=1e-12)
+
+
+def test_objective_gradient_matches_finite_differences(problems):
+    p = problems["wscc_3m9b"]
+    u0 = np.random.default_rng(1).uniform(0.2, 0.8, p.n_params)
+    f, g = (np.asarray(x).ravel() for x in p.value_and_grad(u0))
+    h = 1e-7
+    fd = np.array([(float(p.objective_fn(u0 + h * e)) - float(p.objective_fn(u0 - h * e)))
+                   / (2 * h) for e in np.eye(p.n_params)])
+    assert np.allclose(g, fd, rtol=1e-5, atol=1e-8 * abs(f[0]))
+
+
+def test_batch_equals_single_evaluations(problems):
+    p = problems["eskom_2pss"]
+    U = np.random.default_rng(2).uniform(size=(7, p.n_params))
+    r = p.evaluate_unit_batch(U)
+    for i in range(7):
+        e = p.evaluate(p.from_unit(U[i]))
+        assert r["objective"][i] == pytest.approx(e.objective, rel=1e-12)
+        assert r["min_damping"][i] == pytest.approx(e.min_damping, rel=1e-9, abs=1e-12)
+        cl = p.numeric_closed_loop(p.from_unit(U[i]))
+        assert e.min_damping == pytest.approx(cl.min_damping(), rel=1e-9, abs=1e-12)
+
+
+def test_thesis_controller_through_the_problem_reproduces_cases_md():
+    c = ho.cases.load("smib")
+    p = c.problem("thesis")
+    theta = np.array([1.931, 9.243, 2.878, 7.821, 19.066])
+    assert p.objective(theta) == pytest.approx(3.213911, rel=1e-5)
+    assert p.evaluate(theta).min_damping == pytest.approx(0.271694, rel=1e-5)
+    rep = p.report(theta)
+    assert rep["hinf_exact"] == pytest.approx(3.2140721, rel=1e-6)
+    assert not rep["feasible"] and "damping floor 0.274 not met" in rep["unmet"][0]
+
+
+# ----- bad input -------------------------------------------------------------------------------
+
+def test_inverted_bounds():
+    c = ho.cases.load("smib")
+    with pytest.raises(ValueError, match="k"):
+        c.problem("thesis", bounds={"pss": {"k": (5, 1)}})
+
+
+def test_x0_outside_bounds():
+    p = ho.cases.load("smib").problem("thesis")
+    with pytest.raises(ho.ModelError, match=r"pss.k = 50 is outside its bounds \[0, 20\]"):
+        p.check_theta([50, 1, 1, 1, 1], "x0")
+    from hinf_opt.solvers import IpoptMultistart
+
+    with pytest.raises(ho.ModelError, match="outside its bounds"):
+        IpoptMultistart(starts=0).solve(p, x0=[50, 1, 1, 1, 1])
+
+
+def test_unknown_signal_in_channel():
+    with pytest.raises(ho.SignalError, match="unknown performance output 'z9'"):
+        ho.cases.load("smib").problem("thesis", channels=[(["w1"], ["z9"])])
+
+
+def test_structure_that_does_not_fit():
+    from hinf_opt.structures import StaticGain
+
+    with pytest.raises(ho.ModelError, match="does not fit the loop"):
+        ho.cases.load("smib").problem("thesis", structures={"pss": StaticGain(2, 1)})
+
+
+@pytest.mark.parametrize("grid,msg", [([0.0, 1.0, 2.0], "positive"),
+                                      ([1.0, 3.0, 2.0], "strictly increasing"),
+                                      ([1.0, np.nan], "NaN")])
+def test_bad_grid(grid, msg):
+    with pytest.raises(ho.ModelError, match=msg):
+        ho.cases.load("smib").problem("thesis", grid=grid)
+
+
+def test_unreachable_damping_target_says_which_mode():
+    from hinf_opt.solvers import IpoptMultistart
+
+    p = ho.cases.load("smib").problem("thesis", min_damping=0.95)
+    r = IpoptMultistart(starts=2, seed=0, processes=1, max_iter=60).solve(p)
+    assert not r.feasible and r.status == "infeasible"
+    assert r.unmet and "damping floor 0.95 not met: mode" in r.unmet[0]
+
+
+def test_min_damping_out_of_range():
+    with pytest.raises(ho.ModelError, match="min_damping"):
+        ho.cases.load("smib").problem("thesis", min_damping=1.5)
+
+
+# ----- results and determinism -----------------------------------------------------------------
+
+def test_result_round_trip(tmp_path):
+    from hinf_opt.result import Result
+    from hinf_opt.solvers import IpoptMultistart
+
+    p = ho.cases.load("smib").problem("thesis")
+    r = IpoptMultistart(starts=1, seed=4, processes=1, max_iter=40).solve(p)
+    path = r.save(tmp_path / "r.json")
+    back = Result.load(path)
+    assert back.to_dict() == r.to_dict()
+    d = json.loads(path.read_text())
+    for k in ("controllers", "objective", "hinf_exact", "min_damping", "evaluations",
+              "wall_time_s", "solver", "seed", "status"):
+        assert k in d
+    assert d["controllers"][0]["loop"] == "pss" and len(d["controllers"][0]["num"]) == 3
+    tf = back.transfer_functions()[0]
+    assert isinstance(tf, control.TransferFunction)
+    # the saved controller reproduces the saved objective through the analysis path
+    assert ho.cases.load("smib").analyse([tf])["objective"] == pytest.approx(r.objective,
+                                                                               rel=1e-9)
+
+
+def test_ipopt_same_seed_same_result_bit_for_bit():
+    from hinf_opt.solvers import IpoptMultistart
+
+    p = ho.cases.load("wscc_3m9b").problem("constrained")
+    a = IpoptMultistart(starts=3, seed=11, processes=2, max_iter=80).solve(p)
+    b = IpoptMultistart(starts=3, seed=11, processes=1, max_iter=80).solve(p)
+    assert a.theta == b.theta and a.objective == b.objective
+    assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
+    c = IpoptMultistart(starts=3, seed=12, processes=1, max_iter=80).solve(p)
+    assert [h["theta0"] for h in c.history][1:] != [h["theta0"] for h in a.history][1:]
