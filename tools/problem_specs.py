@@ -9,6 +9,8 @@ ESKOM_CHANNELS = [{"inputs": ["w1"], "outputs": ["z1", "z5"], "name": "T11"},
 GRID_D = {"logspace": [0.01, 1.5, 200], "printed": "w=logspace(0.01,1.5,200)"}
 GRID_G = {"logspace": [-2.5, 2.2, 20000], "printed": "w=logspace(-2.5,2.2,20000)"}
 
+GRID_WIDE = {"logspace": [-2, 2.2, 400]}
+
 PROBLEMS = {
     "smib": {
         "thesis": {
@@ -78,6 +80,19 @@ PROBLEMS = {
                       "norm and no stability test is made; we read the intended F-style call: "
                       "stable, norm >= 1, smallest norm."],
         },
+        "well_posed": {
+            "source": "ours: App. F.3 on a grid that covers the controller's low-frequency poles",
+            "loops": {"pss": {"structure": {"type": "LeadLag", "args": {"stages": 2},
+                                            "bounds": {"T1": [0, 100], "T2": [0, 100],
+                                                       "T3": [1e-4, 100], "T4": [1e-4, 100],
+                                                       "kG": [0, 20]}}}},
+            "channels": PSS_CHANNEL, "grid": GRID_WIDE, "min_damping": 0.202,
+            "pbil": {"bits": 22, "learning_rate": 0.1, "mutation_prob": 0.02,
+                     "mutation_shift": 0.05, "population": 30, "generations": 100},
+            "notes": ["The thesis grid starts at 1.023 rad/s: designs with a pole near s = 0 "
+                      "(a time constant at 100 s) look good on it but have an exact norm of "
+                      "20-40 at DC. This grid spans 0.01..158 rad/s."],
+        },
     },
     "eskom_2pss": {
         "thesis": {
@@ -92,7 +107,10 @@ PROBLEMS = {
             "selection": "max_min_damping",
             "pbil": {"bits": 22, "learning_rate": 0.1, "mutation_prob": 0.02,
                      "mutation_shift": 0.05, "population": 80, "generations": 80},
-            "notes": ["The script keeps the sample with the largest minimum damping: in effect it "
+            "notes": ["Degenerate objective: T11 and T22 peak at DC at W1(0) = 1000 times a "
+                      "sensitivity that no controller moves (999.79 with no PSS); see variant "
+                      "'well_posed'.",
+                      "The script keeps the sample with the largest minimum damping: in effect it "
                       "maximises damping and only records the norm. As an optimisation problem we "
                       "minimise the norm subject to the thesis design's damping (0.2342); the "
                       "objective is dominated by the DC value of W1 = 1000 (999.79 with no PSS).",
@@ -152,3 +170,23 @@ PROBLEMS = {
         },
     },
 }
+
+
+def _well_posed(case):
+    import copy
+
+    spec = copy.deepcopy(PROBLEMS[case]["thesis"])
+    spec["source"] = "ours: " + spec["source"] + ", W3 T channels only"
+    spec["channels"] = [{"inputs": ["w1"], "outputs": ["z5"], "name": "W3T11"},
+                        {"inputs": ["w2"], "outputs": ["z6"], "name": "W3T22"}]
+    spec["notes"] = ["The thesis objective max(||T11||, ||T22||) is the DC value of W1 S, "
+                     "W1(0) = 1000 times a sensitivity near 1 that no controller moves (999.79 "
+                     "with no PSS; even on 1..158 rad/s it is W1 at the band edge). This variant "
+                     "keeps the part the controllers do move, the weighted complementary "
+                     "sensitivities W3 T of both loops, under the same damping floor (K = 0 "
+                     "gives 0 here, so the floor is what makes it meaningful, as for SMIB)."]
+    return spec
+
+
+for _c in ("eskom_2pss", "eskom_pss_gov"):
+    PROBLEMS[_c]["well_posed"] = _well_posed(_c)

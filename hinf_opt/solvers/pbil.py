@@ -28,31 +28,37 @@ def thesis_pbil_settings(case, variant=None) -> dict:
 
 
 class CandidatePool:
-    """The best few distinct feasible candidates seen (for the polish)."""
+    """The best few distinct candidates seen, by feasibility rules (for the polish): feasible
+    ones by objective, then infeasible ones by violation."""
 
     def __init__(self, size: int, min_distance: float = 0.02):
         self.size, self.min_distance = size, min_distance
-        self.items: list[tuple[float, np.ndarray]] = []
+        self.items: list[tuple[tuple, np.ndarray]] = []
+
+    @staticmethod
+    def _key(f, v):
+        return (0, f, 0.0) if v <= 0 else (1, v, f)
 
     def offer(self, U, objective, violation):
         if self.size <= 0:
             return
-        ok = np.flatnonzero((violation <= 0) & np.isfinite(objective))
+        ok = np.flatnonzero(np.isfinite(objective) & np.isfinite(violation))
         if ok.size == 0:
             return
-        order = ok[np.argsort(objective[ok])][: 4 * self.size]
+        keys = [self._key(float(objective[i]), float(violation[i])) for i in ok]
+        order = [ok[j] for j in sorted(range(len(ok)), key=keys.__getitem__)][: 4 * self.size]
         for i in order:
-            f, u = float(objective[i]), U[i]
-            if len(self.items) >= self.size and f >= self.items[-1][0]:
+            key, u = self._key(float(objective[i]), float(violation[i])), U[i]
+            if len(self.items) >= self.size and key >= self.items[-1][0]:
                 break
             close = [j for j, (_, v) in enumerate(self.items)
                      if np.max(np.abs(v - u)) < self.min_distance]
             if close:
                 j = close[0]
-                if f < self.items[j][0]:
-                    self.items[j] = (f, u.copy())
+                if key < self.items[j][0]:
+                    self.items[j] = (key, u.copy())
             else:
-                self.items.append((f, u.copy()))
+                self.items.append((key, u.copy()))
             self.items.sort(key=lambda t: t[0])
             del self.items[self.size:]
 
