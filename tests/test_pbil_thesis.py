@@ -1,0 +1,119 @@
+"""PBIL on the thesis problems (chapters 3-5) through the common TuningProblem and Result."""
+
+import json
+
+import numpy as np
+import pytest
+
+import hinf_opt as ho
+from hinf_opt.solvers import CMAES, PBIL, DifferentialEvolution
+
+
+@pytest.fixture(scope="module")
+def wscc():
+    return ho.cases.load("wscc_3m9b").problem("constrained", min_damping=0.202)
+
+
+def test_thesis_pbil_beats_thesis_design_in_18_of_20_seeds(wscc):
+    """Thesis settings (22 bits, LR 0.1, MP 0.02, MS 0.05, 30 x 100): <= 1.5253 (the thesis
+    PBIL design's value on this setting)."""
+    objs = []
+    for seed in range(20):
+        r = PBIL(population=30, generations=100, seed=seed, progress=False).solve(wscc)
+        assert r.evaluations == 3000
+        objs.append(r.objective if r.feasible else np.inf)
+    assert sum(o <= 1.5253 for o in objs) >= 18, objs
+
+
+def test_pbil_same_seed_same_result_bit_for_bit(wscc):
+    a = PBIL(population=20, generations=15, seed=5, progress=False).solve(wscc)
+    b = PBIL(population=20, generations=15, seed=5, progress=False).solve(wscc)
+    c = PBIL(population=20, generations=15, seed=6, progress=False).solve(wscc)
+    assert a.theta == b.theta and a.history == b.history
+    assert a.theta != c.theta
+
+
+def test_pbil_history_and_result_json(wscc, tmp_path):
+    r = PBIL(population=10, generations=5, seed=1, progress=False).solve(wscc)
+    assert len(r.history) == 5
+    assert {"best_objective", "entropy", "n_feasible"} <= set(r.history[0])
+    assert r.history[0]["entropy"] > r.history[-1]["entropy"]
+    back = ho.result.Result.load(r.save(tmp_path / "p.json"))
+    assert back.to_dict() == r.to_dict()
+
+
+def test_pbil_interrupt_keeps_the_best_so_far(wscc):
+    calls = {"n": 0}
+
+    def cb(info):
+        calls["n"] += 1
+        if info.generation == 3:
+            raise KeyboardInterrupt
+
+    r = PBIL(population=10, generations=50, seed=2, progress=False, callback=cb).solve(wscc)
+    assert r.status == "interrupted" and r.evaluations == 30 and np.isfinite(r.objective)
+
+
+@pytest.mark.parametrize("solver", [CMAES(evaluations=600, seed=0),
+                                    DifferentialEvolution(evaluations=600, seed=0)],
+                         ids=["cmaes", "de"])
+def test_competitors_share_the_result_type(wscc, solver):
+    r = solver.solve(wscc)
+    assert r.solver == solver.name and r.evaluations <= 600 + 100
+    assert r.feasible and r.objective < 10
+
+
+def test_eskom_2pss_meets_the_thesis_design():
+    """Two PSS tuned together at the thesis bounds and budget (80 x 80): damping at least the
+    thesis design's 0.2342 with an objective no worse than its 1017.45."""
+    p = ho.cases.load("eskom_2pss").problem("thesis")
+    r = PBIL(population=80, generations=80, seed=0, progress=False).solve(p)
+    assert r.feasible and r.min_damping >= 0.2342 - 1e-6
+    assert r.objective <= 1017.45
+    assert len(r.controllers) == 2 and [c["loop"] for c in r.controllers] == ["pss1", "pss2"]
+
+
+def test_eskom_pss_governor_meets_the_thesis_design():
+    """PSS and governor together: damping >= 0.2141 with objective <= 999.79 (the thesis
+    design's 999.7933)."""
+    p = ho.cases.load("eskom_pss_gov").problem("thesis")
+    r = PBIL(population=80, generations=80, seed=0, polish=2, progress=False,
+             polish_options={"processes": 1}).solve(p)
+    assert r.feasible and r.min_damping >= 0.2141 - 1e-6
+    assert r.objective <= 999.7933047725458
+
+
+def test_eskom_thesis_damping_policy_maximises_damping():
+    """The scripts' own rule (keep the largest minimum damping) as a named policy."""
+    p = ho.cases.load("eskom_2pss").problem("thesis", min_damping=None,
+                                            grid=np.logspace(-2.5, 2.2, 400))
+    r = PBIL(population=40, generations=40, seed=0, policy="thesis_damping",
+             progress=False).solve(p)
+    f = PBIL(population=40, generations=40, seed=0, progress=False).solve(p)
+    # the script's rule chases damping (0.20 here) and lets the norm go; minimising the norm
+    # with only stability required stays near the open loop's damping (0.101)
+    assert r.min_damping > 0.18 > 0.12 > f.min_damping
+    assert r.objective > f.objective
+
+
+def test_ch3_against_the_full_order_optimum():
+    """17-variable (16 here: gamma is inert) 8th-order controller; the full-order optimum of
+    [W1 S; W3 T] is 0.7466: PBIL + IPOPT polish within 10 %."""
+    p = ho.cases.load("ch3_siso").problem("thesis")
+    r = PBIL(population=60, generations=150, seed=0, polish=3, progress=False,
+             polish_options={"processes": 1}).solve(p)
+    assert r.feasible and r.min_damping >= 0.149 - 1e-6
+    assert r.objective <= 0.7466 * 1.10
+    assert r.hinf_exact == pytest.approx(r.objective, rel=1e-3)  # a real design, not grid-gamed
+
+
+def test_cli_tune_pbil_json(tmp_path, capsys):
+    from hinf_opt.cli import main
+
+    out = tmp_path / "r.json"
+    code = main(["tune", "wscc_3m9b", "--solver", "pbil", "--seed", "3", "--generations", "20",
+                 "--out", str(out), "--quiet"])
+    assert code == 0
+    d = json.loads(out.read_text())
+    assert d["solver"] == "pbil" and d["seed"] == 3 and d["evaluations"] == 600
+    assert d["controllers"][0]["loop"] == "pss" and "num" in d["controllers"][0]
