@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -27,14 +26,12 @@ FORMAT = "hinf_opt.model/1"
 
 
 def _models_dir() -> Path:
-    try:
-        d = resources.files("hinf_opt._models")
-        p = Path(str(d))
-        if p.is_dir() and any(p.glob("*.json")):
-            return p
-    except (ModuleNotFoundError, TypeError):
-        pass
-    return Path(__file__).resolve().parent.parent / "models"  # source checkout
+    """The shipped model files: hinf_opt/_models in an installed wheel, models/ in a checkout."""
+    here = Path(__file__).resolve().parent
+    for cand in (here / "_models", here.parent / "models"):
+        if cand.is_dir() and any(cand.glob("*.json")):
+            return cand
+    raise ModelError(f"no model files found next to {here} (looked in _models/ and ../models/)")
 
 
 def names() -> list[str]:
