@@ -4,16 +4,22 @@ Plants with named signals -> generalised plant (augw) -> N controller loops -> c
 sampled sigma-max objective + damping constraints -> IPOPT multistart or PBIL.
 """
 
-from . import analysis, cases
+from . import analysis, cases, result, structures
 from .analysis import Channel, ClosedLoop, hinf_norm
 from .closed_loop import Loop
 from .errors import (HinfOptError, IllPosedLoopError, ModelError, SignalError,
                      UnstableClosedLoopError)
+from .problem import TuningProblem
+from .result import Result, compare
 from .systems import GeneralizedPlant, Plant
 from .weights import augment
+from . import solvers  # noqa: E402  (solvers import problem/result)
+from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart, solve
 
 __version__ = "0.1.0"
 
-__all__ = ["analysis", "cases", "Channel", "ClosedLoop", "hinf_norm", "Loop", "HinfOptError",
-           "IllPosedLoopError", "ModelError", "SignalError", "UnstableClosedLoopError",
-           "GeneralizedPlant", "Plant", "augment"]
+__all__ = ["analysis", "cases", "result", "structures", "solvers", "Channel", "ClosedLoop",
+           "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
+           "SignalError", "UnstableClosedLoopError", "TuningProblem", "Result", "compare",
+           "GeneralizedPlant", "Plant", "augment", "IpoptMultistart", "PBIL", "CMAES",
+           "DifferentialEvolution", "solve"]

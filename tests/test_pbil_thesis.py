@@ -117,3 +117,14 @@ def test_cli_tune_pbil_json(tmp_path, capsys):
     d = json.loads(out.read_text())
     assert d["solver"] == "pbil" and d["seed"] == 3 and d["evaluations"] == 600
     assert d["controllers"][0]["loop"] == "pss" and "num" in d["controllers"][0]
+
+
+def test_wscc_unconstrained_norm_at_least_one_rule():
+    """App. G: no damping floor, the script keeps samples with objective >= 1 (K = 0 gives 0 on
+    this channel). As a problem that is degenerate: its optimum is the bound itself."""
+    p = ho.cases.load("wscc_3m9b").problem("unconstrained")
+    assert p.objective_lower_bound == 1.0 and p.min_damping is None
+    r = PBIL(population=30, generations=40, seed=0, progress=False).solve(p)
+    assert r.feasible and 1.0 - 1e-9 <= r.objective <= 1.02
+    assert r.min_damping > 0  # stability is always required
+    assert "best_ever_damping" in r.history[-1]

@@ -242,3 +242,44 @@ def test_ipopt_same_seed_same_result_bit_for_bit():
     assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
     c = IpoptMultistart(starts=3, seed=12, processes=1, max_iter=80).solve(p)
     assert [h["theta0"] for h in c.history][1:] != [h["theta0"] for h in a.history][1:]
+
+
+# ----- general generalised plants: MIMO controllers, matrix channels ---------------------------
+
+def random_gp(seed, n=5, nw=2, nz=3, nu=2, ny=2):
+    rng = np.random.default_rng(seed)
+    A = rng.standard_normal((n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + 1.0) * np.eye(n)
+    B = rng.standard_normal((n, nw + nu))
+    C = rng.standard_normal((nz + ny, n))
+    D = 0.3 * rng.standard_normal((nz + ny, nw + nu))
+    return ho.GeneralizedPlant(A, B, C, D, nw, nz)
+
+
+@pytest.mark.parametrize("kind", ["static", "state_space", "two_loops"])
+def test_mimo_controllers_and_matrix_channels(kind):
+    """MIMO static gains and fixed-order state-space controllers (the LeVerrier path), D22 != 0,
+    a 2-input matrix channel (closed-form sigma-max) and a column channel: LFT objective vs the
+    symbolic state space vs python-control."""
+    from hinf_opt.structures import StateSpaceFixedOrder, StaticGain
+
+    gp = random_gp(5)
+    if kind == "two_loops":
+        from hinf_opt.structures import FirstOrder
+
+        loops = [ho.Loop(("y1",), ("u2",), "K1", FirstOrder()),
+                 ho.Loop(("y2",), ("u1",), "K2", StaticGain(1, 1, D=(-0.5, 0.5)))]
+    else:
+        s = StaticGain(2, 2, D=(-0.3, 0.3)) if kind == "static" else \
+            StateSpaceFixedOrder(2, 2, 2, A=(-3, 1), B=(-1, 1), C=(-1, 1), D=(-0.3, 0.3))
+        loops = [ho.Loop(("y1", "y2"), ("u1", "u2"), "K", s)]
+    chans = [(["w1", "w2"], ["z1", "z2", "z3"]), (["w2"], ["z1", "z3"])]
+    p = ho.TuningProblem(gp, loops, chans, np.logspace(-1, 2, 60))
+    rng = np.random.default_rng(9)
+    for _ in range(3):
+        theta = p.from_unit(rng.uniform(size=p.n_params))
+        ref = sigma_from_state_space(p, theta)
+        assert rel(p.sigma_rows(theta), ref) < 1e-9
+        cl = p.numeric_closed_loop(theta)
+        for k, ch in enumerate(p.channels):
+            assert rel(cl.sigma_max(p.grid, ch), ref[k]) < 1e-9

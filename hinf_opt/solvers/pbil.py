@@ -150,8 +150,12 @@ class PBIL:
         show = _progress_printer(self.generations,
                                  sys.stderr.isatty() if self.progress is None else self.progress)
         user_cb = self.callback
+        best_damping: list[float] = []
 
         def callback(info):
+            b = info.best
+            best_damping.append(float(b.extras.get("damping", np.nan)) if b is not None
+                                else float("nan"))
             if show:
                 show(info)
             if user_cb is not None:
@@ -169,6 +173,8 @@ class PBIL:
                        elitism=self.elitism, policy=self.policy)
         u_best = np.asarray(res.x, float)
         history = _history_rows(res.history)
+        for row, d in zip(history, best_damping):  # the best-ever sample's minimum damping
+            row["best_ever_damping"] = d
         extra = {"pbil_objective": float(res.objective), "pbil_violation": float(res.violation),
                  "restarts": res.restarts, "stop_reason": res.stop_reason}
         evals = res.evaluations
