@@ -4,8 +4,9 @@ values were computed independently with slycot ab13dd at tol 1e-10 and numpy; th
 remaining differences are realisation round-off).  K = 0 gives a channel that is 0 up to
 round-off (1e-10..1e-8 in the reference): compared with an absolute 1e-6."""
 
-import numpy as np
 import pytest
+
+import hinf_opt as ho
 
 GRID_OF_VARIANT = {"smib": {"thesis": "D"}, "wscc_3m9b": {"constrained": "F", "unconstrained": "G"},
                    "eskom_2pss": {"thesis": "H"}, "eskom_pss_gov": {"thesis": "I"},
@@ -14,19 +15,18 @@ GRID_OF_VARIANT = {"smib": {"thesis": "D"}, "wscc_3m9b": {"constrained": "F", "u
 ROWS = [(case, variant, ctrl)
         for case, variants in GRID_OF_VARIANT.items()
         for variant in variants
-        for ctrl in ["none", "conventional", "sqp", "thesis", "pbil_constrained",
-                     "pbil_unconstrained", "hinf_optimal", "pbil"]]
+        for ctrl in ho.cases.load(case).targets]
 
 
-def _rows(all_cases):
-    return [(c, v, k) for c, v, k in ROWS if k in all_cases[c].targets]
+def test_every_case_has_targets_for_every_thesis_controller():
+    for case in GRID_OF_VARIANT:
+        c = ho.cases.load(case)
+        assert set(c.targets) == {"none"} | set(c.controllers), case
 
 
 @pytest.mark.parametrize("case,variant,ctrl", ROWS, ids=[f"{c}-{v}-{k}" for c, v, k in ROWS])
 def test_reference_values(all_cases, case, variant, ctrl):
     c = all_cases[case]
-    if ctrl not in c.targets:
-        pytest.skip(f"{case} has no controller {ctrl}")
     t = c.targets[ctrl]
     a = c.analyse(ctrl, variant)
     want = t["objective"][GRID_OF_VARIANT[case][variant]]
