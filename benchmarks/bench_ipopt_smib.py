@@ -30,7 +30,7 @@ def slsqp_runs(p, U0, maxiter=300):
     for u0 in U0:
         cache = {}
 
-        def gv(xx):
+        def gv(xx, cache=cache):
             k = xx.tobytes()
             if k not in cache:
                 cache.clear()

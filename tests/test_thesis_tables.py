@@ -7,10 +7,8 @@ produces.  Tables whose controller is partly fitted rather than read are marked 
 tolerance their fit achieves (stated per table).
 """
 
-import numpy as np
 import pytest
 
-import hinf_opt as ho
 from conftest import nearest_relative_errors
 
 # (case, table key, thesis table, tolerance, fitted?)

@@ -4,7 +4,6 @@ Reference values: CASES.md / PITFALLS.md (best known SMIB 0.8892 at min damping 
 own SMIB SQP design 3.2139 misses its floor; 3M9B constrained at 0.2494: thesis SQP 1.3895, best
 known 1.3616)."""
 
-import numpy as np
 import pytest
 
 import hinf_opt as ho

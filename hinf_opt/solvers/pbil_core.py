@@ -877,12 +877,11 @@ class PBILCore:
         # Candidate set: incumbents first (so they win ties), then this generation.
         glob, seg = self.best, self._segment_best
         incumbents: List[Sample] = []
-        seg_idx = glob_idx = -1
+        seg_idx = -1
         if seg is not None:
             seg_idx = len(incumbents)
             incumbents.append(seg)
         if glob is not None and glob is not seg:
-            glob_idx = len(incumbents)
             incumbents.append(glob)
         e = len(incumbents)
         keys = set(ext) | {k for s in incumbents for k in s.extras}
