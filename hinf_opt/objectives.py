@@ -7,7 +7,8 @@
   row, closed form for a 2-column (or 2-row) channel.
 * Eigenvalue constraints ``Re(l) + zeta |l| + shift <= 0`` with exact derivatives from the
   eigenvector sensitivity ``dl = v^H dA u / (v^H u)`` (CasADi cannot differentiate eig of a
-  non-symmetric matrix), as a CasADi Callback whose Jacobian is another Callback.
+  non-symmetric matrix), as a CasADi Callback of the parameters whose Jacobian is another
+  Callback.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-__all__ = ["CRow", "cmat_solve", "sigma2_rows", "EigenConstraint", "eig_constraint_values",
+__all__ = ["CRow", "cmat_solve", "sigma2_rows", "ModeConstraint", "eig_constraint_values",
            "damping_of", "leverrier"]
 
 
@@ -239,71 +240,6 @@ def eig_constraint_values(A, zeta: float, shift: float = 0.0, *, with_jacobian: 
             dg = G.real + zeta * dmag
         J[r] = dg.ravel(order="F")
     return g[order], J
-
-
-class EigenConstraint(ca.Callback):
-    """CasADi function vec(A) (n^2) -> sorted g (n), with an exact Jacobian callback."""
-
-    def __init__(self, name: str, n: int, zeta: float, shift: float = 0.0, ratio: bool = False):
-        ca.Callback.__init__(self)
-        self.n, self.zeta, self.shift, self.ratio = int(n), float(zeta), float(shift), ratio
-        self.calls = 0
-        self._jac = None
-        self.construct(name, {"enable_fd": False})
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.n * self.n, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(n_mode_constraints(self.n), 1)
-
-    def eval(self, arg):
-        self.calls += 1
-        A = np.asarray(arg[0]).reshape(self.n, self.n, order="F")
-        if not np.all(np.isfinite(A)):
-            return [np.full(n_mode_constraints(self.n), np.inf)]
-        return [eig_constraint_values(A, self.zeta, self.shift, ratio=self.ratio)]
-
-    def has_jacobian(self):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _EigenJacobian(name, self.n, self.zeta, self.shift, self.ratio)
-        return self._jac
-
-
-class _EigenJacobian(ca.Callback):
-    def __init__(self, name, n, zeta, shift, ratio):
-        ca.Callback.__init__(self)
-        self.n, self.zeta, self.shift, self.ratio = n, zeta, shift, ratio
-        self.construct(name, {"enable_fd": False})
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        m = n_mode_constraints(self.n)
-        return ca.Sparsity.dense(self.n * self.n, 1) if i == 0 else ca.Sparsity.dense(m, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(n_mode_constraints(self.n), self.n * self.n)
-
-    def eval(self, arg):
-        A = np.asarray(arg[0]).reshape(self.n, self.n, order="F")
-        if not np.all(np.isfinite(A)):
-            return [np.zeros((n_mode_constraints(self.n), self.n * self.n))]
-        _, J = eig_constraint_values(A, self.zeta, self.shift, with_jacobian=True,
-                                     ratio=self.ratio)
-        return [J]
 
 
 class ModeConstraint(ca.Callback):

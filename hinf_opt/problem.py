@@ -26,7 +26,7 @@ import numpy as np
 from .analysis import Channel, ClosedLoop, validate_grid
 from .closed_loop import Loop, casadi_ops, lft_state_space, loop_state_mask, reduced_blocks
 from .errors import ModelError
-from .objectives import CRow, EigenConstraint, cmat_mul, cmat_solve, damping_of, leverrier, sigma2_rows
+from .objectives import CRow, cmat_mul, cmat_solve, damping_of, leverrier, sigma2_rows
 from .systems import GeneralizedPlant, _freqresp
 
 __all__ = ["TuningProblem", "Evaluation"]
@@ -441,11 +441,6 @@ class TuningProblem:
                           float(r["controller_max_real"][0]), v, v <= 1e-6, worst)
 
     # ----- constraint callbacks (shared by IPOPT) --------------------------------------------
-    def damping_callback(self, zeta: float | None = None, ratio: bool = False) -> EigenConstraint:
-        zeta = self.min_damping if zeta is None else zeta
-        return EigenConstraint("damping", self.n_loop_states, 0.0 if zeta is None else zeta,
-                               ratio=ratio)
-
     def mode_constraint(self, which: str = "loop", zeta: float | None = None, *,
                         ratio: bool = False, fd_hessian: bool = True):
         """u -> sorted mode constraints (plant + controller modes, or controller poles)."""
@@ -464,12 +459,6 @@ class TuningProblem:
                 return None
         jac = ca.Function(f"{fun.name()}_jac", [u], [ca.jacobian(fun(u), u)])
         return ModeConstraint(f"modes_{which}", fun, jac, n, zeta, shift, ratio, fd_hessian)
-
-    def controller_callback(self) -> EigenConstraint | None:
-        if not self.n_controller_states or self.controller_pole_margin is None:
-            return None
-        return EigenConstraint("controller_poles", self.n_controller_states, 0.0,
-                               self.controller_pole_margin)
 
     # ----- controllers and reports --------------------------------------------------------
     def controllers(self, theta) -> list:
