@@ -48,6 +48,8 @@ def build_solver(args, case):
                                                               else 0)
         kw = {k: pb[k] for k in ("bits", "learning_rate", "mutation_prob", "mutation_shift")
               if k in pb}
+        if args.solver == "pbil+ipopt":  # the shipped global search (PBIL.hybrid)
+            kw["log_search"] = 1e-3
         return PBIL(population=pop, generations=gens, seed=args.seed, polish=polish,
                     progress=progress, polish_options={"processes": args.processes}, **kw)
     budget = args.evaluations or pop * gens

@@ -128,3 +128,17 @@ def test_wscc_unconstrained_norm_at_least_one_rule():
     assert r.feasible and 1.0 - 1e-9 <= r.objective <= 1.02
     assert r.min_damping > 0  # stability is always required
     assert "best_ever_damping" in r.history[-1]
+
+
+def test_global_search_reaches_the_best_known_3m9b_design(wscc):
+    """PBIL as shipped for global search (PBIL.hybrid: thesis settings, log-uniform search from
+    1e-3, IPOPT polish of the best 3): within 1 % of the best known 1.0525 in at least 10 of 20
+    seeds at no more than 10x the thesis budget (30000 evaluations, polish included)."""
+    wins, evals = 0, []
+    for seed in range(20):
+        r = PBIL.hybrid(population=30, generations=100, seed=seed, progress=False,
+                        polish_options={"processes": 1}).solve(wscc)
+        evals.append(r.evaluations)
+        wins += r.feasible and r.objective <= 1.0525 * 1.01
+    assert max(evals) <= 30000
+    assert wins >= 10, wins

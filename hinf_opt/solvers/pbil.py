@@ -88,6 +88,20 @@ class PBIL:
     same compiled functions (the PBIL -> IPOPT hybrid).  ``policy`` is "feasibility" (Deb's
     rules, default), "thesis_damping" (keep the largest minimum damping, App. H/I) or
     "thesis_filtered" (lowest norm among stable samples, App. F).
+
+    ``log_search`` makes PBIL itself search linearly scaled parameters log-uniformly, without
+    changing the problem (whose bounds may include 0): a float ``floor`` applies to every
+    linearly scaled parameter, a dict ``{name: floor}`` to the named ones (a problem parameter
+    name such as ``"pss.T1"`` or the bare structure name ``"T1"``).  Such a parameter is
+    sampled as ``10**uniform(log10 max(lower, floor), log10 upper)``; values below the floor
+    are not sampled (the polish, which runs in the problem's own coordinates, may still reach
+    them).  Parameters the problem already log-scales, and those with ``upper <= floor``, are
+    left as they are.  ``None`` (default): search the problem's unit coordinates.  The
+    ``callback`` sees samples in PBIL's search coordinates.  With ``log_search`` and
+    ``polish_in_search_space`` (default True) the polish runs on a copy of the problem whose
+    log-searched parameters are bounded below by their floor and log-scaled (IPOPT is far better
+    conditioned there than on a linear [0, 100] s time constant); the design is reported on the
+    original problem.
     """
 
     bits: int = 22
@@ -108,8 +122,18 @@ class PBIL:
     seed: int | None = 0
     polish: int = 0
     polish_options: dict = field(default_factory=dict)
+    log_search: float | dict | None = None
+    polish_in_search_space: bool = True
     progress: bool | None = None
     callback: object = None
+
+    @classmethod
+    def hybrid(cls, **overrides) -> "PBIL":
+        """The shipped global search: thesis PBIL settings, linearly bounded parameters searched
+        log-uniformly from 1e-3, then an IPOPT polish of the best 3 distinct candidates in those
+        log coordinates.  On 3M9B (zeta >= 0.202) it reaches within 1 % of the best known 1.0525
+        in 19/20 seeds at about 3500 evaluations (benchmarks/pbil_3m9b_variants.py)."""
+        return cls(**{"log_search": 1e-3, "polish": 3, **overrides})
 
     @property
     def name(self) -> str:
@@ -121,6 +145,10 @@ class PBIL:
             "n_best", "mutation_prob", "mutation_shift", "elitism", "gray", "policy", "restarts",
             "restart_entropy", "restart_patience", "restart_keep_elite", "seed", "polish")}
         d["polish_options"] = dict(self.polish_options)
+        d["log_search"] = (dict(self.log_search) if isinstance(self.log_search, dict)
+                           else self.log_search)
+        if self.log_search is not None:
+            d["polish_in_search_space"] = self.polish_in_search_space
         return d
 
     def _validate(self):
@@ -140,11 +168,14 @@ class PBIL:
         enc = BinaryEncoding(np.zeros(p), np.ones(p), self.bits, gray=self.gray)
         pool = CandidatePool(self.polish)
         counter = {"n": 0}
+        log_idx, log_floor = _log_search_spec(problem, self.log_search)
+        to_problem = _search_map(problem, log_idx, log_floor)
 
-        def evaluate(U):
+        def evaluate(V):  # V: PBIL's search coordinates (the problem's unit ones by default)
+            U = to_problem(V)
             r = problem.evaluate_unit_batch(U)
             counter["n"] += U.shape[0]
-            pool.offer(U, r["objective"], r["violation"])
+            pool.offer(V, r["objective"], r["violation"])
             return r["objective"], r["violation"], {"damping": r["min_damping"]}
 
         show = _progress_printer(self.generations,
@@ -171,7 +202,7 @@ class PBIL:
                        negative_learning_rate=self.negative_learning_rate, n_best=self.n_best,
                        mutation_prob=self.mutation_prob, mutation_shift=self.mutation_shift,
                        elitism=self.elitism, policy=self.policy)
-        u_best = np.asarray(res.x, float)
+        u_best = to_problem(np.asarray(res.x, float)[None])[0]
         history = _history_rows(res.history)
         for row, d in zip(history, best_damping):  # the best-ever sample's minimum damping
             row["best_ever_damping"] = d
@@ -187,8 +218,13 @@ class PBIL:
 
             opts = {"processes": None, **self.polish_options}
             ms = IpoptMultistart(starts=0, include_x0=False, seed=self.seed, **opts)
-            starts = np.array([u for _, u in pool.items])
-            pol = ms.solve_from(problem, starts)
+            starts = to_problem(np.array([u for _, u in pool.items]))
+            if log_idx.size and self.polish_in_search_space:
+                pprob = _log_scaled_copy(problem, log_idx, log_floor)
+                starts = pprob.to_unit(problem.from_unit(starts))
+            else:
+                pprob = problem
+            pol = ms.solve_from(pprob, starts)
             evals += pol.evaluations
             extra["polish"] = [{k: h[k] for k in ("status", "objective", "min_damping",
                                                   "feasible", "iterations")}
@@ -205,6 +241,72 @@ class PBIL:
                                    evaluations=evals, wall_time_s=time.perf_counter() - t0,
                                    seed=res.seed, settings=self.settings(), history=history,
                                    extra=extra)
+
+
+def _log_search_spec(problem, log_search):
+    """Indices of the parameters PBIL searches on a log scale, and their lower ends."""
+    p = problem.n_params
+    if log_search is None:
+        return np.zeros(0, int), np.zeros(0)
+    names = list(problem.param_names)
+    bare = [n.split(".", 1)[-1] for n in names]
+    floors = np.full(p, np.nan)
+    if isinstance(log_search, dict):
+        for key, fl in log_search.items():
+            hit = [i for i in range(p) if key in (names[i], bare[i])]
+            if not hit:
+                raise ModelError(f"log_search: no parameter named {key!r}; parameters: "
+                                 f"{', '.join(names)}")
+            floors[hit] = float(fl)
+    else:
+        floors[:] = float(log_search)
+    if np.any(~np.isnan(floors) & ~(floors > 0)):
+        raise ModelError("log_search floors must be positive")
+    lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
+    a = np.where(np.isnan(floors), lo, np.maximum(lo, floors))
+    idx = np.flatnonzero(~np.isnan(floors) & ~np.asarray(problem.log_scale, bool) & (hi > a)
+                         & (a > 0))
+    return idx, a[idx]
+
+
+def _search_map(problem, idx, floor):
+    """PBIL's search coordinates -> the problem's unit coordinates (see ``PBIL.log_search``)."""
+    if idx.size == 0:
+        return lambda V: np.asarray(V, float)
+    lo, hi = np.asarray(problem.lower, float)[idx], np.asarray(problem.upper, float)[idx]
+    la, lb = np.log10(floor), np.log10(hi)
+
+    def to_problem(V):
+        U = np.array(V, float, copy=True)
+        theta = 10.0 ** (la + (lb - la) * U[..., idx])
+        U[..., idx] = np.clip((theta - lo) / (hi - lo), 0.0, 1.0)
+        return U
+
+    return to_problem
+
+
+def _log_scaled_copy(problem, idx, floor):
+    """The problem with parameters ``idx`` bounded below by ``floor`` and log-scaled."""
+    from ..problem import TuningProblem
+
+    want = {problem.param_names[i]: float(f) for i, f in zip(idx, floor)}
+    loops = []
+    for lp in problem.loops:
+        s = lp.structure
+        mine = {n: want[f"{lp.name}.{n}"] for n in s.names if f"{lp.name}.{n}" in want}
+        if mine:
+            i0 = {n: problem.param_names.index(f"{lp.name}.{n}") for n in mine}
+            s = s.bounds(**{n: (f, float(problem.upper[i0[n]])) for n, f in mine.items()})
+            s = s.with_log_scale(*mine)
+        loops.append(lp.with_structure(s))
+    lower = np.concatenate([lp.structure.lower for lp in loops])
+    upper = np.concatenate([lp.structure.upper for lp in loops])
+    return TuningProblem(problem.plant, loops, problem.channels, problem.grid,
+                         min_damping=problem.min_damping,
+                         controller_pole_margin=problem.controller_pole_margin,
+                         objective_lower_bound=problem.objective_lower_bound,
+                         name=problem.name, variant=problem.variant, notes=problem.notes,
+                         x0=np.clip(problem.x0, lower, upper))
 
 
 def _history_rows(h) -> list[dict]:
