@@ -191,7 +191,7 @@ class TuningProblem:
         A_loop = A_cl[idx, idx]
         self.n_loop_states = len(idx)
         # the frequency-domain objective (LFT of the plant's response and the controllers')
-        S2 = self._sigma2_lft(parts, P)
+        S2 = self._sigma2_vector(parts, P)
         self.n_sigma = int(S2.shape[1])
         f = ca.sqrt(ca.mmax(S2))
         self.sigma2 = ca.Function("sigma2", [u], [S2], ["u"], ["sigma2"])
@@ -257,27 +257,24 @@ class TuningProblem:
             c0 += s.n_inputs
         return K
 
-    def _sigma2_lft(self, parts, P):
+    def _plant_response(self, P):
         A, B1, B2, C1, C2, D11, D12, D21, D22 = P
-        w = self.grid
-        gp = self.plant
-        ny, nu = C2.shape[0], B2.shape[1]
         # plant response once: inputs [w (all); u_loops], outputs [z (all); y_loops]
-        Pw = _freqresp(A, np.hstack([B1, B2]), np.vstack([C1, C2]),
-                       np.block([[D11, D12], [D21, D22]]), w)
-        nz, nw = C1.shape[0], B1.shape[1]
+        return _freqresp(A, np.hstack([B1, B2]), np.vstack([C1, C2]),
+                         np.block([[D11, D12], [D21, D22]]), self.grid)
 
-        def crow(x):
-            return CRow(ca.DM(x.real.reshape(1, -1)), ca.DM(x.imag.reshape(1, -1)))
+    def _lft_sigma2(self, entry, K, ones, zero):
+        """sigma^2 of every channel from plant entries ``entry(i, j)`` (CRow or None for an
+        identically zero entry; rows [z; y], columns [w; u]) and the controllers' ``K``.
 
-        def nz_or_none(x):
-            return crow(x) if np.any(x) else None
-
-        K = self._controller_response(parts)
-        # M = I - P22 K  (ny x ny), solved against the P21 columns of every channel input
-        P22 = [[nz_or_none(Pw[:, nz + i, nw + j]) for j in range(nu)] for i in range(ny)]
+        Every CRow is a row over the whole grid: one MX operation per element-wise step.  (A
+        per-frequency SX function mapped over the grid, JIT-compiled or not, measured 1.3-5x
+        slower on these problems.)"""
+        gp = self.plant
+        nz, nw = gp.n_z, gp.n_w
+        ny, nu = len(K[0]) if K else 0, len(K)
+        P22 = [[entry(nz + i, nw + j) for j in range(nu)] for i in range(ny)]
         P22K = cmat_mul(P22, K)
-        ones = CRow(ca.DM.ones(1, w.size), ca.DM.zeros(1, w.size))
         M = [[(ones if i == j else None) for j in range(ny)] for i in range(ny)]
         for i in range(ny):
             for j in range(ny):
@@ -285,27 +282,40 @@ class TuningProblem:
                     M[i][j] = (M[i][j] - P22K[i][j]) if M[i][j] is not None else \
                         CRow(0, 0) - P22K[i][j]
         in_cols = sorted({i for ch in self.channels for i in gp.exogenous_index(ch.inputs)})
-        P21 = [[nz_or_none(Pw[:, nz + i, c]) for c in in_cols] for i in range(ny)]
+        P21 = [[entry(nz + i, c) for c in in_cols] for i in range(ny)]
         X = cmat_solve(M, P21)
         KX = cmat_mul(K, X)  # nu x len(in_cols)
-        rows = []
+        out = []
         for ch in self.channels:
             iw = gp.exogenous_index(ch.inputs)
             iz = gp.performance_index(ch.outputs)
             T = []
             for zi in iz:
-                P12 = [[nz_or_none(Pw[:, zi, nw + j]) for j in range(nu)]]
+                P12 = [[entry(zi, nw + j) for j in range(nu)]]
                 term = cmat_mul(P12, [[KX[j][in_cols.index(c)] for c in iw] for j in range(nu)])
                 row = []
                 for a, c in enumerate(iw):
-                    p11 = nz_or_none(Pw[:, zi, c])
+                    p11 = entry(zi, c)
                     t = term[0][a]
                     row.append(p11 if t is None else (t if p11 is None else p11 + t))
                 T.append(row)
-            if all(x is None for r in T for x in r):
-                rows.append(ca.DM.zeros(1, w.size))
-            else:
-                rows.append(sigma2_rows(T))
+            out.append(zero if all(x is None for r in T for x in r) else sigma2_rows(T))
+        return out
+
+    def _sigma2_vector(self, parts, P):
+        """Vector mode: every operation acts on a row over the whole grid (MX)."""
+        Pw = self._plant_response(P)
+        w = self.grid
+
+        def entry(i, j):
+            x = Pw[:, i, j]
+            if not np.any(x):
+                return None
+            return CRow(ca.DM(x.real.reshape(1, -1)), ca.DM(x.imag.reshape(1, -1)))
+
+        K = self._controller_response(parts)
+        ones = CRow(ca.DM.ones(1, w.size), ca.DM.zeros(1, w.size))
+        rows = self._lft_sigma2(entry, K, ones, ca.DM.zeros(1, w.size))
         return ca.horzcat(*rows)
 
     # ----- numeric evaluation ---------------------------------------------------------------
