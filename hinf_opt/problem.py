@@ -17,6 +17,8 @@ where a parameter has ``log_scale``.  Every solver uses the same compiled functi
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -29,7 +31,35 @@ from .errors import ModelError
 from .objectives import CRow, cmat_mul, cmat_solve, damping_of, leverrier, sigma2_rows
 from .systems import GeneralizedPlant, _freqresp
 
-__all__ = ["TuningProblem", "Evaluation"]
+__all__ = ["TuningProblem", "Evaluation", "threads"]
+
+_POOL: dict = {}
+
+
+def threads() -> int:
+    """Worker threads for batched evaluation: $HINF_OPT_THREADS, else min(2, cores).  Each
+    candidate is computed independently, so results do not depend on the thread count."""
+    env = os.environ.get("HINF_OPT_THREADS")
+    if env:
+        return max(1, int(env))
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _executor(n: int):
+    """A thread pool owned by this process (a forked child makes its own)."""
+    key = (os.getpid(), n)
+    if key not in _POOL:
+        _POOL[key] = ThreadPoolExecutor(max_workers=n)
+    return _POOL[key]
+
+
+def _eigvals(stack: np.ndarray) -> np.ndarray:
+    """Batched eigenvalues, split over threads for large stacks (LAPACK releases the GIL)."""
+    n = threads()
+    if n == 1 or stack.shape[0] < 64:
+        return np.linalg.eigvals(stack)
+    parts = np.array_split(stack, n)
+    return np.concatenate(list(_executor(n).map(np.linalg.eigvals, parts)))
 
 
 @dataclass
@@ -344,7 +374,9 @@ class TuningProblem:
 
     def batch_map(self, n: int) -> ca.Function:
         if n not in self._maps:
-            self._maps[n] = self._batch_outputs.map(n, "serial")
+            nt = threads()
+            self._maps[n] = (self._batch_outputs.map(n, "thread", nt) if nt > 1 and n > 1
+                             else self._batch_outputs.map(n, "serial"))
             if len(self._maps) > 8:  # keep a few population sizes only
                 self._maps.pop(next(iter(self._maps)))
         return self._maps[n]
@@ -369,7 +401,7 @@ class TuningProblem:
         finite = np.all(np.isfinite(Al.reshape(N, -1)), axis=1) & np.isfinite(f)
         lam = np.full((N, n), np.nan + 0j)
         if finite.any():
-            lam[finite] = np.linalg.eigvals(Al[finite])
+            lam[finite] = _eigvals(Al[finite])
         zeta = damping_of(lam)
         mind = np.where(finite, np.nanmin(np.where(np.isnan(zeta), np.inf, zeta), axis=1),
                         -np.inf)
