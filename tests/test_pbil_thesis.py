@@ -142,3 +142,15 @@ def test_global_search_reaches_the_best_known_3m9b_design(wscc):
         wins += r.feasible and r.objective <= 1.0525 * 1.01
     assert max(evals) <= 30000
     assert wins >= 10, wins
+
+
+def test_batched_results_do_not_depend_on_the_thread_count(monkeypatch):
+    U = np.random.default_rng(4).uniform(size=(100, 5))
+    out = []
+    for n in ("1", "2"):
+        monkeypatch.setenv("HINF_OPT_THREADS", n)
+        p = ho.cases.load("wscc_3m9b").problem("constrained")
+        r = p.evaluate_unit_batch(U)
+        out.append((r["objective"], r["min_damping"], r["violation"]))
+    for a, b in zip(*out):
+        assert np.array_equal(a, b)
