@@ -199,7 +199,6 @@ class Case:
         variant = variant or self.default_variant()
         loops = []
         x0 = []
-        have_x0 = True
         for lp in self.loops:
             ls = spec["loops"].get(lp.name)
             if structures and lp.name in structures:
@@ -213,16 +212,20 @@ class Case:
                 if cls is None:
                     raise ModelError(f"unknown structure type '{sd['type']}'", source=self.source,
                                      field=f"problems.{variant}.loops.{lp.name}")
-                s = cls(**sd.get("args", {}), **{k: tuple(v) for k, v in
-                                                  sd.get("bounds", {}).items()})
-                if sd.get("log_scale"):
-                    s = s.with_log_scale(*sd["log_scale"])
+                try:
+                    s = cls(**sd.get("args", {}), **{k: tuple(v) for k, v in
+                                                      sd.get("bounds", {}).items()})
+                    if sd.get("log_scale"):
+                        s = s.with_log_scale(*sd["log_scale"])
+                except (TypeError, ValueError) as exc:
+                    raise ModelError(str(exc), source=self.source,
+                                     field=f"problems.{variant}.loops.{lp.name}.structure") \
+                        from None
             if bounds and lp.name in bounds:
                 s = s.bounds(**{k: tuple(v) for k, v in bounds[lp.name].items()})
             if ls is not None and "x0" in ls and not (structures and lp.name in structures):
                 x0.append(np.asarray(ls["x0"], float))
             else:
-                have_x0 = have_x0 and False
                 x0.append(s.x0)
             loops.append(lp.with_structure(s))
         md = spec.get("min_damping") if min_damping is ... else min_damping

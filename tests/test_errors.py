@@ -164,3 +164,11 @@ def test_plant_from_and_to_control_round_trip():
     assert np.allclose(back.A, sys.A) and back.output_labels == ["y"]
     with pytest.raises(ho.ModelError):
         ho.Plant.from_control(control.ss(sys.A, sys.B, sys.C, sys.D, dt=0.1))
+
+
+def test_bad_structure_bounds_in_a_model_file(tmp_path, smib_doc):
+    smib_doc["problems"]["thesis"]["loops"]["pss"]["structure"]["bounds"]["k"] = [5, 1]
+    p = write(tmp_path, smib_doc)
+    with pytest.raises(ho.ModelError, match=r"bad_model.json: field "
+                                            r"'problems.thesis.loops.pss.structure'"):
+        ho.cases.load(p).problem("thesis")

@@ -75,14 +75,12 @@ def main(ref: Path, out: Path):
         spec = CASES[case]
         loops = []
         for i, lp in enumerate(m["pss_loops"]):
-            name = lp.get("controller", spec["loop_names"][i])
             entry = {"name": spec["loop_names"][i],
                      "from_output": clean(m["output_names"][lp["from_output"] - 1]),
                      "to_input": clean(m["input_names"][lp["to_input"] - 1]),
                      "sign": lp["sign"]}
             if spec.get("measurement"):
                 entry["measurement"] = spec["measurement"][i]
-            del name
             loops.append(entry)
         controllers = {}
         for key, c in m["controllers"].items():
