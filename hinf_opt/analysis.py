@@ -11,7 +11,7 @@ import numpy as np
 from .closed_loop import (NUMPY_OPS, Loop, check_well_posed, lft_state_space, loop_state_mask,
                           reduced_blocks)
 from .errors import ModelError, UnstableClosedLoopError
-from .systems import GeneralizedPlant, Plant, block_diag
+from .systems import GeneralizedPlant, Plant, _freqresp, block_diag
 
 __all__ = ["Channel", "ClosedLoop", "controller_ss", "damping", "damp_table", "hinf_norm",
            "sigma_max", "NormResult"]
@@ -157,6 +157,15 @@ class NormResult:
                 "band": list(self.band) if self.band else None}
 
 
+def _check_stable(ev: np.ndarray) -> None:
+    """Raise `UnstableClosedLoopError` naming the closed right half-plane eigenvalues."""
+    bad = ev[ev.real >= 0]
+    if bad.size:
+        raise UnstableClosedLoopError(
+            f"the closed loop is unstable (eigenvalue(s) {', '.join(f'{e:.4g}' for e in bad[:6])}"
+            " in the closed right half-plane): its H-infinity norm is infinite", bad)
+
+
 def hinf_norm(A, B, C, D, band: tuple[float, float] | None = None, *, tol: float = 1e-10,
               check_stable: bool = True) -> NormResult:
     """H-infinity norm with its peak frequency.
@@ -169,12 +178,7 @@ def hinf_norm(A, B, C, D, band: tuple[float, float] | None = None, *, tol: float
     A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in (A, B, C, D))
     n = A.shape[0] if A.size else 0
     if n and check_stable:
-        ev = np.linalg.eigvals(A)
-        if np.max(ev.real) >= 0:
-            bad = ev[ev.real >= 0]
-            raise UnstableClosedLoopError(
-                f"the closed loop is unstable (eigenvalue(s) {', '.join(f'{e:.4g}' for e in bad[:6])}"
-                f" in the closed right half-plane): its H-infinity norm is infinite", bad)
+        _check_stable(np.linalg.eigvals(A))
     if band is None:
         if n == 0:
             s = np.linalg.svd(D, compute_uv=False)
@@ -191,14 +195,7 @@ def hinf_norm(A, B, C, D, band: tuple[float, float] | None = None, *, tol: float
 
 
 def _svmax_at(A, B, C, D, w):
-    H = _fr(A, B, C, D, np.atleast_1d(w))
-    return sigma_max(H)
-
-
-def _fr(A, B, C, D, omega):
-    from .systems import _freqresp
-
-    return _freqresp(A, B, C, D, omega)
+    return sigma_max(_freqresp(A, B, C, D, np.atleast_1d(w)))
 
 
 def _band_norm(A, B, C, D, w1, w2, tol):
@@ -313,8 +310,6 @@ class ClosedLoop:
 
     def frequency_response_lft(self, omega, channel) -> np.ndarray:
         """The same response from P(jw) and K(jw): P11 + P12 K (I - P22 K)^-1 P21."""
-        from .systems import _freqresp
-
         ch = Channel.coerce(channel)
         iw = self.plant.exogenous_index(ch.inputs)
         iz = self.plant.performance_index(ch.outputs)
@@ -342,13 +337,8 @@ class ClosedLoop:
 
     def hinf_norm(self, channels, band=None) -> NormResult:
         """Exact H-infinity norm (max over channels) with its peak frequency."""
-        if not self.is_stable():
-            ev = np.linalg.eigvals(self.A)
-            bad = ev[ev.real >= 0]
-            raise UnstableClosedLoopError(
-                "the closed loop is unstable (eigenvalue(s) "
-                + ", ".join(f"{e:.4g}" for e in bad[:6])
-                + " in the closed right half-plane): its H-infinity norm is infinite", bad)
+        if self.A.size:
+            _check_stable(np.linalg.eigvals(self.A))
         chs = [channels] if isinstance(channels, (Channel, dict)) or _is_single(channels) else channels
         best = None
         for ch in chs:
