@@ -53,13 +53,7 @@ def _executor(n: int):
     return _POOL[key]
 
 
-def _eigvals(stack: np.ndarray) -> np.ndarray:
-    """Batched eigenvalues, split over threads for large stacks (LAPACK releases the GIL)."""
-    n = threads()
-    if n == 1 or stack.shape[0] < 64:
-        return np.linalg.eigvals(stack)
-    parts = np.array_split(stack, n)
-    return np.concatenate(list(_executor(n).map(np.linalg.eigvals, parts)))
+_MIN_CHUNK = 64  # threads only from 2 x this many candidates: below, the hand-off costs more
 
 
 @dataclass
@@ -242,7 +236,6 @@ class TuningProblem:
         keep = self.loop_mask[: self.plant.n_states]
         A, B1, B2, C1, C2, D11, D12, D21, D22 = P
         self._loop_plant = (A[np.ix_(keep, keep)], B2[keep], C2[:, keep], D22)
-        self._d22_zero = d22_zero
         self._ctrl_blocks = [lp.structure.n_states for lp in self.loops]
 
     def _controller_response(self, parts):
@@ -384,51 +377,84 @@ class TuningProblem:
     def evaluate_unit_batch(self, U: np.ndarray) -> dict:
         """Objective, min damping, controller stability and violation for many unit points.
 
-        ``U`` has shape (N, p).  One CasADi map call for the objective and the A matrices, then
-        batched numpy eigenvalues; no per-candidate Python loop.
+        ``U`` has shape (N, p).  One CasADi map call for the objective and the controller
+        matrices, then the loop matrices and their eigenvalues in numpy, in chunks over the
+        worker threads; no per-candidate Python loop.
         """
         U = np.atleast_2d(np.asarray(U, float))
         N = U.shape[0]
-        out = np.asarray(self.batch_map(N)(U.T))  # (1 + controller entries, N)
-        f = out[0]
-        Ks, k = [], 1
-        for r, c in self._k_shapes:  # CasADi vec() is column-major
-            Ks.append(out[k:k + r * c].T.reshape(N, c, r).transpose(0, 2, 1))
-            k += r * c
-        Ak, Bk, Ck, Dk = Ks
-        Al = self._loop_matrices(Ak, Bk, Ck, Dk)
-        n = self.n_loop_states
-        finite = np.all(np.isfinite(Al.reshape(N, -1)), axis=1) & np.isfinite(f)
-        lam = np.full((N, n), np.nan + 0j)
+        f, Ks = self._split_batch(np.asarray(self.batch_map(N)(U.T)), N)
+        finite = np.all(np.isfinite(np.concatenate([k.reshape(N, -1) for k in Ks], axis=1)),
+                        axis=1) & np.isfinite(f)
+        mind = np.full(N, -np.inf)
         if finite.any():
-            lam[finite] = _eigvals(Al[finite])
-        zeta = damping_of(lam)
-        mind = np.where(finite, np.nanmin(np.where(np.isnan(zeta), np.inf, zeta), axis=1),
-                        -np.inf)
-        kre = self._controller_max_real(Ak)
+            mind[finite] = self._min_damping([k[finite] for k in Ks])
+        kre = self._controller_max_real(Ks[0])
         viol = self._violation(f, mind, kre)
         f = np.where(finite, f, np.inf)
         return {"objective": f, "min_damping": mind, "controller_max_real": kre,
                 "violation": viol}
 
-    def _loop_matrices(self, Ak, Bk, Ck, Dk) -> np.ndarray:
-        """Closed-loop A on plant + controller states for a stack of controllers (numpy)."""
-        A, B2, C2, D22 = self._loop_plant
+    def _split_batch(self, out: np.ndarray, N: int):
+        """Objective row and the controller matrix stacks (Ak, Bk, Ck, Dk) of a map output."""
+        Ks, k = [], 1
+        for r, c in self._k_shapes:  # CasADi vec() is column-major
+            Ks.append(out[k:k + r * c].T.reshape(N, c, r).transpose(0, 2, 1))
+            k += r * c
+        return out[0], Ks
+
+    def _min_damping(self, Ks) -> np.ndarray:
+        """Smallest damping ratio of the loop modes for a stack of (finite) controllers: loop
+        matrices and eigenvalues in chunks over the threads for large stacks (numpy and LAPACK
+        release the GIL)."""
+        N = Ks[0].shape[0]
+        n = threads()
+
+        def chunk(ks):
+            lam = np.linalg.eigvals(self._assemble(self._loop_plant, *ks))
+            return np.min(damping_of(lam), axis=1)
+
+        if n == 1 or N < 2 * _MIN_CHUNK:
+            mind = chunk(Ks)
+        else:  # the calling thread takes the first chunk itself: one hand-off fewer
+            cuts = np.array_split(np.arange(N), n)
+            parts = [[k[c[0]:c[-1] + 1] for k in Ks] for c in cuts]
+            futures = [_executor(n - 1).submit(chunk, ks) for ks in parts[1:]]
+            mind = np.concatenate([chunk(parts[0])] + [f.result() for f in futures])
+        return mind
+
+    @staticmethod
+    def _assemble(plant, Ak, Bk, Ck, Dk) -> np.ndarray:
+        """Closed-loop A on plant + controller states for a stack of controllers (numpy);
+        products with the few loop signals are written as sums of broadcast outer products,
+        which numpy does several times faster than stacked matmul at these sizes."""
+        A, B2, C2, D22 = plant
         N = Ak.shape[0]
         n, nk = A.shape[0], Ak.shape[1]
-        if self._d22_zero:
+        if not np.any(D22):
             Y_x, Y_k = np.broadcast_to(C2, (N,) + C2.shape), None
         else:
             Q = np.eye(D22.shape[0])[None] - D22[None] @ Dk
             Y_x = np.linalg.solve(Q, np.broadcast_to(C2, (N,) + C2.shape))
             Y_k = np.linalg.solve(Q, D22[None] @ Ck)
-        U_x = Dk @ Y_x
+        U_x = Dk @ Y_x  # (N, m, n)
         U_k = Ck if Y_k is None else Ck + Dk @ Y_k
         out = np.empty((N, n + nk, n + nk))
-        out[:, :n, :n] = A[None] + B2[None] @ U_x
-        out[:, :n, n:] = B2[None] @ U_k
-        out[:, n:, :n] = Bk @ Y_x
-        out[:, n:, n:] = Ak if Y_k is None else Ak + Bk @ Y_k
+        top = out[:, :n, :]
+        top[:, :, :n] = A
+        top[:, :, n:] = 0.0
+        for j in range(B2.shape[1]):
+            b = B2[None, :, j, None]
+            top[:, :, :n] += b * U_x[:, j, None, :]
+            top[:, :, n:] += b * U_k[:, j, None, :]
+        bot = out[:, n:, :]
+        bot[:, :, n:] = Ak if Y_k is None else Ak + Bk @ Y_k
+        if Y_k is None:
+            bot[:, :, :n] = 0.0
+            for j in range(C2.shape[0]):
+                bot[:, :, :n] += Bk[:, :, j, None] * C2[None, None, j, :]
+        else:
+            bot[:, :, :n] = Bk @ Y_x
         return out
 
     def _controller_max_real(self, Ak) -> np.ndarray:

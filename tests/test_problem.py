@@ -146,6 +146,19 @@ def test_batch_equals_single_evaluations(problems):
         assert e.min_damping == pytest.approx(cl.min_damping(), rel=1e-9, abs=1e-12)
 
 
+def test_batched_loop_matrices_equal_the_symbolic_closed_loop(problems):
+    """The numpy assembly of the batched path against CasADi's closed-loop A (same formula
+    written twice: agreement to round-off, 1e-12 of the largest entry)."""
+    for p in problems.values():
+        U = np.random.default_rng(5).uniform(size=(4, p.n_params))
+        f, Ks = p._split_batch(np.asarray(p.batch_map(4)(U.T)), 4)
+        M = p._assemble(p._loop_plant, *Ks)
+        n = p.n_loop_states
+        for i in range(4):
+            ref = np.asarray(p.a_loop(U[i])).reshape(n, n, order="F")
+            assert np.max(np.abs(M[i] - ref)) <= 1e-12 * np.max(np.abs(ref))
+
+
 def test_thesis_controller_through_the_problem_reproduces_cases_md():
     c = ho.cases.load("smib")
     p = c.problem("thesis")
@@ -283,3 +296,9 @@ def test_mimo_controllers_and_matrix_channels(kind):
         cl = p.numeric_closed_loop(theta)
         for k, ch in enumerate(p.channels):
             assert rel(cl.sigma_max(p.grid, ch), ref[k]) < 1e-9
+    # the batched damping path (numpy loop matrices, threaded chunks from 128 candidates on)
+    U = rng.uniform(size=(300, p.n_params))
+    r = p.evaluate_unit_batch(U)
+    for i in (0, 149, 150, 299):
+        cl = p.numeric_closed_loop(p.from_unit(U[i]))
+        assert r["min_damping"][i] == pytest.approx(cl.min_damping(), rel=1e-9, abs=1e-12)
