@@ -53,7 +53,20 @@ def _executor(n: int):
     return _POOL[key]
 
 
-_MIN_CHUNK = 64  # threads only from 2 x this many candidates: below, the hand-off costs more
+_THREAD_MAP_MIN = 128  # CasADi's thread map pays off from about this many candidates
+_EIG_CHUNK_MIN = 8  # eigenvalue stacks are split over threads from 2 x this many candidates
+_GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
+
+
+def _eigvals_releasing_gil(M: np.ndarray) -> np.ndarray:
+    """``np.linalg.eigvals`` of a stack, padded with zero matrices (free: balancing isolates
+    every eigenvalue) to more than `_GIL_THRESHOLD` eigenvalues, so that numpy releases the GIL
+    and two threads really run in parallel; small stacks otherwise serialise on the GIL."""
+    m, n = M.shape[0], M.shape[-1]
+    pad = _GIL_THRESHOLD // max(n, 1) + 1 - m
+    if pad <= 0:
+        return np.linalg.eigvals(M)
+    return np.linalg.eigvals(np.concatenate([M, np.zeros((pad, n, n))]))[:m]
 
 
 @dataclass
@@ -368,7 +381,8 @@ class TuningProblem:
     def batch_map(self, n: int) -> ca.Function:
         if n not in self._maps:
             nt = threads()
-            self._maps[n] = (self._batch_outputs.map(n, "thread", nt) if nt > 1 and n > 1
+            self._maps[n] = (self._batch_outputs.map(n, "thread", nt)
+                             if nt > 1 and n >= _THREAD_MAP_MIN
                              else self._batch_outputs.map(n, "serial"))
             if len(self._maps) > 8:  # keep a few population sizes only
                 self._maps.pop(next(iter(self._maps)))
@@ -410,17 +424,19 @@ class TuningProblem:
         N = Ks[0].shape[0]
         n = threads()
 
-        def chunk(ks):
-            lam = np.linalg.eigvals(self._assemble(self._loop_plant, *ks))
+        def chunk(ks, eig=np.linalg.eigvals):
+            lam = eig(self._assemble(self._loop_plant, *ks))
             return np.min(damping_of(lam), axis=1)
 
-        if n == 1 or N < 2 * _MIN_CHUNK:
+        if n == 1 or N < 2 * _EIG_CHUNK_MIN:
             mind = chunk(Ks)
         else:  # the calling thread takes the first chunk itself: one hand-off fewer
             cuts = np.array_split(np.arange(N), n)
             parts = [[k[c[0]:c[-1] + 1] for k in Ks] for c in cuts]
-            futures = [_executor(n - 1).submit(chunk, ks) for ks in parts[1:]]
-            mind = np.concatenate([chunk(parts[0])] + [f.result() for f in futures])
+            futures = [_executor(n - 1).submit(chunk, ks, _eigvals_releasing_gil)
+                       for ks in parts[1:]]
+            mind = np.concatenate([chunk(parts[0], _eigvals_releasing_gil)]
+                                  + [f.result() for f in futures])
         return mind
 
     @staticmethod

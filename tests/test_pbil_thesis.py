@@ -144,8 +144,9 @@ def test_global_search_reaches_the_best_known_3m9b_design(wscc):
     assert wins >= 10, wins
 
 
-def test_batched_results_do_not_depend_on_the_thread_count(monkeypatch):
-    U = np.random.default_rng(4).uniform(size=(100, 5))
+@pytest.mark.parametrize("N", [20, 300])  # padded small chunks; CasADi thread map + chunks
+def test_batched_results_do_not_depend_on_the_thread_count(monkeypatch, N):
+    U = np.random.default_rng(4).uniform(size=(N, 5))
     out = []
     for n in ("1", "2"):
         monkeypatch.setenv("HINF_OPT_THREADS", n)
