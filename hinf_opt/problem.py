@@ -53,7 +53,7 @@ def _executor(n: int):
     return _POOL[key]
 
 
-_THREAD_MAP_MIN = 128  # CasADi's thread map pays off from about this many candidates
+_THREAD_MAP_WORK = 25_000  # CasADi's thread map pays off from candidates x frequencies ~ this
 _EIG_CHUNK_MIN = 8  # eigenvalue stacks are split over threads from 2 x this many candidates
 _GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
 
@@ -382,7 +382,7 @@ class TuningProblem:
         if n not in self._maps:
             nt = threads()
             self._maps[n] = (self._batch_outputs.map(n, "thread", nt)
-                             if nt > 1 and n >= _THREAD_MAP_MIN
+                             if nt > 1 and n > 1 and n * self.grid.size >= _THREAD_MAP_WORK
                              else self._batch_outputs.map(n, "serial"))
             if len(self._maps) > 8:  # keep a few population sizes only
                 self._maps.pop(next(iter(self._maps)))
