@@ -80,7 +80,8 @@ def main():
         return f"x{np.median(q):6.1f} [{q.min():.0f}, {q.max():.0f}]"
 
     print(f"case {a.case}/{p.variant}: {p.n_params} parameters, {p.grid.size} frequencies, "
-          f"{p.n_loop_states} loop states; batches of {a.batch}, {a.reps} alternating repetitions")
+          f"{p.n_loop_states} loop states; batches of {a.batch}, {a.reps} alternating repetitions; "
+          f"eigenvalues: {ho.native.status()}")
     print(f"  naive python-control (value + poles): {1e6 * np.median(tn):9.1f} us/candidate")
     print(f"  compiled value + gradient, per call  : {1e6 * t_vg:9.1f} us/candidate   "
           f"x{np.median(tn) / t_vg:6.1f}")

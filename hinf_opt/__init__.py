@@ -4,7 +4,7 @@ Plants with named signals -> generalised plant (augw) -> N controller loops -> c
 sampled sigma-max objective + damping constraints -> IPOPT multistart or PBIL.
 """
 
-from . import analysis, cases, result, structures
+from . import analysis, cases, native, result, structures
 from .analysis import Channel, ClosedLoop, hinf_norm
 from .closed_loop import Loop
 from .errors import (HinfOptError, IllPosedLoopError, ModelError, SignalError,
@@ -18,7 +18,7 @@ from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart, solve
 
 __version__ = "0.1.0"
 
-__all__ = ["analysis", "cases", "result", "structures", "solvers", "Channel", "ClosedLoop",
+__all__ = ["analysis", "cases", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
            "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
            "SignalError", "UnstableClosedLoopError", "TuningProblem", "Result", "compare",
            "GeneralizedPlant", "Plant", "augment", "IpoptMultistart", "PBIL", "CMAES",

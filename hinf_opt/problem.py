@@ -25,6 +25,7 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
+from . import native
 from .analysis import Channel, ClosedLoop, validate_grid
 from .closed_loop import Loop, casadi_ops, lft_state_space, loop_state_mask, reduced_blocks
 from .errors import ModelError
@@ -424,19 +425,21 @@ class TuningProblem:
         N = Ks[0].shape[0]
         n = threads()
 
-        def chunk(ks, eig=np.linalg.eigvals):
+        eig = native.eigvals if native.available() else np.linalg.eigvals
+
+        def chunk(ks, eig=eig):
             lam = eig(self._assemble(self._loop_plant, *ks))
             return np.min(damping_of(lam), axis=1)
 
         if n == 1 or N < 2 * _EIG_CHUNK_MIN:
             mind = chunk(Ks)
         else:  # the calling thread takes the first chunk itself: one hand-off fewer
+            if eig is np.linalg.eigvals:
+                eig = _eigvals_releasing_gil
             cuts = np.array_split(np.arange(N), n)
             parts = [[k[c[0]:c[-1] + 1] for k in Ks] for c in cuts]
-            futures = [_executor(n - 1).submit(chunk, ks, _eigvals_releasing_gil)
-                       for ks in parts[1:]]
-            mind = np.concatenate([chunk(parts[0], _eigvals_releasing_gil)]
-                                  + [f.result() for f in futures])
+            futures = [_executor(n - 1).submit(chunk, ks, eig) for ks in parts[1:]]
+            mind = np.concatenate([chunk(parts[0], eig)] + [f.result() for f in futures])
         return mind
 
     @staticmethod
@@ -493,7 +496,7 @@ class TuningProblem:
                 disc = tr * tr / 4 - det
                 r[ok] = tr / 2 + np.sqrt(np.maximum(disc, 0.0))
             elif ok.any():
-                r[ok] = np.max(np.linalg.eigvals(blk[ok]).real, axis=1)
+                r[ok] = np.max(native.eigvals(blk[ok]).real, axis=1)
             kre = np.maximum(kre, r)
         return kre
 
