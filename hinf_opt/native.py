@@ -53,16 +53,26 @@ def _compiler() -> list[str]:
     return shlex.split(cc)
 
 
+def _private(d: Path) -> bool:
+    """The directory is ours and nobody else can write to it (we load code from it)."""
+    if not hasattr(os, "getuid"):
+        return True
+    st = d.stat()
+    return st.st_uid == os.getuid() and not (st.st_mode & 0o022)
+
+
 def _build(src: bytes) -> Path:
     tag = hashlib.sha256(src + sys.platform.encode() + platform.machine().encode()).hexdigest()
     name = f"hinf_eigvals_{tag[:16]}.so"
     errors = []
     for d in _cache_dirs():
         lib = d / name
-        if lib.exists():
-            return lib
         try:
-            d.mkdir(parents=True, exist_ok=True)
+            d.mkdir(parents=True, exist_ok=True, mode=0o700)
+            if not _private(d):
+                raise OSError("not a private directory (owner or permissions)")
+            if lib.exists():
+                return lib
             with tempfile.TemporaryDirectory(dir=d) as tmp:
                 c = Path(tmp) / "eigvals.c"
                 c.write_bytes(src)
@@ -91,11 +101,25 @@ def _load():
                 f = lib.hinf_eigvals
                 f.restype = ctypes.c_int
                 f.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 4
+                _self_test(f)
                 why = "compiled kernel loaded"
             except Exception as e:  # no compiler, read-only file systems, ...: numpy instead
                 lib, why = None, f"numpy fallback ({type(e).__name__}: {e})"
         _STATE["lib"], _STATE["status"] = lib, why
         return lib
+
+
+def _self_test(f) -> None:
+    """A miscompiled or stale kernel must not be used: compare with LAPACK once."""
+    M = np.random.default_rng(0).standard_normal((4, 7, 7))
+    M[1] = np.triu(M[1])
+    wr, wi = np.empty((4, 7)), np.empty((4, 7))
+    if f(4, 7, M.ctypes.data, wr.ctypes.data, wi.ctypes.data, np.empty(49).ctypes.data):
+        raise RuntimeError("self-test: QR did not converge")
+    ref = np.linalg.eigvals(M)
+    for a, b in zip(wr + 1j * wi, ref):
+        if not np.allclose(np.sort_complex(a), np.sort_complex(b), rtol=1e-9, atol=1e-12):
+            raise RuntimeError("self-test: eigenvalues differ from LAPACK")
 
 
 def available() -> bool:

@@ -9,6 +9,9 @@ modes in some 3M9B candidates), so min damping is compared to 1e-7.  Random host
 (badly scaled, triangular, Jordan blocks, known roots) are matched eigenvalue by eigenvalue.
 """
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
@@ -17,8 +20,8 @@ import hinf_opt as ho
 from hinf_opt import native
 from hinf_opt.objectives import damping_of
 
-pytestmark = pytest.mark.skipif(not native.available(),
-                                reason=f"compiled kernel unavailable: {native.status()}")
+needs_kernel = pytest.mark.skipif(not native.available(),
+                                  reason=f"compiled kernel unavailable: {native.status()}")
 
 CASES = [("smib", "thesis"), ("ch3_siso", "thesis"), ("wscc_3m9b", "constrained"),
          ("eskom_2pss", "thesis"), ("eskom_pss_gov", "thesis")]
@@ -43,6 +46,7 @@ def loop_stack(case, variant, N=300, seed=0):
     return p._assemble(p._loop_plant, *Ks)
 
 
+@needs_kernel
 @pytest.mark.parametrize("case,variant", CASES)
 def test_thesis_loops_against_lapack(case, variant):
     M = loop_stack(case, variant)
@@ -84,6 +88,7 @@ def hostile_stacks():
     return out
 
 
+@needs_kernel
 @pytest.mark.parametrize("name", list(hostile_stacks()))
 def test_hostile_stacks(name):
     stacks = hostile_stacks()
@@ -108,6 +113,7 @@ def test_hostile_stacks(name):
             assert matched_error(a, b) < 1e-9
 
 
+@needs_kernel
 def test_known_roots_of_a_companion_matrix():
     roots = np.array([-1, -2, -3, -0.5 + 4j, -0.5 - 4j, -0.1 + 1j, -0.1 - 1j])
     c = np.real(np.poly(roots))
@@ -117,6 +123,7 @@ def test_known_roots_of_a_companion_matrix():
     assert matched_error(native.eigvals(C[None])[0], roots) < 1e-10
 
 
+@needs_kernel
 def test_non_finite_rows_and_large_matrices():
     rng = np.random.default_rng(1)
     M = rng.standard_normal((4, 6, 6))
@@ -129,6 +136,7 @@ def test_non_finite_rows_and_large_matrices():
         native.eigvals(np.zeros((3, 4)))
 
 
+@needs_kernel
 def test_problem_results_with_and_without_the_kernel(monkeypatch):
     """The batched evaluation gives the same numbers with the kernel and with numpy."""
     p = ho.cases.load("wscc_3m9b").problem("constrained")
@@ -138,3 +146,31 @@ def test_problem_results_with_and_without_the_kernel(monkeypatch):
     b = p.evaluate_unit_batch(U)
     assert np.array_equal(a["objective"], b["objective"])
     assert np.max(np.abs(a["min_damping"] - b["min_damping"])) < 1e-7
+
+
+def test_without_a_compiler_numpy_is_used(tmp_path):
+    """No C compiler (CC points nowhere, empty cache): a clear status and numpy's results."""
+    code = (
+        "import numpy as np, hinf_opt as ho\n"
+        "print(ho.native.available(), ho.native.status())\n"
+        "M = np.random.default_rng(0).standard_normal((3, 5, 5))\n"
+        "a, b = ho.native.eigvals(M), np.linalg.eigvals(M)\n"
+        "print(np.array_equal(a, b))\n"
+        "p = ho.cases.load('smib').problem('thesis')\n"
+        "print(np.isfinite(p.evaluate_unit_batch(np.full((20, 5), 0.5))['min_damping']).all())\n")
+    env = {"PATH": "/usr/bin:/bin", "CC": "/nonexistent/cc", "HINF_OPT_CACHE": str(tmp_path),
+           "XDG_CACHE_HOME": str(tmp_path), "HOME": str(tmp_path), "TMPDIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert lines[0].startswith("False numpy fallback") and "nonexistent" in lines[0]
+    assert lines[1:] == ["True", "True"]
+
+
+def test_disabled_by_environment(tmp_path):
+    code = "import hinf_opt as ho; print(ho.native.available(), ho.native.status())"
+    env = {"PATH": "/usr/bin:/bin", "HINF_OPT_NATIVE": "0", "HOME": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert out.stdout.strip() == "False disabled by HINF_OPT_NATIVE", out.stderr
