@@ -420,8 +420,8 @@ class TuningProblem:
 
     def _min_damping(self, Ks) -> np.ndarray:
         """Smallest damping ratio of the loop modes for a stack of (finite) controllers: loop
-        matrices and eigenvalues in chunks over the threads for large stacks (numpy and LAPACK
-        release the GIL)."""
+        matrices and their eigenvalues (the compiled kernel, else LAPACK; both release the
+        GIL) in one chunk per thread."""
         N = Ks[0].shape[0]
         n = threads()
 
