@@ -55,7 +55,7 @@ def _executor(n: int):
 
 
 _THREAD_MAP_WORK = 25_000  # CasADi's thread map pays off from candidates x frequencies ~ this
-_EIG_CHUNK_MIN = 8  # eigenvalue stacks are split over threads from 2 x this many candidates
+_EIG_CHUNK_MIN = 48  # eigenvalue stacks are split over threads from 2 x this many (measured)
 _GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
 
 

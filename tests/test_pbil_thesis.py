@@ -144,7 +144,7 @@ def test_global_search_reaches_the_best_known_3m9b_design(wscc):
     assert wins >= 10, wins
 
 
-@pytest.mark.parametrize("N", [20, 300])  # padded small chunks; CasADi thread map + chunks
+@pytest.mark.parametrize("N", [100, 300])  # threaded eigenvalues; and CasADi thread map
 def test_batched_results_do_not_depend_on_the_thread_count(monkeypatch, N):
     U = np.random.default_rng(4).uniform(size=(N, 5))
     out = []
