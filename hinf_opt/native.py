@@ -154,9 +154,9 @@ def eigvals(stack: np.ndarray) -> np.ndarray:
     failed = lib.hinf_eigvals(N, n, a.ctypes.data, wr.ctypes.data, wi.ctypes.data,
                               work.ctypes.data)  # ctypes releases the GIL for the call
     out = wr + 1j * wi
-    if failed:
-        bad = np.flatnonzero(np.isnan(wr[:, 0]))
+    bad = np.flatnonzero(~np.all(np.isfinite(wr) & np.isfinite(wi), axis=1))
+    if failed or bad.size:  # no convergence, or overflow on huge entries: LAPACK for those
         fin = bad[np.all(np.isfinite(a[bad].reshape(bad.size, -1)), axis=1)]
-        if fin.size:  # QR did not converge: LAPACK for those
+        if fin.size:
             out[fin] = np.linalg.eigvals(a[fin])
     return out

@@ -130,6 +130,8 @@ def test_non_finite_rows_and_large_matrices():
     M[2, 1, 3] = np.nan
     out = native.eigvals(M)
     assert np.all(np.isnan(out[2])) and np.all(np.isfinite(out[[0, 1, 3]]))
+    huge = rng.standard_normal((2, 6, 6)) * 1e200  # overflow inside the kernel -> LAPACK
+    assert matched_error(native.eigvals(huge)[0] / 1e200, np.linalg.eigvals(huge)[0] / 1e200) < 1e-9
     big = rng.standard_normal((2, native.MAX_N + 1, native.MAX_N + 1))  # numpy fallback
     assert matched_error(native.eigvals(big)[0], np.linalg.eigvals(big)[0]) < 1e-9
     with pytest.raises(ValueError, match="stack"):
