@@ -31,6 +31,7 @@ import numpy as np
 __all__ = ["available", "eigvals", "status"]
 
 MAX_N = 64  # the kernel's Householder buffer
+_GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
 _LOCK = threading.Lock()
 _STATE: dict = {}
 
@@ -89,6 +90,8 @@ def _build(src: bytes) -> Path:
 
 
 def _load():
+    if "lib" in _STATE:  # the hot path: no lock once loaded
+        return _STATE["lib"]
     with _LOCK:
         if "lib" in _STATE:
             return _STATE["lib"]
@@ -133,9 +136,21 @@ def status() -> str:
     return _STATE["status"]
 
 
-def eigvals(stack: np.ndarray) -> np.ndarray:
+def _eigvals_releasing_gil(M: np.ndarray) -> np.ndarray:
+    """``np.linalg.eigvals`` of a stack, padded with zero matrices (free: balancing isolates
+    every eigenvalue) to more than `_GIL_THRESHOLD` eigenvalues, so that numpy releases the GIL
+    and two threads really run in parallel; small stacks otherwise serialise on the GIL."""
+    m, n = M.shape[0], M.shape[-1]
+    pad = _GIL_THRESHOLD // max(n, 1) + 1 - m
+    if pad <= 0:
+        return np.linalg.eigvals(M)
+    return np.linalg.eigvals(np.concatenate([M, np.zeros((pad, n, n))]))[:m]
+
+
+def eigvals(stack: np.ndarray, *, threaded: bool = False) -> np.ndarray:
     """Eigenvalues of a (N, n, n) real stack (order within a matrix unspecified), like
-    ``np.linalg.eigvals``; non-finite matrices give NaN rows."""
+    ``np.linalg.eigvals``; non-finite matrices give NaN rows.  ``threaded``: the caller runs
+    several stacks on threads at once, so the numpy fallback makes numpy release the GIL."""
     stack = np.asarray(stack, dtype=float)
     if stack.ndim != 3 or stack.shape[1] != stack.shape[2]:
         raise ValueError(f"expected a (N, n, n) stack, got shape {stack.shape}")
@@ -145,7 +160,7 @@ def eigvals(stack: np.ndarray) -> np.ndarray:
         out = np.full((N, n), np.nan + 0j)
         ok = np.all(np.isfinite(stack.reshape(N, -1)), axis=1)
         if ok.any():
-            out[ok] = np.linalg.eigvals(stack[ok])
+            out[ok] = (_eigvals_releasing_gil if threaded else np.linalg.eigvals)(stack[ok])
         return out
     a = np.ascontiguousarray(stack)
     wr = np.empty((N, n))

@@ -56,18 +56,6 @@ def _executor(n: int):
 
 _THREAD_MAP_WORK = 25_000  # CasADi's thread map pays off from candidates x frequencies ~ this
 _EIG_CHUNK_MIN = 48  # eigenvalue stacks are split over threads from 2 x this many (measured)
-_GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
-
-
-def _eigvals_releasing_gil(M: np.ndarray) -> np.ndarray:
-    """``np.linalg.eigvals`` of a stack, padded with zero matrices (free: balancing isolates
-    every eigenvalue) to more than `_GIL_THRESHOLD` eigenvalues, so that numpy releases the GIL
-    and two threads really run in parallel; small stacks otherwise serialise on the GIL."""
-    m, n = M.shape[0], M.shape[-1]
-    pad = _GIL_THRESHOLD // max(n, 1) + 1 - m
-    if pad <= 0:
-        return np.linalg.eigvals(M)
-    return np.linalg.eigvals(np.concatenate([M, np.zeros((pad, n, n))]))[:m]
 
 
 @dataclass
@@ -425,22 +413,17 @@ class TuningProblem:
         N = Ks[0].shape[0]
         n = threads()
 
-        eig = native.eigvals if native.available() else np.linalg.eigvals
-
-        def chunk(ks, eig=eig):
-            lam = eig(self._assemble(self._loop_plant, *ks))
+        def chunk(ks, threaded=False):
+            lam = native.eigvals(self._assemble(self._loop_plant, *ks), threaded=threaded)
             return np.min(damping_of(lam), axis=1)
 
         if n == 1 or N < 2 * _EIG_CHUNK_MIN:
-            mind = chunk(Ks)
-        else:  # the calling thread takes the first chunk itself: one hand-off fewer
-            if eig is np.linalg.eigvals:
-                eig = _eigvals_releasing_gil
-            cuts = np.array_split(np.arange(N), n)
-            parts = [[k[c[0]:c[-1] + 1] for k in Ks] for c in cuts]
-            futures = [_executor(n - 1).submit(chunk, ks, eig) for ks in parts[1:]]
-            mind = np.concatenate([chunk(parts[0], eig)] + [f.result() for f in futures])
-        return mind
+            return chunk(Ks)
+        # the calling thread takes the first chunk itself: one hand-off fewer
+        cuts = np.array_split(np.arange(N), n)
+        parts = [[k[c[0]:c[-1] + 1] for k in Ks] for c in cuts]
+        futures = [_executor(n - 1).submit(chunk, ks, True) for ks in parts[1:]]
+        return np.concatenate([chunk(parts[0], True)] + [f.result() for f in futures])
 
     @staticmethod
     def _assemble(plant, Ak, Bk, Ck, Dk) -> np.ndarray:

@@ -181,7 +181,7 @@ def test_disabled_by_environment(tmp_path):
 def test_numpy_path_padding_for_the_gil():
     """The numpy fallback pads small stacks with zero matrices (so numpy releases the GIL);
     the eigenvalues of the real matrices are untouched."""
-    from hinf_opt.problem import _eigvals_releasing_gil
+    from hinf_opt.native import _eigvals_releasing_gil
 
     M = np.random.default_rng(5).standard_normal((3, 5, 5))
     assert np.array_equal(_eigvals_releasing_gil(M), np.linalg.eigvals(M))
