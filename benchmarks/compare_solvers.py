@@ -15,7 +15,7 @@ import time
 import hinf_opt as ho
 from hinf_opt.result import compare
 from hinf_opt.solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
-from hinf_opt.solvers.pbil import thesis_pbil_settings
+from hinf_opt.thesis import thesis_pbil_settings
 
 PROBLEMS = {"smib": ("thesis", {}), "wscc_3m9b": ("constrained", {"min_damping": 0.202}),
             "eskom_2pss": ("thesis", {}), "eskom_pss_gov": ("thesis", {}),

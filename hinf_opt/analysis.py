@@ -8,7 +8,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .closed_loop import (NUMPY_OPS, Loop, check_well_posed, lft_state_space, loop_state_mask,
+from .closed_loop import (NUMPY_OPS, Loop, check_well_posed, closed_loop_state_space, lft,
                           reduced_blocks)
 from .errors import ModelError, UnstableClosedLoopError
 from .systems import GeneralizedPlant, Plant, _freqresp, block_diag
@@ -263,19 +263,23 @@ class ClosedLoop:
                     f"inputs) but the loop has {len(lp.controls)} control(s) and "
                     f"{len(lp.measurements)} measurement(s)")
             parts.append((Ak, Bk, Ck, Dk))
-        self.controller_parts = parts
         Ak = block_diag([p[0] for p in parts])
         Bk = block_diag([p[1] for p in parts])
         Ck = block_diag([p[2] for p in parts])
         Dk = block_diag([p[3] for p in parts])
         P = reduced_blocks(gp, loops)
         check_well_posed(P[8], Dk)
-        self.A, self.B, self.C, self.D = lft_state_space(NUMPY_OPS, P, Ak, Bk, Ck, Dk)
+        self.A, self.B, self.C, self.D = closed_loop_state_space(NUMPY_OPS, P, Ak, Bk, Ck, Dk)
         self.n_controller_states = Ak.shape[0]
         ctrl_names = [f"{lp.name}.x{i + 1}" for lp, p in zip(loops, parts)
                       for i in range(p[0].shape[0])]
         self.state_names = tuple(gp.state_names) + tuple(ctrl_names)
-        self.loop_mask = loop_state_mask(gp, self.n_controller_states)
+        from .modes import structural_loop_states
+
+        # the loop's own modes: plant states the loops reach and see (not, e.g., the weights'),
+        # and the controllers'
+        self.loop_mask = np.concatenate([structural_loop_states(P[0], P[2], P[4]),
+                                         np.ones(self.n_controller_states, bool)])
         self._P = P
         self._K = (Ak, Bk, Ck, Dk)
 
@@ -292,9 +296,11 @@ class ClosedLoop:
         ev = self.eigenvalues(loop_only)
         return float(np.min(damping(ev))) if ev.size else 1.0
 
-    def is_stable(self) -> bool:
+    def is_stable(self, margin: float = 0.0) -> bool:
+        """Every closed-loop eigenvalue (weights' states included) has real part < -margin
+        (``margin`` = 0: strictly in the open left half-plane)."""
         ev = np.linalg.eigvals(self.A) if self.A.size else np.zeros(0)
-        return bool(np.all(ev.real < 0))
+        return bool(np.all(ev.real < -margin))
 
     # ----- channels -----------------------------------------------------------------------
     def channel(self, channel) -> Plant:
@@ -319,9 +325,7 @@ class ClosedLoop:
         K = _freqresp(*self._K, omega)
         nz, nw = len(iz), len(iw)
         P11, P12, P21, P22 = Pw[:, :nz, :nw], Pw[:, :nz, nw:], Pw[:, nz:, :nw], Pw[:, nz:, nw:]
-        I = np.eye(P22.shape[1])
-        X = np.linalg.solve(I[None] - P22 @ K, P21)
-        return P11 + P12 @ K @ X
+        return lft(NUMPY_OPS, P11, P12, P21, P22, K)
 
     def sigma_max(self, omega, channels) -> np.ndarray:
         """max over channels of sigma_max(T_channel(j w)) for each w."""

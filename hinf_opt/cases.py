@@ -19,6 +19,7 @@ from .closed_loop import Loop
 from .errors import ModelError, SignalError
 from .systems import GeneralizedPlant, Plant, parse_linear_combination
 from .weights import augment
+from . import thesis as _thesis  # noqa: F401  (registers the thesis' structures and policies)
 
 __all__ = ["names", "load", "Case", "model_path"]
 
@@ -143,9 +144,6 @@ class Case:
                                  source=self.source, field=f"controllers.{cname}")
 
     # ----- thesis reference -------------------------------------------------------------------
-    def reference_names(self) -> list[str]:
-        return list(self.controllers)
-
     def reference(self, name: str) -> list:
         """The thesis controller set ``name`` as `control.TransferFunction` objects, loop order."""
         import control
@@ -192,8 +190,8 @@ class Case:
         thesis values; ``bounds`` is ``{loop: {param: (lo, hi)}}``; ``structures`` replaces a
         loop's structure (``{loop: Structure}``).
         """
-        from . import structures as st
         from .problem import TuningProblem
+        from .structures import Structure
 
         spec = self.problem_spec(variant)
         variant = variant or self.default_variant()
@@ -208,7 +206,7 @@ class Case:
                                  source=self.source, field=f"problems.{variant}.loops")
             else:
                 sd = ls["structure"]
-                cls = getattr(st, sd["type"], None)
+                cls = Structure._registry.get(sd.get("type"))
                 if cls is None:
                     raise ModelError(f"unknown structure type '{sd['type']}'", source=self.source,
                                      field=f"problems.{variant}.loops.{lp.name}")

@@ -33,7 +33,7 @@ def add_tune_parser(sub):
 
 def build_solver(args, case):
     from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
-    from .solvers.pbil import thesis_pbil_settings
+    from .thesis import thesis_pbil_settings
 
     progress = None if not args.quiet else False
     if args.solver == "ipopt":

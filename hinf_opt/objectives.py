@@ -1,14 +1,17 @@
-"""Objective and constraint building blocks.
+"""The sampled frequency-domain objective: complex arithmetic on rows over a frequency grid.
 
-* Complex element-wise arithmetic on CasADi rows (one entry per frequency), used to evaluate the
-  closed-loop frequency response from the plant's response (computed once) and the controllers'
-  (cheap in theta): T = P11 + P12 K (I - P22 K)^-1 P21.
-* Squared largest singular values of such matrices, smooth where the channel is a column or a
-  row, closed form for a 2-column (or 2-row) channel.
-* Eigenvalue constraints ``Re(l) + zeta |l| + shift <= 0`` with exact derivatives from the
-  eigenvector sensitivity ``dl = v^H dA u / (v^H u)`` (CasADi cannot differentiate eig of a
-  non-symmetric matrix), as a CasADi Callback of the parameters whose Jacobian is another
-  Callback.
+* `CRow`: a complex row (one value per grid frequency) as a pair of real CasADi rows; a matrix is
+  a list of lists of CRow, ``None`` standing for an identically zero entry.  Every operation is
+  one CasADi (MX) element-wise operation over the whole grid.
+* `CROW_OPS`: those matrices as `closed_loop.Ops`, so the closed-loop response
+  ``T = Fl(P(jw), K(jw))`` is the package's one LFT; the linear solve is a complex Householder QR
+  per frequency (backward stable, no pivoting needed).
+* `sigma2_rows`: the squared largest singular value of a channel per frequency: the squared
+  Euclidean norm for a row or column channel, a closed form for two rows or columns, and a
+  compiled SVD (`SigmaMax2`, a CasADi Callback with the exact derivative
+  d sigma^2 = 2 sigma Re(u^H dT v)) for wider channels.
+* `controller_response`: K(jw) of a structure: its polynomials for transfer-function structures,
+  a per-frequency real solve ``Ck (jwI - Ak)^-1 Bk + Dk`` for state-space ones.
 """
 
 from __future__ import annotations
@@ -17,10 +20,12 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
-__all__ = ["CRow", "cmat_solve", "sigma2_rows", "ModeConstraint", "eig_constraint_values",
-           "damping_of", "leverrier"]
+from .closed_loop import Ops
+from .modes import damping_of  # noqa: F401  (re-exported: it lived here before)
+
+__all__ = ["CRow", "CROW_OPS", "cmat_mul", "crow_solve", "sigma2_rows", "SigmaMax2",
+           "controller_response"]
 
 
 @dataclass
@@ -43,12 +48,34 @@ class CRow:
         d = o.re * o.re + o.im * o.im
         return CRow((self.re * o.re + self.im * o.im) / d, (self.im * o.re - self.re * o.im) / d)
 
+    def conj(self):
+        return CRow(self.re, -self.im)
+
+    def scale(self, a):
+        """times a real row or scalar"""
+        return CRow(self.re * a, self.im * a)
+
     def abs2(self):
         return self.re * self.re + self.im * self.im
 
 
+_ONE = CRow(1.0, 0.0)
+
+
+def _add(x, y):
+    if x is None:
+        return y
+    if y is None:
+        return x
+    return x + y
+
+
+def _neg(x):
+    return None if x is None else CRow(-x.re, -x.im)
+
+
 def cmat_mul(X, Y):
-    """Product of two matrices of CRow entries (lists of lists)."""
+    """Product of two matrices of CRow entries (lists of lists, None = 0)."""
     n, m, p = len(X), len(Y), len(Y[0]) if Y else 0
     out = []
     for i in range(n):
@@ -58,59 +85,101 @@ def cmat_mul(X, Y):
             for k in range(m):
                 if X[i][k] is None or Y[k][j] is None:
                     continue
-                t = X[i][k] * Y[k][j]
-                acc = t if acc is None else acc + t
+                acc = _add(acc, X[i][k] * Y[k][j])
             row.append(acc)
         out.append(row)
     return out
 
 
-def cmat_solve(M, R):
-    """Solve M X = R per frequency by Gaussian elimination without pivoting (M is I - P22 K,
-    close to the identity for the small loop gains of interest; a zero pivot shows up as
-    inf/nan, which the caller treats as an ill-posed candidate)."""
+def cmat_add(X, Y):
+    return [[_add(x, y) for x, y in zip(rx, ry)] for rx, ry in zip(X, Y)]
+
+
+def cmat_sub(X, Y):
+    return [[_add(x, _neg(y)) for x, y in zip(rx, ry)] for rx, ry in zip(X, Y)]
+
+
+def cmat_eye(n):
+    return [[_ONE if i == j else None for j in range(n)] for i in range(n)]
+
+
+def crow_solve(M, R):
+    """Solve ``M X = R`` per frequency by complex Householder QR (backward stable without
+    pivoting).  A 1x1 system is one division.  A singular M shows up as inf/NaN entries, which
+    callers treat as an ill-posed candidate."""
     n = len(M)
+    if n == 1:
+        return [[None if r is None else r / M[0][0] for r in R[0]]]
     M = [list(r) for r in M]
     R = [list(r) for r in R]
-    for k in range(n):
-        piv = M[k][k]
+    for k in range(n - 1):
+        below = [M[i][k] for i in range(k + 1, n)]
+        if all(x is None for x in below):
+            continue  # this column is already triangular
+        x0 = M[k][k] if M[k][k] is not None else CRow(0.0, 0.0)
+        norm2 = x0.abs2()
+        for x in below:
+            if x is not None:
+                norm2 = norm2 + x.abs2()
+        norm = ca.sqrt(norm2)
+        a0 = ca.sqrt(x0.abs2())
+        zero = a0 == 0
+        a0s = a0 + zero
+        phase = CRow(x0.re / a0s + zero, x0.im / a0s)  # x0/|x0|, or 1 where x0 = 0
+        v = [x0 + phase.scale(norm)] + below
+        two_over_vhv = 2.0 / (2.0 * norm * (norm + a0))
+        cols_M = [[M[i][j] for i in range(k, n)] for j in range(k + 1, n)]
+        cols_R = [[R[i][j] for i in range(k, n)] for j in range(len(R[0]))]
+        new_M = [_reflect(v, c, two_over_vhv) for c in cols_M]
+        new_R = [_reflect(v, c, two_over_vhv) for c in cols_R]
+        for jj, c in enumerate(new_M):
+            for ii, x in enumerate(c):
+                M[k + ii][k + 1 + jj] = x
+        for jj, c in enumerate(new_R):
+            for ii, x in enumerate(c):
+                R[k + ii][jj] = x
+        M[k][k] = CRow(-phase.re * norm, -phase.im * norm)
         for i in range(k + 1, n):
-            if M[i][k] is None:
-                continue
-            f = M[i][k] / piv
-            for j in range(k, n):
-                if M[k][j] is not None:
-                    M[i][j] = (M[i][j] - f * M[k][j]) if M[i][j] is not None else \
-                        (CRow(0, 0) - f * M[k][j])
-            for j in range(len(R[0])):
-                if R[k][j] is not None:
-                    R[i][j] = (R[i][j] - f * R[k][j]) if R[i][j] is not None else \
-                        (CRow(0, 0) - f * R[k][j])
+            M[i][k] = None
     X = [[None] * len(R[0]) for _ in range(n)]
     for i in reversed(range(n)):
         for j in range(len(R[0])):
             acc = R[i][j]
             for k in range(i + 1, n):
                 if M[i][k] is not None and X[k][j] is not None:
-                    t = M[i][k] * X[k][j]
-                    acc = (acc - t) if acc is not None else (CRow(0, 0) - t)
+                    acc = _add(acc, _neg(M[i][k] * X[k][j]))
             X[i][j] = None if acc is None else acc / M[i][i]
     return X
 
 
-def sigma2_rows(T):
-    """Squared largest singular value of a matrix of CRow entries, per frequency.
+def _reflect(v, c, two_over_vhv):
+    """``c - v (2 v^H c / v^H v)`` for a column c (None entries are zero)."""
+    s = None
+    for vi, ci in zip(v, c):
+        if vi is not None and ci is not None:
+            s = _add(s, vi.conj() * ci)
+    if s is None:
+        return list(c)
+    t = s.scale(two_over_vhv)
+    return [_add(ci, None if vi is None else _neg(vi * t)) for vi, ci in zip(v, c)]
+
+
+CROW_OPS = Ops(mul=cmat_mul, add=cmat_add, sub=cmat_sub, solve=crow_solve, eye=cmat_eye,
+               blocks=None, part=None)
+
+
+# ---------------------------------------------------------------------------------------------
+# the largest singular value per frequency
+# ---------------------------------------------------------------------------------------------
+
+def sigma2_rows(T, *, nw: int | None = None, callbacks: list | None = None,
+                fd_hessian: bool = False):
+    """Squared largest singular value of a matrix of CRow entries, per frequency (one row).
 
     Column or row channels: the squared Euclidean norm (smooth).  Two columns (or two rows): the
-    largest eigenvalue of the 2x2 Gram matrix in closed form.  Larger matrix channels are not
-    supported by the symbolic path (split them into column channels, whose max is a lower bound,
-    or use the exact norm in analysis)."""
+    largest eigenvalue of the 2x2 Gram matrix in closed form.  Wider channels: `SigmaMax2`, a
+    compiled SVD per frequency with its exact derivative (kept alive in ``callbacks``)."""
     p, m = len(T), len(T[0])
-    zero = None
-
-    def a2(x):
-        return x.abs2() if x is not None else zero
-
     entries = [x for r in T for x in r if x is not None]
     if not entries:
         raise ValueError("the channel is structurally zero")
@@ -129,8 +198,7 @@ def sigma2_rows(T):
             for x, y in zip(u, v):
                 if x is None or y is None:
                     continue
-                t = CRow(x.re, -x.im) * y
-                acc = t if acc is None else acc + t
+                acc = _add(acc, x.conj() * y)
             return acc if acc is not None else CRow(0, 0)
 
         g11 = dot(cols[0], cols[0]).re
@@ -138,127 +206,28 @@ def sigma2_rows(T):
         g12 = dot(cols[0], cols[1])
         half = 0.5 * (g11 - g22)
         return 0.5 * (g11 + g22) + ca.sqrt(half * half + g12.abs2() + 1e-300)
-    raise NotImplementedError(
-        f"a {p}x{m} matrix channel: the symbolic sigma-max handles column, row and 2-wide "
-        "channels; give the channel as several column channels")
+    if nw is None:
+        raise ValueError("a channel wider than 2 needs the grid size nw")
+    width = int(nw)
+    zero = ca.DM.zeros(1, width)
+    re = ca.vertcat(*[(x.re if x is not None else zero) + zero for r in T for x in r])
+    im = ca.vertcat(*[(x.im if x is not None else zero) + zero for r in T for x in r])
+    cb = SigmaMax2(f"sigma2_{p}x{m}_{len(callbacks or [])}", p, m, width, fd_hessian=fd_hessian)
+    if callbacks is not None:
+        callbacks.append(cb)
+    return cb(ca.vertcat(re, im))
 
 
-def leverrier(Ak, Bk, Ck, Dk):
-    """K(s) = N(s)/d(s) of a state-space controller by Faddeev-LeVerrier.
+class SigmaMax2(ca.Callback):
+    """x (2 p m rows: Re T row-major, then Im T; one column per frequency) -> sigma_max(T)^2
+    per frequency, with the exact Jacobian from the top singular vectors:
+    d sigma^2 / d Re T_ij = 2 sigma Re(conj(u_i) v_j), d / d Im T_ij = -2 sigma Im(conj(u_i) v_j).
+    (Exact where the largest singular value is simple, the usual caveat of a max.)"""
 
-    Returns (num, den): ``den`` the coefficients of det(sI - A), lowest power first, and ``num``
-    a list (lowest power first) of (nu x ny) coefficient matrices of C adj(sI - A) B + D d(s).
-    Works for CasADi SX/MX and numpy inputs of small order.
-    """
-    n = Ak.shape[0]
-    if n == 0:
-        return [Dk], [1.0]
-    eye = ca.DM.eye(n) if not isinstance(Ak, np.ndarray) else np.eye(n)
-    M = eye
-    c = [1.0]  # c[k] multiplies s^(n-k)
-    Ms = [M]
-    for k in range(1, n + 1):
-        AM = Ak @ M
-        ck = -_trace(AM) / k
-        c.append(ck)
-        if k < n:
-            M = AM + ck * eye
-            Ms.append(M)
-    # adj(sI - A) = sum_{k=0}^{n-1} s^(n-1-k) Ms[k]; den = sum_k c[k] s^(n-k)
-    num_hi = [Ck @ Ms[k] @ Bk for k in range(n)]  # coefficient of s^(n-1-k)
-    den_low = [c[n - j] for j in range(n + 1)]     # coefficient of s^j
-    num_low = []
-    for j in range(n + 1):                        # coefficient of s^j
-        term = Dk * den_low[j]
-        if j <= n - 1:
-            term = term + num_hi[n - 1 - j]
-        num_low.append(term)
-    return num_low, den_low
-
-
-def _trace(M):
-    return ca.trace(M) if not isinstance(M, np.ndarray) else np.trace(M)
-
-
-# ---------------------------------------------------------------------------------------------
-# eigenvalue constraints
-# ---------------------------------------------------------------------------------------------
-
-def damping_of(eigs):
-    eigs = np.asarray(eigs)
-    mag = np.abs(eigs)
-    return np.where(mag > 0, -eigs.real / np.where(mag > 0, mag, 1.0), 0.0)
-
-
-def n_mode_constraints(n: int) -> int:
-    """Constraints kept for an n x n matrix: one per mode, conjugates once, the ceil(n/2) largest
-    (a real n x n matrix always has at least ceil(n/2) eigenvalues with Im >= 0)."""
-    return (n + 1) // 2
-
-
-def eig_constraint_values(A, zeta: float, shift: float = 0.0, *, with_jacobian: bool = False,
-                          ratio: bool = False):
-    """g_i = Re(l_i) + zeta |l_i| + shift per mode of A (conjugate pairs once), sorted
-    descending, the ceil(n/2) largest.
-
-    Keeping each pair once keeps the constraint Jacobian free of duplicated rows (which IPOPT
-    handles poorly); the dropped values are the most negative, inactive ones.  With
-    ``with_jacobian``: also dg/dvec(A) (column-major vec, CasADi's layout), rows in the same
-    order, from the left/right eigenvectors."""
-    n = A.shape[0]
-    m = n_mode_constraints(n)
-    if with_jacobian:
-        lam, vl, vr = scipy.linalg.eig(A, left=True, right=True)
-    else:
-        lam = np.linalg.eigvals(A)
-    mag = np.abs(lam)
-    if ratio:  # zeta_min - zeta(l): scale-free (each mode weighted alike)
-        g = (lam.real + shift) / np.maximum(mag, 1e-12) + zeta
-    else:
-        g = lam.real + zeta * mag + shift
-    upper = np.flatnonzero(lam.imag >= 0)
-    # a complex pair in the upper half plane is kept once; real eigenvalues each once
-    cand = upper if upper.size >= m else np.arange(n)
-    order = cand[np.argsort(-g[cand], kind="stable")][:m]
-    if not with_jacobian:
-        return g[order]
-    J = np.zeros((m, n * n))
-    for r, i in enumerate(order):
-        u = vr[:, i]
-        v = vl[:, i]
-        s = np.vdot(v, u)  # v^H u
-        if abs(s) < 1e-300:
-            s = 1e-300
-        G = np.outer(np.conj(v), u) / s  # dl/dA[j,k]
-        li = lam[i]
-        mi = abs(li)
-        dmag = (np.conj(li) * G).real / mi if mi > 0 else np.zeros_like(G.real)
-        if ratio:
-            mi = max(mi, 1e-12)
-            dg = G.real / mi - (li.real + shift) * dmag / mi ** 2
-        else:
-            dg = G.real + zeta * dmag
-        J[r] = dg.ravel(order="F")
-    return g[order], J
-
-
-class ModeConstraint(ca.Callback):
-    """Mode constraints as a function of the parameters u directly: u -> sorted g (m).
-
-    ``a_fun(u) -> vec(A)`` and ``a_jac(u) -> d vec(A)/du`` are compiled CasADi functions; the
-    Jacobian dg/du = dg/dvec(A) dvec(A)/du is exact (eigenvector sensitivity).  The Jacobian
-    callback is finite-differenced by CasADi where second derivatives are asked for (an exact
-    Lagrangian Hessian for IPOPT): p directions, cheap for fixed-structure controllers.
-    """
-
-    def __init__(self, name: str, a_fun: ca.Function, a_jac: ca.Function, n: int, zeta: float,
-                 shift: float = 0.0, ratio: bool = False, fd_hessian: bool = True):
+    def __init__(self, name, p, m, nw, fd_hessian=False):
         ca.Callback.__init__(self)
-        self.a_fun, self.a_jac = a_fun, a_jac
-        self.n, self.p = int(n), int(a_fun.size1_in(0))
-        self.zeta, self.shift, self.ratio = float(zeta), float(shift), ratio
+        self.p, self.m, self.nw = int(p), int(m), int(nw)
         self.fd_hessian = fd_hessian
-        self.m = n_mode_constraints(self.n)
         self._jac = None
         self.construct(name, {"enable_fd": False})
 
@@ -269,35 +238,46 @@ class ModeConstraint(ca.Callback):
         return 1
 
     def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(self.p, 1)
+        return ca.Sparsity.dense(2 * self.p * self.m, self.nw)
 
     def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.m, 1)
+        return ca.Sparsity.dense(1, self.nw)
 
-    def _A(self, u):
-        return np.asarray(self.a_fun(u)).reshape(self.n, self.n, order="F")
+    def _T(self, x):
+        x = np.asarray(x)
+        pm = self.p * self.m
+        T = (x[:pm] + 1j * x[pm:]).T.reshape(self.nw, self.p, self.m)
+        return T
 
     def eval(self, arg):
-        A = self._A(arg[0])
-        if not np.all(np.isfinite(A)):
-            return [np.full(self.m, np.inf)]
-        return [eig_constraint_values(A, self.zeta, self.shift, ratio=self.ratio)]
+        T = self._T(arg[0])
+        with np.errstate(all="ignore"):
+            ok = np.all(np.isfinite(T.reshape(self.nw, -1)), axis=1)
+            out = np.full(self.nw, np.inf)
+            if ok.any():
+                out[ok] = np.linalg.svd(T[ok], compute_uv=False)[:, 0] ** 2
+        return [out.reshape(1, -1)]
 
     def has_jacobian(self):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _ModeJacobian(name, self)
+        self._jac = _SigmaMax2Jacobian(name, self)
         return self._jac
 
 
-class _ModeJacobian(ca.Callback):
-    def __init__(self, name, parent: ModeConstraint):
+class _SigmaMax2Jacobian(ca.Callback):
+    def __init__(self, name, parent: SigmaMax2):
         ca.Callback.__init__(self)
         self.parent = parent
+        pr = parent
+        k = 2 * pr.p * pr.m
+        rows = np.repeat(np.arange(pr.nw), k)
+        cols = (np.arange(k)[None, :] + k * np.arange(pr.nw)[:, None]).ravel()
+        self._sp = ca.Sparsity.triplet(pr.nw, k * pr.nw, rows.tolist(), cols.tolist())
         opts = {"enable_fd": parent.fd_hessian}
         if parent.fd_hessian:
-            opts.update({"fd_method": "central", "fd_options": {"h": 1e-6}})
+            opts.update({"fd_method": "central", "fd_options": {"h": 1e-7}})
         self.construct(name, opts)
 
     def get_n_in(self):
@@ -308,15 +288,106 @@ class _ModeJacobian(ca.Callback):
 
     def get_sparsity_in(self, i):
         pr = self.parent
-        return ca.Sparsity.dense(pr.p, 1) if i == 0 else ca.Sparsity.dense(pr.m, 1)
+        return ca.Sparsity.dense(2 * pr.p * pr.m, pr.nw) if i == 0 else ca.Sparsity.dense(1, pr.nw)
 
     def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.parent.m, self.parent.p)
+        return self._sp
 
     def eval(self, arg):
         pr = self.parent
-        A = pr._A(arg[0])
-        if not np.all(np.isfinite(A)):
-            return [np.zeros((pr.m, pr.p))]
-        _, J = eig_constraint_values(A, pr.zeta, pr.shift, with_jacobian=True, ratio=pr.ratio)
-        return [J @ np.asarray(pr.a_jac(arg[0]))]
+        T = pr._T(arg[0])
+        vals = np.zeros((pr.nw, 2 * pr.p * pr.m))
+        ok = np.all(np.isfinite(T.reshape(pr.nw, -1)), axis=1)
+        if ok.any():
+            U, s, Vh = np.linalg.svd(T[ok])
+            u = U[:, :, 0]
+            v = np.conj(Vh[:, 0, :])
+            G = np.conj(u)[:, :, None] * v[:, None, :]  # (nw, p, m)
+            two_s = 2.0 * s[:, 0, None, None]
+            vals[ok] = np.concatenate([(two_s * G.real).reshape(-1, pr.p * pr.m),
+                                       (-two_s * G.imag).reshape(-1, pr.p * pr.m)], axis=1)
+        return [ca.DM(self._sp, vals.ravel())]
+
+
+# ---------------------------------------------------------------------------------------------
+# the controllers' frequency responses
+# ---------------------------------------------------------------------------------------------
+
+def controller_response(structures, parts, grid):
+    """K(j w) of every loop as a block-diagonal matrix of CRow entries (None = 0).
+
+    ``structures`` in loop order, ``parts`` their symbolic parameter columns (MX)."""
+    w = np.asarray(grid, float)
+    nw = w.size
+    nu = sum(s.n_outputs for s in structures)
+    ny = sum(s.n_inputs for s in structures)
+    K = [[None] * ny for _ in range(nu)]
+    r0 = c0 = 0
+    for s, th in zip(structures, parts):
+        blk = _structure_response(s, th, w)
+        for a in range(s.n_outputs):
+            for b in range(s.n_inputs):
+                K[r0 + a][c0 + b] = blk[a][b]
+        r0 += s.n_outputs
+        c0 += s.n_inputs
+    return K
+
+
+def _powers(w, deg):
+    jw = 1j * w
+    pw = np.vstack([jw ** k for k in range(deg + 1)])  # lowest power first
+    return ca.DM(pw.real), ca.DM(pw.imag)
+
+
+def _structure_response(s, th, w):
+    nw = w.size
+    if getattr(s, "is_fixed", False):  # a given controller: numbers
+        from .systems import _freqresp
+
+        A, B, C, D = s.ss(np.zeros(0))
+        H = _freqresp(A, B, C, D, w)
+        return [[None if not np.any(H[:, a, b]) else
+                 CRow(ca.DM(H[:, a, b].real.reshape(1, -1)), ca.DM(H[:, a, b].imag.reshape(1, -1)))
+                 for b in range(s.n_inputs)] for a in range(s.n_outputs)]
+    if hasattr(s, "num_den_function"):
+        num, den = s.num_den_function(th)
+        R, I = _powers(w, max(num.shape[1], den.shape[1]) - 1)
+
+        def peval(c):  # coefficients highest power first -> CRow
+            k = c.shape[1]
+            low = c[:, list(range(k - 1, -1, -1))]
+            return CRow(ca.mtimes(low, R[:k, :]), ca.mtimes(low, I[:k, :]))
+
+        return [[peval(num) / peval(den)]]
+    Ak, Bk, Ck, Dk = s.ss_symbolic(th)
+    if s.n_states == 0:
+        return [[CRow(Dk[a, b] * ca.DM.ones(1, nw), ca.DM.zeros(1, nw))
+                 for b in range(s.n_inputs)] for a in range(s.n_outputs)]
+    F = _ss_response_function(s.n_states, s.n_inputs, s.n_outputs)
+    re, im = F.map(nw)(Ak, Bk, Ck, Dk, ca.DM(w.reshape(1, -1)))
+    m = s.n_inputs
+    return [[CRow(re[a * m + b, :], im[a * m + b, :]) for b in range(m)]
+            for a in range(s.n_outputs)]
+
+
+_SS_CACHE: dict = {}
+
+
+def _ss_response_function(n, m, p):
+    """(Ak, Bk, Ck, Dk, w) -> Re, Im of Ck (jwI - Ak)^-1 Bk + Dk (p*m rows, row-major), by the
+    real 2n x 2n system [[-Ak, -wI], [wI, -Ak]] [Xr; Xi] = [Bk; 0] (symbolic QR solve)."""
+    key = (n, m, p)
+    if key not in _SS_CACHE:
+        A = ca.SX.sym("A", n, n)
+        B = ca.SX.sym("B", n, m)
+        C = ca.SX.sym("C", p, n)
+        D = ca.SX.sym("D", p, m)
+        w = ca.SX.sym("w")
+        eye = ca.SX.eye(n)
+        M = ca.vertcat(ca.horzcat(-A, -w * eye), ca.horzcat(w * eye, -A))
+        X = ca.solve(M, ca.vertcat(B, ca.SX.zeros(n, m)))
+        Kr = ca.mtimes(C, X[:n, :]) + D
+        Ki = ca.mtimes(C, X[n:, :])
+        _SS_CACHE[key] = ca.Function("ss_response", [A, B, C, D, w],
+                                     [ca.reshape(Kr.T, p * m, 1), ca.reshape(Ki.T, p * m, 1)])
+    return _SS_CACHE[key]

@@ -75,6 +75,14 @@ class Result:
     settings: dict = field(default_factory=dict)
     history: list[dict] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    #: the sampled objective agrees with the exact norm of every objective term (within
+    #: ``certification["tolerance"]``) and the design is feasible; None in older files
+    certified: bool | None = None
+    certification: dict = field(default_factory=dict)
+    #: per model (operating point): objective, exact norm, peak frequency, min damping, ...
+    models: dict = field(default_factory=dict)
+    #: fixed modes (no loop moves them) left out of a constraint on request
+    fixed_modes: list = field(default_factory=list)
 
     @property
     def x(self) -> np.ndarray:

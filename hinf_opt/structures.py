@@ -13,12 +13,27 @@ Structures
 ``Polynomial(m, n)``       ``k (s^m + a1 s^(m-1) + ... + am) / (s^n + b1 s^(n-1) + ... + bn)``
 ``GainZerosPoles(...)``    ``k prod(s + z_i) prod(s^2 + 2 sigma s + sigma^2 + omega^2) / (poles)``
 ``LeadLag(stages)``        ``kG (T1 s + 1)(T2 s + 1) / ((T3 s + 1)(T4 s + 1))`` [x washout]
-``FirstOrder()``           ``k (s + a) / (s + b)``
-``SecondOrder()``          ``k (s + a)(s + b) / ((s + c)(s + d))``
-``Governor()``             ``k (s + a) / ((s + b)(s + c))``
 ``StaticGain(p, m)``       ``Dk`` free (p x m), no states
 ``StateSpaceFixedOrder``   every entry of Ak, Bk, Ck (and optionally Dk) free
+``Custom(params, tf=/ss=)`` a function of the parameters (CasADi SX) gives num/den or Ak..Dk
+``Fixed(K)``               a given controller (no free parameters)
 =========================  =====================================================================
+
+(The thesis' own Eskom structures ``FirstOrder``, ``SecondOrder`` and ``Governor`` live with the
+cases, in :mod:`hinf_opt.thesis`.)
+
+Ties and expressions
+--------------------
+:meth:`Structure.tie` makes a parameter follow an expression of the others
+(``LeadLag(stages=2).tie(T2="T1", T4="T3")`` is two identical lead-lag stages, also spelt
+``LeadLag(stages=2, tie_stages=True)``).
+
+Controller stability
+--------------------
+:meth:`Structure.stability_conditions` gives smooth conditions for poles at real part <= -margin:
+bounds where the structure guarantees it (lead-lag time constants, positive pole parameters),
+Hurwitz conditions on the characteristic polynomial otherwise (finite at repeated poles, unlike
+eigenvalue derivatives).
 
 SISO structures are realised in the controllable canonical form of MATLAB's ``tf2ss``: with the
 transfer function written as ``(n0 s^n + ... + nn) / (s^n + d1 s^(n-1) + ... + dn)`` (monic
@@ -65,12 +80,12 @@ import control
 import numpy as np
 
 __all__ = [
-    "FirstOrder",
+    "Custom",
+    "Fixed",
     "GainZerosPoles",
-    "Governor",
     "LeadLag",
+    "Param",
     "Polynomial",
-    "SecondOrder",
     "StateSpaceFixedOrder",
     "StaticGain",
     "Structure",
@@ -89,14 +104,18 @@ _DIVIDES = (
 )
 
 
-class _Param(NamedTuple):
-    """Specification of one parameter, as a constructor declares it."""
+class Param(NamedTuple):
+    """Specification of one parameter, as a structure's constructor declares it: name, default
+    bounds, default start value and, if the realisation divides by it, why it must stay > 0."""
 
     name: str
     lower: float
     upper: float
     start: float
     positive_reason: str | None = None  # why the parameter must stay > 0, if it must
+
+
+_Param = Param
 
 
 # --------------------------------------------------------------------------------------------
@@ -193,9 +212,24 @@ def _factors(roots: np.ndarray) -> list[str]:
 class Structure(abc.ABC):
     """A controller parameterisation (abstract base class).
 
-    Subclasses declare their parameters and implement :meth:`_realise`. Instances are immutable
-    in practice: :meth:`fix`, :meth:`bounds`, :meth:`with_log_scale` and :meth:`with_x0` return
-    modified copies.
+    Subclasses declare their parameters (a list of :class:`Param`) and implement
+    :meth:`realise` (SISO transfer functions: :class:`TransferFunctionStructure` and
+    :meth:`~TransferFunctionStructure.polynomials`); :class:`Custom` wraps a function instead.
+    Instances are immutable in practice: :meth:`fix`, :meth:`tie`, :meth:`bounds`,
+    :meth:`with_log_scale` and :meth:`with_x0` return modified copies.
+
+    Writing a new structure::
+
+        class PSS1(TransferFunctionStructure):   # k (T s + 1) / (a T s + 1)
+            def __init__(self, **bounds):
+                super().__init__([Param("k", 0, 50, 1), Param("T", 1e-3, 10, 0.1),
+                                  Param("a", 0.05, 1, 0.2, "the pole is -1/(a T)")],
+                                 n_states=1, overrides=bounds)
+            def polynomials(self, p):   # p: parameter name -> CasADi SX (or float if fixed)
+                return [p["k"] * p["T"], p["k"]], [p["a"] * p["T"], 1.0]
+
+    (or ``Custom(params, tf=lambda p: (num, den))``).  Override :meth:`stability_conditions`
+    when the structure guarantees stable poles for parameters within simple bounds.
 
     Attributes
     ----------
@@ -211,23 +245,27 @@ class Structure(abc.ABC):
 
     def __init__(
         self,
-        params: Sequence[_Param],
-        groups: Mapping[str, Sequence[str]],
+        params: Sequence[Param],
+        groups: Mapping[str, Sequence[str]] | None = None,
         *,
         n_states: int,
-        n_inputs: int,
-        n_outputs: int,
-        args: Mapping[str, Any],
-        overrides: Mapping[str, Bounds],
-        log_scale: str | Iterable[str],
+        n_inputs: int = 1,
+        n_outputs: int = 1,
+        args: Mapping[str, Any] | None = None,
+        overrides: Mapping[str, Bounds] | None = None,
+        log_scale: str | Iterable[str] = (),
     ) -> None:
-        self.n_states = n_states
-        self.n_inputs = n_inputs
-        self.n_outputs = n_outputs
-        self._args = dict(args)
+        self.n_states = _count(n_states, "n_states")
+        self.n_inputs = _count(n_inputs, "n_inputs", minimum=1)
+        self.n_outputs = _count(n_outputs, "n_outputs", minimum=1)
+        self._args = dict(args or {})
+        params = [p if isinstance(p, Param) else Param(*p) for p in params]
         self._all = tuple(p.name for p in params)
+        if len(set(self._all)) != len(self._all):
+            raise ValueError(f"{type(self).__name__}: duplicate parameter names {self._all}")
         self._index = {name: i for i, name in enumerate(self._all)}
-        self._groups = {g: tuple(names) for g, names in groups.items() if names}
+        self._groups = {g: tuple(names) for g, names in (groups or {}).items() if names}
+        self._tied: dict[str, Any] = {}
         self._lower = np.array([p.lower for p in params], dtype=float)
         self._upper = np.array([p.upper for p in params], dtype=float)
         self._start = np.array([p.start for p in params], dtype=float)
@@ -237,7 +275,7 @@ class Structure(abc.ABC):
         self._functions: dict[str, ca.Function] = {}
         for name in self._all:
             self._check_bounds(name)
-        self._set_bounds(overrides)
+        self._set_bounds(overrides or {})
         self._set_log_scale(_as_names(log_scale), enabled=True)
 
     # ---- the parameter vector ---------------------------------------------------------------
@@ -245,12 +283,17 @@ class Structure(abc.ABC):
     @property
     def names(self) -> list[str]:
         """Names of the free parameters, in the order of ``theta``."""
-        return [n for n in self._all if n not in self._fixed]
+        return [n for n in self._all if n not in self._fixed and n not in self._tied]
 
     @property
     def n_params(self) -> int:
         """Number of free parameters (the length of ``theta``)."""
-        return len(self._all) - len(self._fixed)
+        return len(self.names)
+
+    @property
+    def tied(self) -> dict[str, Any]:
+        """The tied parameters and the expressions they follow."""
+        return dict(self._tied)
 
     @property
     def lower(self) -> np.ndarray:
@@ -308,6 +351,46 @@ class Structure(abc.ABC):
         new._set_fixed(values)
         return new
 
+    def tie(self: _S, **expressions: str | Callable[[Mapping[str, Any]], Any]) -> _S:
+        """Return a copy in which each named parameter follows an expression of the others.
+
+        An expression is a parameter name (``tie(T2="T1")``: both stages of a lead-lag alike), a
+        linear combination as text (``tie(T4="0.5*T3 + 0.1*T2")``), or a callable of the
+        parameter dict (CasADi SX values, floats where fixed) returning an SX expression (such a
+        structure cannot be saved with :meth:`to_dict`).  A tied parameter leaves ``theta``; its
+        own bounds no longer apply, so make sure the expression stays where the realisation needs
+        it (e.g. > 0 for a denominator time constant).
+        """
+        new = self._copy()
+        for name, expr in expressions.items():
+            if name not in self._index:
+                raise ValueError(f"{self._title()} has no parameter {name!r} to tie; "
+                                 f"parameters: {', '.join(self._all)}")
+            new._require_free(name, "tie")
+            if isinstance(expr, str):
+                from .systems import parse_linear_combination
+
+                try:
+                    terms = parse_linear_combination(expr)
+                except Exception as exc:
+                    raise ValueError(f"{self._label(name)}: cannot read the tie expression "
+                                     f"{expr!r} ({exc})") from None
+                bad = [t for t in terms if t not in self._index or t == name]
+                if bad:
+                    raise ValueError(f"{self._label(name)}: tie expression {expr!r} names "
+                                     f"{bad}, not other parameters of {self._title()}")
+                chained = [t for t in terms if t in new._tied]
+                if chained:
+                    raise ValueError(f"{self._label(name)}: tie expression {expr!r} names tied "
+                                     f"parameter(s) {chained}; tie to free or fixed ones")
+            elif not callable(expr):
+                raise ValueError(f"{self._label(name)}: a tie is a parameter name, a linear "
+                                 f"expression or a callable, got {expr!r}")
+            if any(isinstance(e, str) and name in _tie_names(e) for e in new._tied.values()):
+                raise ValueError(f"{self._label(name)}: another parameter is tied to it")
+            new._tied[name] = expr
+        return new
+
     def bounds(self: _S, **ranges: Bounds) -> _S:
         """Return a copy with new ``(lower, upper)`` bounds for the given names or groups."""
         new = self._copy()
@@ -330,6 +413,36 @@ class Structure(abc.ABC):
         return new
 
     # ---- realisations -----------------------------------------------------------------------
+
+    @property
+    def is_fixed(self) -> bool:
+        """A structure without free parameters is a given controller."""
+        return False
+
+    def stability_conditions(self, p: Mapping[str, Any], margin: float) -> list[tuple[Any, bool]]:
+        """Conditions ``g(p) <= 0`` that together put every controller pole at real part
+        <= -``margin``, each with a flag saying whether the parameters' bounds already guarantee
+        it.  Default: Hurwitz conditions on the characteristic polynomial of Ak shifted by the
+        margin (polynomial in the entries, so finite and smooth at repeated poles); transfer
+        function structures use their denominator."""
+        if self.n_states == 0:
+            return []
+        A = self.realise(p)[0]
+        return [(g, False) for g in hurwitz_conditions(charpoly(A), margin)]
+
+    def stability_function(self, margin: float) -> tuple[ca.Function | None, list[str]]:
+        """``theta -> g`` of the conditions the bounds do not guarantee (None if all are), and a
+        description of each condition kept."""
+        def build():
+            theta = ca.SX.sym("theta", self.n_params)
+            conds = self.stability_conditions(self._parameters(theta), margin)
+            kept = [ca.SX(g) for g, sure in conds if not sure]
+            return ca.Function("stability", [theta], [ca.vertcat(*kept) if kept else
+                                                      ca.SX(0, 1)])
+        f = self._cached(f"stab{margin!r}", build)
+        if f.size1_out(0) == 0:
+            return None, []
+        return f, [f"{self._title()} pole condition {i + 1}" for i in range(f.size1_out(0))]
 
     @property
     def ss_function(self) -> ca.Function:
@@ -397,17 +510,29 @@ class Structure(abc.ABC):
             "log_scale": [n for n, log in zip(self._all, self._log, strict=True) if log],
             "x0": {n: float(v) for n, v in zip(self._all, self._start, strict=True)},
             "fixed": dict(self._fixed),
+            "tied": self._tied_dict(),
         }
+
+    def _tied_dict(self) -> dict[str, str]:
+        out = {}
+        for n, e in self._tied.items():
+            if not isinstance(e, str):
+                raise ValueError(f"{self._label(n)} is tied by a callable, which cannot be saved;"
+                                 " tie by a name or a linear expression to save the structure")
+            out[n] = e
+        return out
 
     def __repr__(self) -> str:
         args = ", ".join(f"{k}={v!r}" for k, v in self._args.items())
         fixed = f", fixed={self._fixed!r}" if self._fixed else ""
-        return f"{type(self).__name__}({args}) <free: {', '.join(self.names)}{fixed}>"
+        tied = f", tied={ {k: (v if isinstance(v, str) else '<fn>') for k, v in self._tied.items()} !r}" \
+            if self._tied else ""
+        return f"{type(self).__name__}({args}) <free: {', '.join(self.names)}{fixed}{tied}>"
 
     # ---- to implement -----------------------------------------------------------------------
 
     @abc.abstractmethod
-    def _realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    def realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         """``(Ak, Bk, Ck, Dk)`` as SX matrices from every parameter by name (SX or float)."""
 
     # ---- internals --------------------------------------------------------------------------
@@ -419,7 +544,8 @@ class Structure(abc.ABC):
         return f"{self._title()} parameter {name!r}"
 
     def _free_mask(self) -> np.ndarray:
-        return np.array([n not in self._fixed for n in self._all], dtype=bool)
+        return np.array([n not in self._fixed and n not in self._tied for n in self._all],
+                        dtype=bool)
 
     def _copy(self: _S) -> _S:
         new = copy.copy(self)
@@ -428,6 +554,7 @@ class Structure(abc.ABC):
         new._start = self._start.copy()
         new._log = self._log.copy()
         new._fixed = dict(self._fixed)
+        new._tied = dict(self._tied)
         new._functions = {}
         return new
 
@@ -437,16 +564,26 @@ class Structure(abc.ABC):
         return self._functions[key]
 
     def _parameters(self, theta: ca.SX) -> dict[str, Any]:
-        """Every parameter by name: an entry of ``theta`` if free, a float if fixed."""
+        """Every parameter by name: an entry of ``theta`` if free, a float if fixed, the tie
+        expression's value if tied."""
         free = iter(range(self.n_params))
-        return {n: self._fixed[n] if n in self._fixed else theta[next(free)] for n in self._all}
+        p = {n: self._fixed[n] if n in self._fixed else theta[next(free)] for n in self._all
+             if n not in self._tied}
+        for n, e in self._tied.items():
+            if isinstance(e, str):
+                from .systems import parse_linear_combination
+
+                p[n] = sum(c * p[t] for t, c in parse_linear_combination(e).items())
+            else:
+                p[n] = e(dict(p))
+        return {n: p[n] for n in self._all}
 
     def _build_ss_function(self) -> ca.Function:
         theta = ca.SX.sym("theta", self.n_params)
         return ca.Function(
             "ss",
             [theta],
-            list(self._realise(self._parameters(theta))),
+            list(self.realise(self._parameters(theta))),
             ["theta"],
             ["Ak", "Bk", "Ck", "Dk"],
         )
@@ -476,9 +613,26 @@ class Structure(abc.ABC):
                 out[key] = value
         return out
 
+    def _at_least(self, name: str, value: float) -> bool:
+        """Whether the parameter is surely >= value (its lower bound, or its fixed value)."""
+        if name in self._fixed:
+            return self._fixed[name] >= value
+        if name in self._tied:
+            return False
+        return bool(self._lower[self._index[name]] >= value)
+
+    def _at_most(self, name: str, value: float) -> bool:
+        if name in self._fixed:
+            return self._fixed[name] <= value
+        if name in self._tied:
+            return False
+        return bool(self._upper[self._index[name]] <= value)
+
     def _require_free(self, name: str, action: str) -> None:
         if name in self._fixed:
             raise ValueError(f"cannot {action} {self._label(name)}: it is fixed")
+        if name in self._tied:
+            raise ValueError(f"cannot {action} {self._label(name)}: it is tied")
 
     def _set_bounds(self, ranges: Mapping[str, Bounds]) -> None:
         for name, pair in self._expand(ranges).items():
@@ -558,6 +712,86 @@ def _count(value: int, what: str, minimum: int = 0) -> int:
     return n
 
 
+def _tie_names(expr: str) -> list[str]:
+    from .systems import parse_linear_combination
+
+    try:
+        return list(parse_linear_combination(expr))
+    except Exception:
+        return []
+
+
+def _det(M: list[list[Any]]) -> Any:
+    """Determinant by Laplace expansion with memoised minors: a polynomial in the entries (no
+    division), so smooth and finite everywhere; fine up to order ~10."""
+    n = len(M)
+    memo: dict[tuple[int, frozenset], Any] = {}
+
+    def minor(row: int, cols: frozenset) -> Any:
+        if row == n:
+            return 1.0
+        key = (row, cols)
+        if key not in memo:
+            acc: Any = 0.0
+            for sign_i, c in enumerate(sorted(cols)):
+                a = M[row][c]
+                if isinstance(a, (int, float)) and a == 0:
+                    continue
+                t = a * minor(row + 1, cols - {c})
+                acc = acc + t if sign_i % 2 == 0 else acc - t
+            memo[key] = acc
+        return memo[key]
+
+    return minor(0, frozenset(range(n)))
+
+
+def charpoly(A: ca.SX) -> list[Any]:
+    """Characteristic polynomial det(sI - A) (monic, highest power first) of a small SX matrix,
+    by the Faddeev-LeVerrier recursion (exact polynomial algebra in the entries; used only for
+    the pole conditions of small state-space controllers)."""
+    n = A.shape[0]
+    M = ca.SX.eye(n)
+    c: list[Any] = [1.0]
+    for k in range(1, n + 1):
+        AM = ca.mtimes(A, M)
+        ck = -ca.trace(AM) / k
+        c.append(ck)
+        M = AM + ck * ca.SX.eye(n)
+    return c
+
+
+def hurwitz_conditions(den: Sequence[Any], margin: float) -> list[Any]:
+    """Conditions ``g <= 0`` for every root of ``den`` (highest power first) to have real part
+    <= -``margin``: the polynomial q(s) = den(s - margin) / lead has non-negative coefficients
+    and non-negative Hurwitz determinants Delta_(n-1), Delta_(n-3), ... (Lienard-Chipart).
+    Polynomial in the coefficients, so finite at repeated roots."""
+    n = len(den) - 1
+    if n <= 0:
+        return []
+    lead = den[0]
+    c = [d / lead for d in den] if not (isinstance(lead, (int, float)) and lead == 1.0) \
+        else list(den)
+    m = float(margin or 0.0)
+    if m:
+        # q(s) = sum_k c_k (s - m)^(n-k)
+        q: list[Any] = [0.0] * (n + 1)
+        for k, ck in enumerate(c):
+            deg = n - k
+            for j in range(deg + 1):  # binomial expansion of (s - m)^deg: s^j term
+                coef = math.comb(deg, j) * (-m) ** (deg - j)
+                q[n - j] = q[n - j] + ck * coef
+        c = q
+    conds = [-c[i] for i in range(1, n + 1)]
+    if n >= 3:
+        def a(i):
+            return c[i] if 0 <= i <= n else 0.0
+
+        H = [[a(2 * (j + 1) - (i + 1)) for j in range(n)] for i in range(n)]
+        for k in range(n - 1, 1, -2):
+            conds.append(-_det([row[:k] for row in H[:k]]))
+    return conds
+
+
 # --------------------------------------------------------------------------------------------
 # SISO transfer-function structures
 # --------------------------------------------------------------------------------------------
@@ -566,16 +800,29 @@ def _count(value: int, what: str, minimum: int = 0) -> int:
 class TransferFunctionStructure(Structure):
     """A SISO structure defined by numerator and denominator polynomials in the parameters.
 
-    Subclasses implement :meth:`_num_den`; the realisation is the controllable canonical form
+    Subclasses implement :meth:`polynomials`; the realisation is the controllable canonical form
     (MATLAB ``tf2ss``) of that proper transfer function.
     """
 
     @abc.abstractmethod
-    def _num_den(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
+    def polynomials(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
         """Numerator and denominator coefficients, highest power first (SX or float)."""
 
-    def _realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
-        return _controllable_canonical(*self._num_den(p))
+    def realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+        num, den = self.polynomials(p)
+        if len(den) - 1 != self.n_states:
+            raise ValueError(f"{self._title()}: the denominator has degree {len(den) - 1} but "
+                             f"n_states is {self.n_states}")
+        if len(num) > len(den):
+            raise ValueError(f"{self._title()}: improper (numerator degree {len(num) - 1} > "
+                             f"denominator degree {len(den) - 1})")
+        return _controllable_canonical(num, den)
+
+    def stability_conditions(self, p: Mapping[str, Any], margin: float) -> list[tuple[Any, bool]]:
+        den = self.polynomials(p)[1]
+        if len(den) <= 1:
+            return []
+        return [(g, False) for g in hurwitz_conditions(den, margin)]
 
     @property
     def num_den_function(self) -> ca.Function:
@@ -583,7 +830,7 @@ class TransferFunctionStructure(Structure):
 
         def build() -> ca.Function:
             theta = ca.SX.sym("theta", self.n_params)
-            num, den = self._num_den(self._parameters(theta))
+            num, den = self.polynomials(self._parameters(theta))
             rows = [_sx_matrix([num], 1, len(num)), _sx_matrix([den], 1, len(den))]
             return ca.Function("num_den", [theta], rows, ["theta"], ["num", "den"])
 
@@ -696,7 +943,7 @@ class Polynomial(TransferFunctionStructure):
             log_scale=log_scale,
         )
 
-    def _num_den(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
+    def polynomials(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
         den = [1.0] + [p[f"b{i}"] for i in range(1, self._n + 1)]
         if self._gain:
             num = [p["k"] * c for c in [1.0] + [p[f"a{i}"] for i in range(1, self._m + 1)]]
@@ -815,7 +1062,7 @@ class GainZerosPoles(TransferFunctionStructure):
             log_scale=log_scale,
         )
 
-    def _num_den(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
+    def polynomials(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
         def factors(real: list[str], pairs: list[tuple[str, str]]) -> list[list[Any]]:
             out: list[list[Any]] = [[1.0, p[z]] for z in real]
             for re, im in pairs:
@@ -826,68 +1073,15 @@ class GainZerosPoles(TransferFunctionStructure):
         den = _polyprod(factors(*self._pole_names))
         return [p[self._gain_name] * c for c in num], den
 
-
-class FirstOrder(GainZerosPoles):
-    """``k (s + a) / (s + b)``, parameters ``[k, a, b]`` (the Eskom two-PSS structure, App. H).
-
-    Default bounds are the thesis' (approximately): ``k`` in [1e-5, 100], ``a`` and ``b`` in
-    [1e-5, 20]; start ``k = 1, a = 1, b = 10``. Keyword arguments override bounds by name; the
-    groups ``z`` and ``p`` mean ``a`` and ``b``. Sign convention as in :class:`GainZerosPoles`.
-    """
-
-    def __init__(self, *, log_scale: str | Iterable[str] = (), **bounds: Bounds) -> None:
-        self._setup(
-            gain=_Param("k", 1e-5, 100.0, 1.0),
-            real_zeros=[_Param("a", 1e-5, 20.0, 1.0)],
-            zero_pairs=[],
-            real_poles=[_Param("b", 1e-5, 20.0, 10.0)],
-            pole_pairs=[],
-            args={},
-            overrides=bounds,
-            log_scale=log_scale,
-        )
-
-
-class SecondOrder(GainZerosPoles):
-    """``k (s + a)(s + b) / ((s + c)(s + d))``, parameters ``[k, a, b, c, d]``.
-
-    The Eskom PSS of the PSS + governor study (App. I). Default bounds: every parameter in
-    [1e-5, 100]; start ``k = 1, a = 1, b = 2, c = 10, d = 20``. Groups: ``z`` (a, b) and
-    ``p`` (c, d). Sign convention as in :class:`GainZerosPoles`.
-    """
-
-    def __init__(self, *, log_scale: str | Iterable[str] = (), **bounds: Bounds) -> None:
-        self._setup(
-            gain=_Param("k", 1e-5, 100.0, 1.0),
-            real_zeros=[_Param("a", 1e-5, 100.0, 1.0), _Param("b", 1e-5, 100.0, 2.0)],
-            zero_pairs=[],
-            real_poles=[_Param("c", 1e-5, 100.0, 10.0), _Param("d", 1e-5, 100.0, 20.0)],
-            pole_pairs=[],
-            args={},
-            overrides=bounds,
-            log_scale=log_scale,
-        )
-
-
-class Governor(GainZerosPoles):
-    """``k (s + a) / ((s + b)(s + c))``, parameters ``[k, a, b, c]`` (speed governor, App. I).
-
-    The same transfer function as ``GainZerosPoles(real_zeros=1, real_poles=2)`` with the thesis'
-    names. Default bounds: every parameter in [1e-5, 100]; start ``k = 1, a = 1, b = 10,
-    c = 20``. Groups: ``z`` (a) and ``p`` (b, c). Sign convention as in :class:`GainZerosPoles`.
-    """
-
-    def __init__(self, *, log_scale: str | Iterable[str] = (), **bounds: Bounds) -> None:
-        self._setup(
-            gain=_Param("k", 1e-5, 100.0, 1.0),
-            real_zeros=[_Param("a", 1e-5, 100.0, 1.0)],
-            zero_pairs=[],
-            real_poles=[_Param("b", 1e-5, 100.0, 10.0), _Param("c", 1e-5, 100.0, 20.0)],
-            pole_pairs=[],
-            args={},
-            overrides=bounds,
-            log_scale=log_scale,
-        )
+    def stability_conditions(self, p: Mapping[str, Any], margin: float) -> list[tuple[Any, bool]]:
+        """A real pole parameter ``p`` is the pole -p and a pair (sig, om) the poles -sig +- j om:
+        the conditions are margin - p <= 0 and margin - sig <= 0, guaranteed where the lower
+        bound (or the fixed value) is at least the margin."""
+        out = []
+        real, pairs = self._pole_names
+        for name in list(real) + [re for re, _ in pairs]:
+            out.append((margin - p[name], self._at_least(name, margin)))
+        return out
 
 
 class LeadLag(TransferFunctionStructure):
@@ -895,7 +1089,8 @@ class LeadLag(TransferFunctionStructure):
 
     With ``N = stages``, the numerator time constants are ``T1..TN`` and the denominator ones
     ``T(N+1)..T(2N)``; the parameter order is ``[T1, .., T(2N), kG]`` and then ``Tw`` if the
-    washout is free. For ``stages=2`` this is the thesis' 3-machine script (App. F.3):
+    washout is free.  ``tie_stages=True`` makes every stage equal to the first
+    (``T2..TN`` follow ``T1``, ``T(N+2)..T(2N)`` follow ``T(N+1)``): free ``[T1, T(N+1), kG]``. For ``stages=2`` this is the thesis' 3-machine script (App. F.3):
     ``kG*conv([x 1],[y 1])/conv([xp 1],[yp 1])`` with ``[x, y, xp, yp, kG]`` = ``theta``.
 
     Parameters
@@ -929,10 +1124,13 @@ class LeadLag(TransferFunctionStructure):
         stages: int = 2,
         washout: bool | float | None = None,
         *,
+        tie_stages: bool = False,
         log_scale: str | Iterable[str] = (),
         **bounds: Bounds,
     ) -> None:
         n = _count(stages, "stages", minimum=1)
+        if not isinstance(tie_stages, bool):
+            raise TypeError(f"tie_stages must be True or False, got {tie_stages!r}")
         fixed_tw = None if isinstance(washout, bool) or washout is None else float(washout)
         self._washout = fixed_tw is not None or washout is True
         self._stages = n
@@ -949,14 +1147,34 @@ class LeadLag(TransferFunctionStructure):
             n_states=n + int(self._washout),
             n_inputs=1,
             n_outputs=1,
-            args={"stages": n, "washout": self._washout},
+            args={"stages": n, "washout": self._washout,
+                  **({"tie_stages": True} if tie_stages else {})},
             overrides=bounds,
             log_scale=log_scale,
         )
         if fixed_tw is not None:
             self._set_fixed({"Tw": fixed_tw})
+        if tie_stages and n > 1:
+            for i in range(2, n + 1):
+                self._tied[f"T{i}"] = "T1"
+                self._tied[f"T{n + i}"] = f"T{n + 1}"
 
-    def _num_den(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
+    def stability_conditions(self, p: Mapping[str, Any], margin: float) -> list[tuple[Any, bool]]:
+        """The poles are -1/T for the denominator time constants (and the washout's Tw), all
+        > 0 by their bounds: real part <= -margin is margin T - 1 <= 0, guaranteed where the
+        upper bound is at most 1/margin."""
+        n = self._stages
+        names = [f"T{n + i}" for i in range(1, n + 1)] + (["Tw"] if self._washout else [])
+        lim = math.inf if margin <= 0 else 1.0 / margin
+        return [(margin * p[t] - 1.0, self._at_most(t, lim) or self._tied_to_safe(t, lim))
+                for t in names]
+
+    def _tied_to_safe(self, name: str, lim: float) -> bool:
+        e = self._tied.get(name)
+        return isinstance(e, str) and e in self._index and e not in self._tied and \
+            self._at_most(e, lim)
+
+    def polynomials(self, p: Mapping[str, Any]) -> tuple[list[Any], list[Any]]:
         n = self._stages
         num = _polyprod([[p[f"T{i}"], 1.0] for i in range(1, n + 1)])
         den = _polyprod([[p[f"T{i}"], 1.0] for i in range(n + 1, 2 * n + 1)])
@@ -1022,7 +1240,7 @@ class StaticGain(Structure):
             log_scale=log_scale,
         )
 
-    def _realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    def realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         m, q = self.n_inputs, self.n_outputs
         return ca.SX(0, 0), ca.SX(0, m), ca.SX(q, 0), _matrix_from(p, "D", q, m)
 
@@ -1085,7 +1303,7 @@ class StateSpaceFixedOrder(Structure):
             log_scale=log_scale,
         )
 
-    def _realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    def realise(self, p: Mapping[str, Any]) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
         n, m, q = self.n_states, self.n_inputs, self.n_outputs
         d = _matrix_from(p, "D", q, m) if self._feedthrough else ca.SX(q, m)
         return _matrix_from(p, "A", n, n), _matrix_from(p, "B", n, m), _matrix_from(p, "C", q, n), d
@@ -1104,18 +1322,158 @@ def from_dict(d: Mapping[str, Any]) -> Structure:
     d : mapping
         ``type`` (class name) and optionally ``args`` (constructor arguments), ``bounds``
         (name or group -> ``[lower, upper]``, ``None`` for an infinite bound), ``log_scale``
-        (names), ``x0`` (name -> start value) and ``fixed`` (name -> value).
+        (names), ``x0`` (name -> start value), ``fixed`` (name -> value) and ``tied``
+        (name -> expression).
     """
     kind = d.get("type")
     cls = Structure._registry.get(kind) if isinstance(kind, str) else None
     if cls is None or inspect.isabstract(cls):
         known = sorted(n for n, c in Structure._registry.items() if not inspect.isabstract(c))
         raise ValueError(f"unknown structure type {kind!r}; known: {', '.join(known)}")
+    if cls is Fixed:
+        return Fixed.from_dict(d)
     s = cls(**d.get("args", {}))
     bounds = {
         name: (-math.inf if lo is None else lo, math.inf if hi is None else hi)
         for name, (lo, hi) in d.get("bounds", {}).items()
     }
-    s = s.bounds(**bounds).with_log_scale(*d.get("log_scale", ()))
-    s._set_start(d.get("x0", {}), within_bounds=False)
-    return s.fix(**d.get("fixed", {}))
+    pre = set(s._tied)  # ties the constructor made (LeadLag(tie_stages=True))
+    s = s.bounds(**{k: v for k, v in bounds.items() if k not in pre})
+    s = s.with_log_scale(*[n for n in d.get("log_scale", ()) if n not in pre])
+    s._set_start({k: v for k, v in d.get("x0", {}).items() if k not in pre},
+                 within_bounds=False)
+    tied = {k: v for k, v in dict(d.get("tied", {})).items() if k not in pre}
+    return s.fix(**d.get("fixed", {})).tie(**tied)
+
+
+# --------------------------------------------------------------------------------------------
+# structures from functions, and given controllers
+# --------------------------------------------------------------------------------------------
+
+
+class Custom(Structure):
+    """A structure from a function of the parameters: the documented way to write a new one
+    without a class.
+
+    Parameters
+    ----------
+    params : sequence of :class:`Param` (or (name, lower, upper, start) tuples)
+    tf : callable ``p -> (num, den)``
+        SISO: numerator and denominator coefficients (highest power first) from the parameter
+        dict ``p`` (CasADi SX values, floats where fixed); realised as MATLAB's ``tf2ss``.
+    ss : callable ``p -> (Ak, Bk, Ck, Dk)``
+        Or a state-space realisation (SX matrices or nested lists of SX/floats).
+    n_states, n_inputs, n_outputs : int
+        Order and shape; for ``tf`` the order is the denominator's degree (found by calling it).
+    name : str
+        Shown in reports.
+    **bounds : (float, float)
+        Bounds overrides by parameter name.
+
+    Controller stability uses Hurwitz conditions on the characteristic polynomial (pass
+    ``stability=lambda p, margin: [(g, guaranteed), ...]`` to give structure-specific ones).
+    A Custom structure built from Python functions cannot be saved with :meth:`to_dict`.
+    """
+
+    def __init__(self, params, *, tf=None, ss=None, n_states=None, n_inputs=1, n_outputs=1,
+                 name="Custom", stability=None, log_scale=(), **bounds):
+        if (tf is None) == (ss is None):
+            raise ValueError("Custom needs exactly one of tf= (num, den) or ss= (Ak, Bk, Ck, Dk)")
+        for f, what in ((tf, "tf"), (ss, "ss")):
+            if f is not None and not callable(f):
+                raise ValueError(f"Custom {what}= must be a callable of the parameter dict")
+        self._tf, self._ss, self._name, self._stability = tf, ss, str(name), stability
+        params = [p if isinstance(p, Param) else Param(*p) for p in params]
+        if n_states is None:
+            probe = {p.name: ca.SX.sym(p.name) for p in params}
+            if tf is not None:
+                n_states = len(tf(probe)[1]) - 1
+                n_inputs = n_outputs = 1
+            else:
+                n_states = ca.SX(self._matrix(ss(probe)[0])).shape[0]
+        super().__init__(params, None, n_states=n_states, n_inputs=n_inputs,
+                         n_outputs=n_outputs, args={"name": self._name}, overrides=bounds,
+                         log_scale=log_scale)
+
+    @staticmethod
+    def _matrix(m):
+        if isinstance(m, (ca.SX, ca.DM)):
+            return m
+        rows = [list(r) for r in m] if len(m) else []
+        if not rows:
+            return ca.SX(0, 0)
+        return ca.SX(ca.vertcat(*[ca.horzcat(*r) for r in rows]))
+
+    def _title(self) -> str:
+        return self._name
+
+    def realise(self, p):
+        if self._tf is not None:
+            num, den = self._tf(p)
+            return _controllable_canonical(list(num), list(den))
+        A, B, C, D = (self._matrix(m) for m in self._ss(p))
+        n, m, q = self.n_states, self.n_inputs, self.n_outputs
+        if n == 0:
+            A, B, C = ca.SX(0, 0), ca.SX(0, m), ca.SX(q, 0)
+        for M, shape, what in ((A, (n, n), "Ak"), (B, (n, m), "Bk"), (C, (q, n), "Ck"),
+                               (D, (q, m), "Dk")):
+            if tuple(M.shape) != shape:
+                raise ValueError(f"{self._name}: ss() returned {what} of shape {M.shape}, "
+                                 f"expected {shape}")
+        return ca.SX(A), ca.SX(B), ca.SX(C), ca.SX(D)
+
+    def stability_conditions(self, p, margin):
+        if self._stability is not None:
+            return list(self._stability(p, margin))
+        if self._tf is not None:
+            den = list(self._tf(p)[1])
+            return [(g, False) for g in hurwitz_conditions(den, margin)] if len(den) > 1 else []
+        return super().stability_conditions(p, margin)
+
+    def to_dict(self):
+        raise ValueError(f"structure {self._name!r} is a Custom structure built from Python "
+                         "functions and cannot be saved; write a Structure subclass to save it")
+
+
+class Fixed(Structure):
+    """A given controller with no free parameters (an existing AVR, governor or PSS that is not
+    tuned): a python-control system, (num, den), a number, or (A, B, C, D)."""
+
+    def __init__(self, controller, *, name: str = "Fixed"):
+        from .analysis import controller_ss
+
+        A, B, C, D = controller_ss(controller)
+        self._mats = tuple(np.asarray(m, float) for m in (A, B, C, D))
+        self._label_name = str(name)
+        super().__init__([], None, n_states=A.shape[0], n_inputs=D.shape[1],
+                         n_outputs=D.shape[0], args={"name": self._label_name})
+
+    @property
+    def is_fixed(self) -> bool:
+        return True
+
+    def _title(self) -> str:
+        return self._label_name
+
+    def realise(self, p):
+        A, B, C, D = self._mats
+        n, m, q = self.n_states, self.n_inputs, self.n_outputs
+        if n == 0:
+            return ca.SX(0, 0), ca.SX(0, m), ca.SX(q, 0), ca.SX(ca.DM(D))
+        return ca.SX(ca.DM(A)), ca.SX(ca.DM(B)), ca.SX(ca.DM(C)), ca.SX(ca.DM(D))
+
+    def stability_conditions(self, p, margin):
+        A = self._mats[0]
+        if A.size == 0:
+            return []
+        ok = bool(np.max(np.linalg.eigvals(A).real) <= -margin)
+        return [(float(np.max(np.linalg.eigvals(A).real)) + margin, ok)]
+
+    def to_dict(self):
+        A, B, C, D = self._mats
+        return {"type": "Fixed", "args": {"name": self._label_name},
+                "A": A.tolist(), "B": B.tolist(), "C": C.tolist(), "D": D.tolist()}
+
+    @classmethod
+    def from_dict(cls, d):
+        return cls((d["A"], d["B"], d["C"], d["D"]), **d.get("args", {}))

@@ -311,6 +311,41 @@ class GeneralizedPlant:
         """P(j omega), shape (len(omega), n_z + n_y, n_w + n_u)."""
         return _freqresp(self.A, self.B, self.C, self.D, omega)
 
+    @classmethod
+    def from_control(cls, sys, *, exogenous, performance, name: str = "") -> "GeneralizedPlant":
+        """From a python-control system whose inputs are [w; u] and outputs [z; y]:
+        ``exogenous`` and ``performance`` are the names (or the numbers) of the leading inputs
+        and outputs that are w and z; the rest are the controls and measurements, named as in
+        ``sys``."""
+        import control
+
+        if not isinstance(sys, (control.StateSpace, control.TransferFunction)):
+            raise ModelError(f"expected a python-control StateSpace or TransferFunction, got "
+                             f"{type(sys).__name__}")
+        s = control.ss(sys)
+        if not s.isctime():
+            raise ModelError("only continuous-time systems are supported", field="dt")
+        ins, outs = list(s.input_labels), list(s.output_labels)
+
+        def split(spec, labels, what):
+            if isinstance(spec, (int, np.integer)) and not isinstance(spec, bool):
+                k = int(spec)
+                if not 0 <= k <= len(labels):
+                    raise ModelError(f"{what}={k} outside 0..{len(labels)}")
+                return k, None
+            names = [spec] if isinstance(spec, str) else list(spec)
+            if names != labels[:len(names)]:
+                raise ModelError(f"{what} {names} must be the leading signals of the system "
+                                 f"({labels}); reorder the system or give a count")
+            return len(names), tuple(names)
+
+        nw, wn = split(exogenous, ins, "exogenous")
+        nz, zn = split(performance, outs, "performance")
+        return cls(s.A, s.B, s.C, s.D, nw, nz, state_names=s.state_labels,
+                   exogenous=wn or tuple(ins[:nw]), controls=tuple(ins[nw:]),
+                   performance=zn or tuple(outs[:nz]), measurements=tuple(outs[nz:]),
+                   name=name or "")
+
     def to_control(self):
         import control
 
@@ -343,16 +378,35 @@ def parse_linear_combination(text: str) -> dict[str, float]:
     return out
 
 
-def _freqresp(A, B, C, D, omega) -> np.ndarray:
-    """C (j w I - A)^-1 B + D for every w, via a Hessenberg-free batched solve."""
+def _freqresp(A, B, C, D, omega, *, chunk: int = 256) -> np.ndarray:
+    """C (j w I - A)^-1 B + D for every w (shape (len(omega), p, m)), by batched LU solves in
+    chunks of ``chunk`` frequencies (memory O(chunk n^2), not O(len(omega) n^2)).
+
+    A pole of A on the imaginary axis at a grid frequency makes the response infinite there:
+    `ModelError` naming the frequency (move that grid point or the pole)."""
     omega = np.asarray(omega, dtype=float).ravel()
     n = A.shape[0]
+    p, m = C.shape[0], B.shape[1]
     if n == 0:
         return np.broadcast_to(D.astype(complex), (omega.size,) + D.shape).copy()
-    # eigen-decomposition is fast but unsafe for defective A; batched solves are robust
-    M = 1j * omega[:, None, None] * np.eye(n) - A[None]
-    X = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (omega.size,) + B.shape))
-    return C[None] @ X + D[None]
+    out = np.empty((omega.size, p, m), dtype=complex)
+    Bc = B.astype(complex)
+    eye = np.eye(n)
+    for k in range(0, omega.size, chunk):
+        w = omega[k:k + chunk]
+        M = 1j * w[:, None, None] * eye - A[None]
+        try:
+            X = np.linalg.solve(M, np.broadcast_to(Bc, (w.size,) + B.shape))
+        except np.linalg.LinAlgError:
+            bad = [float(wi) for wi in w if np.linalg.matrix_rank(1j * wi * eye - A) < n]
+            raise ModelError(f"the system has a pole on the imaginary axis at a grid frequency "
+                             f"({', '.join(f'{b:g}' for b in bad[:3])} rad/s): its frequency "
+                             "response is infinite there; remove that frequency from the grid")
+        out[k:k + chunk] = C[None] @ X + D[None]
+    if not np.all(np.isfinite(out)):
+        raise ModelError("the frequency response is not finite on the grid (a pole on or "
+                         "numerically at the imaginary axis)")
+    return out
 
 
 def block_diag(mats: Iterable[np.ndarray]) -> np.ndarray:

@@ -85,7 +85,7 @@ def _is_per_channel(spec, n) -> bool:
                all(isinstance(p, (list, tuple, np.ndarray)) for p in s) for s in spec)
 
 
-def augment(G: Plant, W1=None, W2=None, W3=None, *, exogenous: Sequence[str] | None = None,
+def augment(G, W1=None, W2=None, W3=None, *, exogenous: Sequence[str] | None = None,
             name: str | None = None) -> GeneralizedPlant:
     """The augw/augtf generalised plant of G with weights W1 (on e), W2 (on u), W3 (on y).
 
@@ -95,6 +95,11 @@ def augment(G: Plant, W1=None, W2=None, W3=None, *, exogenous: Sequence[str] | N
     """
     import control
 
+    if isinstance(G, (control.StateSpace, control.TransferFunction)):
+        G = Plant.from_control(G, name=name or "")
+    elif not isinstance(G, Plant):
+        raise ModelError(f"augment: G must be a hinf_opt.Plant or a python-control system, got "
+                         f"{type(G).__name__}")
     ny, nu = G.n_outputs, G.n_inputs
     w1 = diag_weight(W1, ny, field="W1", source=G.source)
     w2 = diag_weight(W2, nu, field="W2", source=G.source)

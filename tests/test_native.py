@@ -42,8 +42,7 @@ def matched_error(a, b):
 def loop_stack(case, variant, N=300, seed=0):
     p = ho.cases.load(case).problem(variant)
     U = np.random.default_rng(seed).uniform(size=(N, p.n_params))
-    _, Ks = p._split_batch(np.asarray(p.batch_map(N)(U.T)), N)
-    return p._assemble(p._loop_plant, *Ks)
+    return p.loop_matrices(U)
 
 
 @needs_kernel

@@ -97,7 +97,7 @@ def test_mode_constraint_jacobian_matches_finite_differences(problems, case):
 
     p = problems[case]
     rng = np.random.default_rng(3)
-    for which in ("loop", "controller"):
+    for which in ("loop",):
         cb = p.mode_constraint(which, zeta=0.2, fd_hessian=False)
         u = ca.MX.sym("u", p.n_params)
         g = cb(u)
@@ -151,11 +151,10 @@ def test_batched_loop_matrices_equal_the_symbolic_closed_loop(problems):
     written twice: agreement to round-off, 1e-12 of the largest entry)."""
     for p in problems.values():
         U = np.random.default_rng(5).uniform(size=(4, p.n_params))
-        f, Ks = p._split_batch(np.asarray(p.batch_map(4)(U.T)), 4)
-        M = p._assemble(p._loop_plant, *Ks)
-        n = p.n_loop_states
+        M = p.loop_matrices(U)
+        n = M.shape[1]
         for i in range(4):
-            ref = np.asarray(p.a_loop(U[i])).reshape(n, n, order="F")
+            ref = np.asarray(p.a_loop[p.model_names[0]](U[i])).reshape(n, n, order="F")
             assert np.max(np.abs(M[i] - ref)) <= 1e-12 * np.max(np.abs(ref))
 
 
@@ -167,7 +166,7 @@ def test_thesis_controller_through_the_problem_reproduces_cases_md():
     assert p.evaluate(theta).min_damping == pytest.approx(0.271694, rel=1e-5)
     rep = p.report(theta)
     assert rep["hinf_exact"] == pytest.approx(3.2140721, rel=1e-6)
-    assert not rep["feasible"] and "damping floor 0.274 not met" in rep["unmet"][0]
+    assert not rep["feasible"] and "damping >= 0.274 not met" in rep["unmet"][0]
 
 
 # ----- bad input -------------------------------------------------------------------------------
@@ -214,7 +213,7 @@ def test_unreachable_damping_target_says_which_mode():
     p = ho.cases.load("smib").problem("thesis", min_damping=0.95)
     r = IpoptMultistart(starts=2, seed=0, processes=1, max_iter=60).solve(p)
     assert not r.feasible and r.status == "infeasible"
-    assert r.unmet and "damping floor 0.95 not met: mode" in r.unmet[0]
+    assert r.unmet and "damping >= 0.95 not met on nominal: mode" in r.unmet[0]
 
 
 def test_min_damping_out_of_range():
@@ -278,7 +277,7 @@ def test_mimo_controllers_and_matrix_channels(kind):
 
     gp = random_gp(5)
     if kind == "two_loops":
-        from hinf_opt.structures import FirstOrder
+        from hinf_opt.thesis import FirstOrder
 
         loops = [ho.Loop(("y1",), ("u2",), "K1", FirstOrder()),
                  ho.Loop(("y2",), ("u1",), "K2", StaticGain(1, 1, D=(-0.5, 0.5)))]

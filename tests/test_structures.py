@@ -15,18 +15,16 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from hinf_opt.structures import (
-    FirstOrder,
     GainZerosPoles,
-    Governor,
     LeadLag,
     Polynomial,
-    SecondOrder,
     StateSpaceFixedOrder,
     StaticGain,
     Structure,
     TransferFunctionStructure,
     from_dict,
 )
+from hinf_opt.thesis import FirstOrder, Governor, SecondOrder
 
 EPS = np.finfo(float).eps
 

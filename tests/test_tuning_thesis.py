@@ -33,9 +33,12 @@ def test_smib_multistart_beats_thesis_and_reaches_090(smib_result):
 
 def test_smib_iteration_limit_and_stalls_are_reported_not_called_success(smib_result):
     _, r = smib_result
-    statuses = {h["status"] for h in r.history}
-    assert "success" not in statuses or r.status == "success"
-    assert r.status.startswith("feasible_") or r.status in ("success", "acceptable")
+    # the overall status is the best start's: "success"/"acceptable" only if that start
+    # converged, else "feasible_<how it ended>"
+    best = min((h for h in r.history if h["feasible"]), key=lambda h: h["objective"])
+    want = best["status"] if best["status"] in ("success", "acceptable") else \
+        "feasible_" + best["status"]
+    assert r.status == want
 
 
 def test_wscc_constrained_at_sqp_damping_beats_thesis_sqp():

@@ -235,21 +235,16 @@ class _Solver:
         p = problem.n_params
         u = ca.MX.sym("u", p)
         s = ca.MX.sym("s")
-        S2 = problem.sigma2(u)
-        f0 = float(np.max(np.asarray(problem.sigma2(problem.to_unit(problem.x0)))))
-        self.scale = 1.0 / max(f0, 1e-12)
-        g = [ca.vec(S2) * self.scale - s]
-        self.n_sigma = int(S2.numel())
         exact = opts.hessian == "exact"
-        self.damp_cb = problem.mode_constraint("loop", ratio=opts.damping_form == "ratio",
-                                               fd_hessian=exact)
-        g.append(self.damp_cb(u))
-        if problem.controller_pole_margin is not None:
-            self.ctrl_cb = problem.mode_constraint("controller", fd_hessian=exact)
-            if self.ctrl_cb is not None:
-                g.append(self.ctrl_cb(u))
-        if problem.objective_lower_bound is not None:
-            g.append(problem.objective_lower_bound ** 2 * self.scale - ca.mmax(S2) * self.scale)
+        parts = problem.nlp(u, ratio=opts.damping_form == "ratio", fd_hessian=exact)
+        self._callbacks = parts.callbacks  # CasADi callbacks must outlive the solver
+        S2 = parts.rows
+        f0 = float(np.max(np.asarray(problem.sigma2(problem.to_unit(problem.x0)))))
+        self.scale = 1.0 / max(f0, 1e-12) if np.isfinite(f0) else 1.0
+        g = [S2 * self.scale - s]
+        self.n_sigma = int(S2.numel())
+        for expr, _label, scaled in parts.constraints:
+            g.append(expr * self.scale if scaled else expr)
         G = ca.vertcat(*g)
         self.ng = int(G.numel())
         nlp = {"x": ca.vertcat(u, s), "f": s, "g": G}

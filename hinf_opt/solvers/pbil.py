@@ -16,15 +16,7 @@ import numpy as np
 from ..errors import ModelError
 from .pbil_core import BinaryEncoding, run_pbil
 
-__all__ = ["PBIL", "CandidatePool", "thesis_pbil_settings"]
-
-
-def thesis_pbil_settings(case, variant=None) -> dict:
-    """The thesis script's PBIL settings of a case variant (bits, rates, population, ...)."""
-    spec = case.problem_spec(variant).get("pbil", {})
-    out = {k: spec[k] for k in ("bits", "learning_rate", "mutation_prob", "mutation_shift",
-                                "population", "generations") if k in spec}
-    return out
+__all__ = ["PBIL", "CandidatePool"]
 
 
 class CandidatePool:
@@ -264,8 +256,10 @@ def _log_search_spec(problem, log_search):
         raise ModelError("log_search floors must be positive")
     lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
     a = np.where(np.isnan(floors), lo, np.maximum(lo, floors))
+    # only parameters that cannot change sign (lower >= 0): a sign-indefinite gain keeps its
+    # linear search over [lower, upper], negative values included
     idx = np.flatnonzero(~np.isnan(floors) & ~np.asarray(problem.log_scale, bool) & (hi > a)
-                         & (a > 0))
+                         & (a > 0) & (lo >= 0))
     return idx, a[idx]
 
 
@@ -287,26 +281,20 @@ def _search_map(problem, idx, floor):
 
 def _log_scaled_copy(problem, idx, floor):
     """The problem with parameters ``idx`` bounded below by ``floor`` and log-scaled."""
-    from ..problem import TuningProblem
-
     want = {problem.param_names[i]: float(f) for i, f in zip(idx, floor)}
-    loops = []
+    structures = {}
     for lp in problem.loops:
         s = lp.structure
         mine = {n: want[f"{lp.name}.{n}"] for n in s.names if f"{lp.name}.{n}" in want}
         if mine:
             i0 = {n: problem.param_names.index(f"{lp.name}.{n}") for n in mine}
             s = s.bounds(**{n: (f, float(problem.upper[i0[n]])) for n, f in mine.items()})
-            s = s.with_log_scale(*mine)
-        loops.append(lp.with_structure(s))
-    lower = np.concatenate([lp.structure.lower for lp in loops])
-    upper = np.concatenate([lp.structure.upper for lp in loops])
-    return TuningProblem(problem.plant, loops, problem.channels, problem.grid,
-                         min_damping=problem.min_damping,
-                         controller_pole_margin=problem.controller_pole_margin,
-                         objective_lower_bound=problem.objective_lower_bound,
-                         name=problem.name, variant=problem.variant, notes=problem.notes,
-                         x0=np.clip(problem.x0, lower, upper))
+            structures[lp.name] = s.with_log_scale(*mine)
+    lower = np.concatenate([(structures.get(lp.name) or lp.structure).lower
+                            for lp in problem.loops])
+    upper = np.concatenate([(structures.get(lp.name) or lp.structure).upper
+                            for lp in problem.loops])
+    return problem.with_structures(structures, x0=np.clip(problem.x0, lower, upper))
 
 
 def _history_rows(h) -> list[dict]:

@@ -55,6 +55,7 @@ __all__ = [
     "damping_policy",
     "filtered_objective_policy",
     "resolve_policy",
+    "register_policy",
     "bernoulli_entropy",
     "run_pbil",
 ]
@@ -548,12 +549,18 @@ def filtered_objective_policy(
     return policy
 
 
-#: Named selection policies.
+#: Named selection policies (`hinf_opt.thesis` registers the thesis scripts' rules as
+#: "thesis_damping" and "thesis_filtered").
 SELECTION_POLICIES: Dict[str, Policy] = {
     "feasibility": feasibility_ranking,
-    "thesis_damping": damping_policy(0.01),
-    "thesis_filtered": filtered_objective_policy(0.0, strict=True),
 }
+
+
+def register_policy(name: str, policy: Policy) -> None:
+    """Make ``policy`` available by ``name`` wherever a policy name is accepted."""
+    if not callable(policy):
+        raise TypeError(f"policy must be callable, got {policy!r}")
+    SELECTION_POLICIES[str(name)] = policy
 
 
 def resolve_policy(policy: Union[str, Policy, None]) -> Tuple[Policy, Optional[str]]:

@@ -1,0 +1,357 @@
+"""Closed-loop modes: which modes the loops can move, and constraints on the ones they do.
+
+* `loop_plant`: the part of a model the loops move.  States that cannot reach the loops'
+  measurements, or cannot be reached from their controls, through the sparsity of (A, B2, C2)
+  (e.g. the states of augw's weights W1, W2, W3) keep their open-loop eigenvalues for every
+  controller: they are removed structurally, exactly.  On the rest, a PBH test finds modes that
+  are (numerically) uncontrollable from the loops' controls or unobservable from their
+  measurements: ``sigma_min([A - l I, B2]) / ||[A, B2]||`` or ``sigma_min([A - l I; C2]) /
+  ||[A; C2]||`` at most ``tol`` (default 1e-6).  Those too are *fixed modes*; on request they are
+  deflated (an orthogonal change of coordinates that splits off their invariant subspace, exact
+  to the tolerance), so a damping floor or a stability margin can leave them out.  Fixed modes
+  are constant, so constraints check them once, when the problem is built.
+* `mode_values`: constraint values ``g = Re(l) + zeta |l| + shift`` per mode (conjugate pairs
+  once), optionally only for modes whose |Im(l)| lies in a band, sorted descending, a fixed
+  number of rows (the ceil(n/2) largest); with `mode_jacobian` their derivatives with respect to
+  vec(A) from left/right eigenvectors, ``dl = v^H dA u / (v^H u)``.
+* `ModeBlock`: those values for one model as a CasADi Callback of the parameters, with its exact
+  Jacobian, and the eigen-decomposition of the last point cached between the value and the
+  Jacobian call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+__all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
+           "mode_jacobian", "n_mode_rows", "ModeBlock"]
+
+PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inactive, constant
+
+
+def damping_of(eigs):
+    """zeta = -Re(l)/|l| (MATLAB damp); an eigenvalue at the origin has zeta = 0."""
+    eigs = np.asarray(eigs)
+    mag = np.abs(eigs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(mag > 0, -eigs.real / np.where(mag > 0, mag, 1.0), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# fixed modes and the loop plant
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class FixedMode:
+    """An open-loop mode no loop can move."""
+
+    eigenvalue: complex
+    kind: str          # "structural", "uncontrollable", "unobservable", "uncontrollable+unobservable"
+    measure: float     # the PBH measure (0 for structural)
+    states: tuple = ()  # the states it lives on, for structural modes
+
+    def as_dict(self) -> dict:
+        return {"eigenvalue": [float(self.eigenvalue.real), float(self.eigenvalue.imag)],
+                "kind": self.kind, "measure": float(self.measure), "damping":
+                float(damping_of(self.eigenvalue)), "states": list(self.states)}
+
+
+@dataclass
+class LoopPlant:
+    """(A, B2, C2, D22) of the states the loops move, with what was split off."""
+
+    A: np.ndarray
+    B2: np.ndarray
+    C2: np.ndarray
+    D22: np.ndarray
+    keep: np.ndarray                      # structural: which plant states are loop states
+    fixed: list = field(default_factory=list)   # every fixed mode found
+    deflated: bool = False                # numerically fixed modes split off
+    tol: float = 1e-6
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    def fixed_eigenvalues(self, *, numeric: bool = True) -> np.ndarray:
+        """Eigenvalues of the fixed modes (structural ones always; numerical ones if
+        ``numeric``)."""
+        return np.array([f.eigenvalue for f in self.fixed
+                         if numeric or f.kind == "structural"], complex)
+
+    def moving_includes_numeric_fixed(self) -> bool:
+        return not self.deflated and any(f.kind != "structural" for f in self.fixed)
+
+
+def _reach(adj: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Nodes reachable from ``start`` along edges adj[i, j] != 0 meaning j -> i."""
+    seen = start.copy()
+    frontier = start.copy()
+    while frontier.any():
+        nxt = np.any(adj[:, frontier], axis=1) & ~seen
+        seen |= nxt
+        frontier = nxt
+    return seen
+
+
+def structural_loop_states(A, B2, C2) -> np.ndarray:
+    """Mask of the states reachable from the controls and reaching the measurements."""
+    nz = np.asarray(A) != 0
+    ctrl = _reach(nz, np.any(np.asarray(B2) != 0, axis=1))
+    obs = _reach(nz.T, np.any(np.asarray(C2) != 0, axis=0))
+    return ctrl & obs
+
+
+def _pbh(A, B, C, lam):
+    n = A.shape[0]
+    sc = max(np.linalg.norm(np.hstack([A, B]), 2), 1e-300)
+    so = max(np.linalg.norm(np.vstack([A, C]), 2), 1e-300)
+    out = []
+    for mu in lam:
+        M = A - mu * np.eye(n)
+        c = np.linalg.svd(np.hstack([M, B]), compute_uv=False)[-1] / sc if n else 1.0
+        o = np.linalg.svd(np.vstack([M, C]), compute_uv=False)[-1] / so if n else 1.0
+        out.append((c, o))
+    return out
+
+
+def loop_plant(P, state_names=(), *, deflate: bool = False, tol: float = 1e-6) -> LoopPlant:
+    """The loop plant of the reduced blocks ``P`` (see module docstring)."""
+    A, _, B2, _, C2, _, _, _, D22 = (np.asarray(m, float) for m in P)
+    keep = structural_loop_states(A, B2, C2)
+    names = list(state_names) if len(state_names) == A.shape[0] else \
+        [f"x{i + 1}" for i in range(A.shape[0])]
+    fixed = []
+    rem = ~keep
+    if rem.any():
+        for mu in np.linalg.eigvals(A[np.ix_(rem, rem)]):
+            fixed.append(FixedMode(complex(mu), "structural", 0.0,
+                                   tuple(n for n, r in zip(names, rem) if r)))
+    Ak, Bk, Ck = A[np.ix_(keep, keep)], B2[keep], C2[:, keep]
+    lam = np.linalg.eigvals(Ak) if Ak.size else np.zeros(0, complex)
+    unobs, unctrl = [], []
+    for mu, (c, o) in zip(lam, _pbh(Ak, Bk, Ck, lam)):
+        if min(c, o) <= tol:
+            kind = ("uncontrollable+unobservable" if c <= tol and o <= tol else
+                    "uncontrollable" if c <= tol else "unobservable")
+            fixed.append(FixedMode(complex(mu), kind, float(min(c, o))))
+            (unobs if o <= tol else unctrl).append(complex(mu))
+    deflated = False
+    if deflate and (unobs or unctrl):
+        Ak, Bk, Ck = _deflate(Ak, Bk, Ck, unobs, left=False)
+        if unctrl:
+            Ak, Bk, Ck = _deflate(Ak, Bk, Ck, unctrl, left=True)
+        deflated = True
+    return LoopPlant(Ak, Bk, Ck, D22, keep, fixed, deflated, tol)
+
+
+def _deflate(A, B, C, lams, *, left: bool):
+    """Split off the (right, or with ``left`` left) invariant subspace of the eigenvalues
+    ``lams`` by an orthogonal change of coordinates; returns the complement's (A, B, C)."""
+    if not lams:
+        return A, B, C
+    targets = np.array(lams, complex)
+
+    def pick(re, im):
+        mu = re + 1j * im
+        return bool(np.any(np.abs(targets - mu) <= 1e-6 * np.maximum(1.0, np.abs(targets))))
+
+    M = A.T if left else A
+    T, Z, sdim = scipy.linalg.schur(M, output="real", sort=pick)
+    want = int(sum(1 for mu in np.linalg.eigvals(M) if pick(mu.real, mu.imag)))
+    if sdim != want or sdim == 0:
+        return A, B, C  # a cluster the sort could not separate: keep everything
+    W = Z[:, sdim:]
+    return W.T @ A @ W, W.T @ B, C @ W
+
+
+# ---------------------------------------------------------------------------------------------
+# constraint values on modes
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ModeSpec:
+    """``Re(l) + zeta |l| + shift <= 0`` for the modes with |Im l| in ``band`` (None: all);
+    ``ratio``: the scale-free form ``(Re(l) + shift)/|l| + zeta``."""
+
+    zeta: float = 0.0
+    shift: float = 0.0
+    band: tuple | None = None
+    ratio: bool = False
+
+
+def n_mode_rows(n: int) -> int:
+    """Rows kept for an n x n matrix: one per mode, conjugates once, the ceil(n/2) largest (a
+    real n x n matrix always has at least ceil(n/2) eigenvalues with Im >= 0)."""
+    return (n + 1) // 2
+
+
+def _g(lam, spec: ModeSpec):
+    mag = np.abs(lam)
+    if spec.ratio:
+        return (lam.real + spec.shift) / np.maximum(mag, 1e-12) + spec.zeta
+    return lam.real + spec.zeta * mag + spec.shift
+
+
+def _rows(lam, spec: ModeSpec, m: int):
+    """Indices of the modes that fill the ``m`` rows (descending g), -1 for padding."""
+    n = lam.size
+    g = _g(lam, spec)
+    upper = np.flatnonzero(lam.imag >= 0)
+    cand = upper if upper.size >= m else np.arange(n)
+    if spec.band is not None:
+        lo, hi = spec.band
+        a = np.abs(lam.imag[cand])
+        cand = cand[(a >= lo) & (a <= hi)]
+    order = cand[np.argsort(-g[cand], kind="stable")][:m]
+    return g, np.concatenate([order, -np.ones(m - order.size, int)])
+
+
+def mode_values(lam, spec: ModeSpec, m: int | None = None) -> np.ndarray:
+    """The ``m`` (default ceil(n/2)) largest constraint values of the eigenvalues ``lam``."""
+    lam = np.asarray(lam, complex)
+    m = n_mode_rows(lam.size) if m is None else m
+    g, idx = _rows(lam, spec, m)
+    return np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
+
+
+def mode_jacobian(lam, vl, vr, spec: ModeSpec, m: int | None = None):
+    """Values and d(values)/d vec(A) (column-major vec, CasADi's layout), rows as
+    `mode_values`."""
+    n = lam.size
+    m = n_mode_rows(n) if m is None else m
+    g, idx = _rows(lam, spec, m)
+    vals = np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
+    J = np.zeros((m, n * n))
+    for r, i in enumerate(idx):
+        if i < 0:
+            continue
+        u = vr[:, i]
+        v = vl[:, i]
+        s = np.vdot(v, u)  # v^H u
+        if abs(s) < 1e-300:
+            s = 1e-300
+        G = np.outer(np.conj(v), u) / s  # dl/dA[j,k]
+        li = lam[i]
+        mi = abs(li)
+        dmag = (np.conj(li) * G).real / mi if mi > 0 else np.zeros_like(G.real)
+        if spec.ratio:
+            mi = max(mi, 1e-12)
+            dg = G.real / mi - (li.real + spec.shift) * dmag / mi ** 2
+        else:
+            dg = G.real + spec.zeta * dmag
+        J[r] = dg.ravel(order="F")
+    return vals, J
+
+
+class _EigCache:
+    """The eigen-decomposition of the last few matrices (value and Jacobian calls of IPOPT
+    come at the same point)."""
+
+    def __init__(self, size: int = 2):
+        self.size = size
+        self.items: list = []
+        self.hits = self.misses = 0
+
+    def get(self, A: np.ndarray):
+        key = A.tobytes()
+        for k, v in self.items:
+            if k == key:
+                self.hits += 1
+                return v
+        self.misses += 1
+        lam, vl, vr = scipy.linalg.eig(A, left=True, right=True)
+        v = (lam, vl, vr)
+        self.items.insert(0, (key, v))
+        del self.items[self.size:]
+        return v
+
+
+class ModeBlock(ca.Callback):
+    """u -> the mode constraint rows of one model for several `ModeSpec` (concatenated).
+
+    ``a_fun(u) -> vec(A)`` and ``a_jac(u) -> d vec(A)/du`` are compiled CasADi functions of the
+    loop matrix; the Jacobian is exact (eigenvector sensitivity).  Where second derivatives are
+    asked for (an exact Lagrangian Hessian), the Jacobian callback is finite-differenced.
+    """
+
+    def __init__(self, name: str, a_fun: ca.Function, a_jac: ca.Function, n: int, specs,
+                 fd_hessian: bool = True):
+        ca.Callback.__init__(self)
+        self.a_fun, self.a_jac = a_fun, a_jac
+        self.n, self.p = int(n), int(a_fun.size1_in(0))
+        self.specs = list(specs)
+        self.m = n_mode_rows(self.n)
+        self.fd_hessian = fd_hessian
+        self.cache = _EigCache()
+        self._jac = None
+        self.construct(name, {"enable_fd": False})
+
+    @property
+    def n_rows(self) -> int:
+        return self.m * len(self.specs)
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.p, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.n_rows, 1)
+
+    def _A(self, u):
+        return np.asarray(self.a_fun(u)).reshape(self.n, self.n, order="F")
+
+    def eval(self, arg):
+        A = self._A(arg[0])
+        if not np.all(np.isfinite(A)):
+            return [np.full(self.n_rows, np.inf)]
+        lam, _, _ = self.cache.get(A)
+        return [np.concatenate([mode_values(lam, s, self.m) for s in self.specs])]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _ModeBlockJacobian(name, self)
+        return self._jac
+
+
+class _ModeBlockJacobian(ca.Callback):
+    def __init__(self, name, parent: ModeBlock):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        opts = {"enable_fd": parent.fd_hessian}
+        if parent.fd_hessian:
+            opts.update({"fd_method": "central", "fd_options": {"h": 1e-6}})
+        self.construct(name, opts)
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        pr = self.parent
+        return ca.Sparsity.dense(pr.p, 1) if i == 0 else ca.Sparsity.dense(pr.n_rows, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.parent.n_rows, self.parent.p)
+
+    def eval(self, arg):
+        pr = self.parent
+        A = pr._A(arg[0])
+        if not np.all(np.isfinite(A)):
+            return [np.zeros((pr.n_rows, pr.p))]
+        lam, vl, vr = pr.cache.get(A)
+        J = np.vstack([mode_jacobian(lam, vl, vr, s, pr.m)[1] for s in pr.specs])
+        return [J @ np.asarray(pr.a_jac(arg[0]))]

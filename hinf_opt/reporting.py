@@ -1,0 +1,330 @@
+"""From a design to what an engineer reads: exact norms, modes, verdicts, the `Result`.
+
+Everything here uses the independent numeric closed loop (`analysis.ClosedLoop`), not the
+compiled functions the solvers optimised, so a report checks the optimiser's numbers:
+
+* exact H-infinity norms (slycot's ab13dd) of every objective term on every model, with the peak
+  frequency, and the norm restricted to the term's grid band (Hamiltonian iteration);
+* the verdict ``feasible``: every constraint met (violation <= 1e-6), the whole closed loop
+  (weights' states included) strictly stable apart from fixed modes that a term excludes on
+  request (listed in ``fixed_modes``), and a finite exact norm;
+* ``certified``: feasible, and the sampled objective agrees with the exact norm of each
+  objective term within ``certify_tol`` (default 1e-3 relative); otherwise ``certification``
+  says why for each term: the peak lies between grid points, below or above the grid, at DC
+  where no controller of the structure has authority, or the loop is unstable.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .analysis import hinf_norm
+from .errors import UnstableClosedLoopError
+from .modes import _deflate, _pbh, damping_of
+
+__all__ = ["report", "make_result", "unmet_constraints", "controller_dicts",
+           "problem_settings", "CERTIFY_TOL"]
+
+CERTIFY_TOL = 1e-3
+
+
+def controller_dicts(problem, theta) -> list[dict]:
+    out = []
+    for lp, th in zip(problem.loops, problem.split(problem.check_theta(theta))):
+        s = lp.structure
+        d = {"loop": lp.name, "structure": type(s).__name__,
+             "parameters": dict(zip(s.names, map(float, th)))}
+        if s.tied:
+            d["tied"] = {k: (v if isinstance(v, str) else "<function>") for k, v in
+                         s.tied.items()}
+        if hasattr(s, "num_den"):
+            num, den = s.num_den(th)
+            d.update(num=[float(x) for x in num], den=[float(x) for x in den],
+                     text=s.describe(th))
+        else:
+            A, B, C, D = s.ss(th)
+            d.update(A=A.tolist(), B=B.tolist(), C=C.tolist(), D=D.tolist())
+        out.append(d)
+    return out
+
+
+def _channel_norm(cl, term, band=None, tol=1e-6):
+    """Exact norm of a closed-loop channel.  Unstable modes that are uncontrollable from the
+    channel's input or unobservable from its output (e.g. an excluded fixed reference mode) do
+    not appear in its transfer function: they are split off first; any other unstable mode
+    makes the norm infinite."""
+    ch = cl.channel((term.inputs, term.outputs))
+    A, B, C, D = ch.A, ch.B, ch.C, ch.D
+    if A.size:
+        lam = np.linalg.eigvals(A)
+        # modes on (or numerically at) the imaginary axis or beyond
+        bad = lam[lam.real >= -1e-9 * max(1.0, np.linalg.norm(A, 1))]
+        if bad.size:
+            unobs, unctrl = [], []
+            for mu, (c, o) in zip(bad, _pbh(A, B, C, bad)):
+                if o <= tol:
+                    unobs.append(complex(mu))
+                elif c <= tol:
+                    unctrl.append(complex(mu))
+                else:
+                    return math.inf, None
+            A, B, C = _deflate(A, B, C, unobs, left=False)
+            A, B, C = _deflate(A, B, C, unctrl, left=True)
+            if A.size and np.any(np.linalg.eigvals(A).real >= 0):
+                return math.inf, None
+            if A.size and np.any(np.linalg.eigvals(A).real >= -1e-9 * max(
+                    1.0, np.linalg.norm(A, 1))):
+                return math.inf, None
+    try:
+        r = hinf_norm(A, B, C, D, band)
+    except UnstableClosedLoopError:
+        return math.inf, None
+    return float(r.value), float(r.peak_frequency)
+
+
+def _dc_value(problem, model, term, controllers):
+    from .analysis import ClosedLoop
+
+    cl = ClosedLoop(model.plant, problem.loops, controllers)
+    try:
+        H = cl.frequency_response(np.array([1e-9]), (term.inputs, term.outputs))
+    except Exception:
+        return math.nan
+    return float(np.linalg.svd(H[0], compute_uv=False)[0])
+
+
+def _zero_controllers(problem):
+    out = []
+    for lp in problem.loops:
+        s = lp.structure
+        if s.is_fixed:
+            out.append(tuple(s.ss(np.zeros(0))))
+        else:
+            out.append(np.zeros((len(lp.controls), len(lp.measurements))))
+    return out
+
+
+def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict]:
+    """Sampled vs exact (weighted) norms of every objective term on every model."""
+    theta = problem.check_theta(theta)
+    out = []
+    cls = {m.name: problem.numeric_closed_loop(theta, m.name) for m in problem.models}
+    ks = None
+    for t in problem.objective_terms:
+        for mname in t.models or problem.model_names:
+            cl = cls[mname]
+            w = t.grid
+            sampled = float(np.max(cl.sigma_max(w, (t.inputs, t.outputs)))) * t.weight
+            exact, peak = _channel_norm(cl, t)
+            exact = exact * t.weight if math.isfinite(exact) else math.inf
+            band, bpeak = _channel_norm(cl, t, (float(w[0]), float(w[-1])))
+            band = band * t.weight if math.isfinite(band) else math.inf
+            row = {"term": t.name, "model": mname, "weight": t.weight, "sampled": sampled,
+                   "exact": exact, "peak_frequency": peak, "band": band,
+                   "band_peak_frequency": bpeak,
+                   "grid": [float(w[0]), float(w[-1]), int(w.size)]}
+            if not math.isfinite(exact):
+                row.update(status="unstable", reason="the closed loop is unstable: the exact "
+                           "norm is infinite")
+            elif exact <= sampled * (1 + certify_tol) or exact - sampled <= 1e-12:
+                row.update(status="ok", reason="")
+            else:
+                gap = (exact - sampled) / exact
+                where = (f"exact norm {exact:.6g} at {peak:.4g} rad/s vs sampled {sampled:.6g} "
+                         f"({100 * gap:.3g} % above)")
+                if peak is None or peak < w[0]:
+                    if ks is None:
+                        ks = _zero_controllers(problem)
+                    dc = _dc_value(problem, problem._model(mname), t,
+                                   [tuple(lp.structure.ss(th)) for lp, th in
+                                    zip(problem.loops, problem.split(theta))])
+                    dc0 = _dc_value(problem, problem._model(mname), t, ks)
+                    if peak is not None and peak <= 1e-6 * max(1.0, w[0]):
+                        if math.isfinite(dc) and abs(dc - dc0) <= 1e-6 * max(dc0, 1e-300):
+                            row.update(status="dc_no_authority", reason=(
+                                f"{where}: the peak is at DC (0 rad/s), where the value "
+                                f"{dc * t.weight:.6g} is the same with the controllers removed: "
+                                "no controller of this structure has authority there; the "
+                                "sampled objective leaves it out"))
+                        else:
+                            row.update(status="peak_at_dc", reason=(
+                                f"{where}: the peak is at DC (0 rad/s), below the grid (from "
+                                f"{w[0]:.4g} rad/s); extend the grid down or refine"))
+                    else:
+                        row.update(status="peak_below_grid", reason=(
+                            f"{where}: the peak lies below the grid (from {w[0]:.4g} rad/s)"))
+                elif peak > w[-1]:
+                    row.update(status="peak_above_grid", reason=(
+                        f"{where}: the peak lies above the grid (up to {w[-1]:.4g} rad/s)"))
+                else:
+                    row.update(status="between_grid_points", reason=(
+                        f"{where}: the peak lies between grid points; refine the grid there"))
+            out.append(row)
+    return out
+
+
+def _max_real_excluding(A, excluded, tol=1e-6):
+    """Largest real part of A's eigenvalues after removing (by value) the excluded ones."""
+    lam = list(np.linalg.eigvals(A)) if A.size else []
+    for mu in excluded:
+        if not lam:
+            break
+        d = np.abs(np.array(lam) - mu)
+        j = int(np.argmin(d))
+        if d[j] <= 1e-5 * max(1.0, abs(mu)):
+            lam.pop(j)
+    return max((x.real for x in lam), default=-math.inf)
+
+
+def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
+    """Objective on the grid, exact and band-limited norms, damping, verdicts (see module)."""
+    theta = problem.check_theta(theta)
+    ev = problem.evaluate(theta)
+    norms = term_norms(problem, theta, certify_tol=certify_tol)
+    models = {}
+    full_max_real = -math.inf
+    for m in problem.models:
+        cl = problem.numeric_closed_loop(theta, m.name)
+        excluded = [complex(*f["eigenvalue"]) for f in problem.excluded_fixed
+                    if f["model"] == m.name]
+        mr = _max_real_excluding(cl.A, excluded)
+        full_max_real = max(full_max_real, mr)
+        lam = problem.loop_eigenvalues(theta, m.name)
+        z = damping_of(lam) if lam.size else np.ones(0)
+        i = int(np.argmin(z)) if z.size else None
+        mine = [r for r in norms if r["model"] == m.name]
+        best = max(mine, key=lambda r: r["exact"]) if mine else None
+        models[m.name] = {
+            "objective": max((r["sampled"] for r in mine), default=None),
+            "hinf_exact": best["exact"] if best else None,
+            "peak_frequency": best["peak_frequency"] if best else None,
+            "min_damping": float(z[i]) if i is not None else None,
+            "worst_mode": None if i is None else [float(lam[i].real), float(lam[i].imag)],
+            "max_real": mr}
+    top = max(norms, key=lambda r: (r["exact"], r["sampled"]))
+    topb = max(norms, key=lambda r: r["band"])
+    stable = full_max_real < 0
+    finite = all(math.isfinite(r["exact"]) for r in norms)
+    feasible = bool(ev.feasible and stable and finite)
+    unmet = unmet_constraints(problem, theta, ev)
+    if not stable and not any("unstable" in u for u in unmet):
+        unmet.append(f"closed loop (weights' states included) not strictly stable: largest real "
+                     f"part {full_max_real:.4g}")
+    if not finite and stable:
+        unmet.append("an objective term has an infinite exact norm")
+    certified = feasible and all(r["status"] == "ok" for r in norms)
+    reasons = [f"{r['term']} on {r['model']}: {r['reason']}" for r in norms
+               if r["status"] != "ok"]
+    if not feasible:
+        reasons.insert(0, "not feasible" + (": " + "; ".join(unmet) if unmet else ""))
+    return {"objective": ev.objective, "min_damping": ev.min_damping,
+            "controller_max_real": ev.controller_max_real, "violation": ev.violation,
+            "feasible": feasible,
+            "worst_mode": None if ev.worst_mode is None else [ev.worst_mode.real,
+                                                               ev.worst_mode.imag],
+            "hinf_exact": top["exact"], "peak_frequency": top["peak_frequency"],
+            "hinf_band": topb["band"], "band_peak_frequency": topb["band_peak_frequency"],
+            "unmet": unmet, "models": models, "fixed_modes": list(problem.excluded_fixed),
+            "certified": bool(certified),
+            "certification": {"tolerance": certify_tol, "certified": bool(certified),
+                              "terms": norms, "reason": "; ".join(reasons)}}
+
+
+def unmet_constraints(problem, theta, ev=None) -> list[str]:
+    ev = ev or problem.evaluate(theta)
+    msgs = []
+    if ev.ill_posed:
+        msgs.append("the loop is ill-posed (I - P22(inf) K(inf) singular)")
+    for c in problem.constraints.damping:
+        for m in problem.models:
+            if c.models is not None and m.name not in c.models:
+                continue
+            lam = problem.loop_eigenvalues(theta, m.name)
+            z = damping_of(lam)
+            if c.band is not None:
+                keep = (np.abs(lam.imag) >= c.band[0]) & (np.abs(lam.imag) <= c.band[1])
+                lam, z = lam[keep], z[keep]
+            if z.size and np.min(z) < c.zeta - 1e-6:
+                mu = lam[int(np.argmin(z))]
+                msgs.append(f"{c.describe()} not met on {m.name}: mode {mu.real:.4g}"
+                            f"{mu.imag:+.4g}j has damping {np.min(z):.4g}")
+    for c in problem.constraints.stable:
+        for m in problem.models:
+            if c.models is not None and m.name not in c.models:
+                continue
+            lam = problem.loop_eigenvalues(theta, m.name)
+            if lam.size and np.max(lam.real) > -c.margin + 1e-6:
+                mu = lam[int(np.argmax(lam.real))]
+                msgs.append(f"closed loop unstable on {m.name}: mode {mu.real:.4g}"
+                            f"{mu.imag:+.4g}j has real part > -{c.margin:g}")
+    margin = problem.controller_margin
+    if margin is not None and ev.controller_max_real > -margin + 1e-6:
+        msgs.append(f"controller pole with real part {ev.controller_max_real:.4g} > -{margin:g}")
+    if problem.norm_bounds:
+        for nb in problem.norm_bounds:
+            vals = []
+            for t in nb.terms:
+                for mname in t.models or problem.model_names:
+                    cl = problem.numeric_closed_loop(theta, mname)
+                    vals.append(float(np.max(cl.sigma_max(t.grid, (t.inputs, t.outputs)))) *
+                                t.weight)
+            v = max(vals)
+            if nb.upper is not None and v > nb.upper * (1 + 1e-6):
+                msgs.append(f"{nb.describe()} not met: {v:.6g}")
+            if nb.lower is not None and v < nb.lower * (1 - 1e-6):
+                msgs.append(f"{nb.describe()} not met: {v:.6g}")
+    if not math.isfinite(ev.objective):
+        msgs.append("the objective is not finite (an ill-posed or non-finite loop)")
+    return msgs
+
+
+def make_result(problem, theta, *, solver: str, status: str, message: str, evaluations: int,
+                wall_time_s: float, seed=None, settings=None, history=None, extra=None):
+    from .result import Result
+
+    theta = problem.check_theta(np.clip(theta, problem.lower, problem.upper))
+    rep = report(problem, theta)
+    return Result(
+        solver=solver, status=status, message=message, problem=problem.name,
+        variant=problem.variant, names=list(problem.param_names), theta=theta.tolist(),
+        controllers=controller_dicts(problem, theta), objective=rep["objective"],
+        hinf_exact=rep["hinf_exact"], peak_frequency=rep["peak_frequency"],
+        hinf_band=rep["hinf_band"], band_peak_frequency=rep["band_peak_frequency"],
+        min_damping=rep["min_damping"], feasible=bool(rep["feasible"]),
+        violation=rep["violation"], unmet=rep["unmet"], evaluations=int(evaluations),
+        wall_time_s=float(wall_time_s), seed=seed,
+        settings={"problem": problem_settings(problem), "solver": settings or {}},
+        history=history or [], extra=extra or {}, certified=rep["certified"],
+        certification=rep["certification"], models=rep["models"],
+        fixed_modes=rep["fixed_modes"])
+
+
+def problem_settings(problem) -> dict:
+    c = problem.constraints
+    d = {"problem": problem.name, "variant": problem.variant,
+         "models": problem.model_names,
+         "objective": [{"inputs": list(t.inputs), "outputs": list(t.outputs),
+                        "weight": t.weight, "models": list(t.models) if t.models else None,
+                        "grid": {"n": int(t.grid.size), "min": float(t.grid[0]),
+                                 "max": float(t.grid[-1])}} for t in problem.objective_terms],
+         "constraints": [x.describe() for x in c.damping + c.stable + c.norms] +
+                        [c.controller.describe()],
+         "parameters": problem.param_names,
+         "lower": problem.lower.tolist(), "upper": problem.upper.tolist(),
+         "log_scale": problem.log_scale.tolist()}
+    try:
+        d["structures"] = {lp.name: lp.structure.to_dict() for lp in problem.loops}
+    except ValueError as exc:  # a Custom structure cannot be saved
+        d["structures"] = {"unsaved": str(exc)}
+    # the single-model shorthand's fields, kept for readers of older result files
+    for k in ("min_damping", "controller_pole_margin", "objective_lower_bound"):
+        if hasattr(problem, k):
+            d[k] = getattr(problem, k)
+    if hasattr(problem, "grid"):
+        d["grid"] = {"n": int(problem.grid.size), "min": float(problem.grid[0]),
+                     "max": float(problem.grid[-1])}
+        d["channels"] = [{"inputs": list(ch.inputs), "outputs": list(ch.outputs)}
+                         for ch in problem.channels]
+    return d

@@ -1,0 +1,280 @@
+"""Objective and constraint terms: what a `Problem` is made of.
+
+A problem is an objective (one `Hinf` term or a list of them: the objective is their maximum,
+over every model they apply to) and a list of constraints:
+
+=================================  =================================================================
+``Hinf(inputs, outputs, grid=)``   sampled sigma-max of a closed-loop channel (any shape), times
+                                   ``weight``, on the models named in ``models`` (default: all)
+``Hinf(...) <= gamma``             a norm constraint (multi-objective designs); ``>= gamma`` too
+``Damping(zeta, band=)``           damping ratio >= zeta for the closed-loop modes, or only those
+                                   whose |imaginary part| lies in ``band`` (rad/s)
+``Stable(margin=)``                every closed-loop mode has real part <= -margin
+``ControllerStable(margin=)``      every controller pole has real part <= -margin
+=================================  =================================================================
+
+A feasible design is always strictly stable: if no `Stable` term is given, ``Stable(1e-6)``
+applies to every model, and ``ControllerStable(1e-6)`` to the controllers.  Modes that no loop
+can move (see `hinf_opt.modes`) are left out of a `Damping` or `Stable` term only with
+``exclude_fixed=True``, and then listed in the result; otherwise they are checked once when the
+problem is built, and a fixed mode that violates a term makes the problem infeasible, reported as
+an error there rather than as a run whose every candidate fails.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from .errors import ModelError
+
+__all__ = ["Hinf", "NormBound", "Damping", "Stable", "ControllerStable", "default_grid"]
+
+
+def _names(v, what: str) -> tuple[str, ...]:
+    if isinstance(v, str):
+        v = (v,)
+    try:
+        v = tuple(v)
+    except TypeError:
+        raise ModelError(f"{what} must be a signal name or a list of names, got "
+                         f"{type(v).__name__}") from None
+    if not v or not all(isinstance(s, str) and s for s in v):
+        raise ModelError(f"{what} must be one or more non-empty signal names, got {v!r}")
+    if len(set(v)) != len(v):
+        raise ModelError(f"{what} names a signal twice: {v}")
+    return v
+
+
+def _models(models) -> tuple[str, ...] | None:
+    if models is None:
+        return None
+    return _names(models, "models")
+
+
+def _number(x, what: str, *, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise ModelError(f"{what} must be a number, got {x!r}")
+    x = float(x)
+    if math.isnan(x):
+        raise ModelError(f"{what} must be a number, got NaN")
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        raise ModelError(f"{what} must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
+    if hi is not None and (x > hi or (hi_open and x == hi)):
+        raise ModelError(f"{what} must be {'<' if hi_open else '<='} {hi:g}, got {x:g}")
+    return x
+
+
+def _grid(grid) -> np.ndarray | None:
+    if grid is None:
+        return None
+    from .analysis import grid_from_spec
+
+    return grid_from_spec(grid)
+
+
+def _band(band):
+    if band is None:
+        return None
+    try:
+        lo, hi = (float(b) for b in band)
+    except (TypeError, ValueError):
+        raise ModelError(f"band must be a (low, high) pair in rad/s, got {band!r}") from None
+    if not (0 <= lo < hi) or math.isnan(lo) or math.isnan(hi):
+        raise ModelError(f"band must satisfy 0 <= low < high (rad/s), got {band!r}")
+    return (lo, hi)
+
+
+@dataclass(frozen=True, eq=False)
+class Hinf:
+    """The sampled largest singular value of the closed-loop channel ``inputs -> outputs``
+    (exogenous inputs and performance outputs of the generalised plant, by name), maximised
+    over ``grid`` (rad/s; a list, an array or ``{"logspace": [a, b, n]}`` in decades), times
+    ``weight``, on the models ``models`` (names of the problem's plants; None = every model).
+
+    ``grid=None`` chooses 400 log-spaced points two decades around the plant's and weights'
+    natural frequencies (see `default_grid`); the result always reports the exact norm too."""
+
+    inputs: tuple
+    outputs: tuple
+    grid: object = None
+    weight: float = 1.0
+    models: tuple | None = None
+    name: str = ""
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "inputs", _names(self.inputs, "Hinf inputs"))
+        set_(self, "outputs", _names(self.outputs, "Hinf outputs"))
+        set_(self, "grid", _grid(self.grid))
+        set_(self, "weight", _number(self.weight, "Hinf weight", lo=0, lo_open=True))
+        set_(self, "models", _models(self.models))
+        if not self.name:
+            set_(self, "name", f"{','.join(self.inputs)}->{','.join(self.outputs)}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.outputs), len(self.inputs)
+
+    def __le__(self, gamma) -> "NormBound":
+        return NormBound((self,), upper=_number(gamma, "norm bound", lo=0, lo_open=True))
+
+    def __ge__(self, gamma) -> "NormBound":
+        return NormBound((self,), lower=_number(gamma, "norm bound", lo=0))
+
+    def __lt__(self, gamma):
+        return self.__le__(gamma)
+
+    def __gt__(self, gamma):
+        return self.__ge__(gamma)
+
+    def describe(self) -> str:
+        w = "" if self.weight == 1 else f"{self.weight:g} x "
+        g = "auto grid" if self.grid is None else \
+            f"{self.grid.size} frequencies {self.grid[0]:.3g}..{self.grid[-1]:.3g} rad/s"
+        on = "" if self.models is None else f" on {', '.join(self.models)}"
+        return f"{w}sigma-max({self.name}) over {g}{on}"
+
+
+@dataclass(frozen=True, eq=False)
+class NormBound:
+    """``max over terms (and their models) of the sampled norm <= upper`` (or ``>= lower``)."""
+
+    terms: tuple
+    upper: float | None = None
+    lower: float | None = None
+
+    def __post_init__(self):
+        terms = tuple(self.terms) if isinstance(self.terms, (list, tuple)) else (self.terms,)
+        if not terms or not all(isinstance(t, Hinf) for t in terms):
+            raise ModelError("NormBound needs one or more Hinf terms")
+        object.__setattr__(self, "terms", terms)
+        if (self.upper is None) == (self.lower is None):
+            raise ModelError("NormBound needs exactly one of upper, lower")
+
+    def describe(self) -> str:
+        names = ", ".join(t.name for t in self.terms)
+        return (f"max sigma({names}) <= {self.upper:g}" if self.upper is not None else
+                f"max sigma({names}) >= {self.lower:g}")
+
+
+@dataclass(frozen=True, eq=False)
+class Damping:
+    """Damping ratio >= ``zeta`` (in [0, 1)) for the closed-loop modes of the loop (plant and
+    controller states), or only for those with ``band[0] <= |Im(l)| <= band[1]`` (rad/s).
+    Fixed modes (no loop moves them) are left out only with ``exclude_fixed=True``."""
+
+    zeta: float
+    band: tuple | None = None
+    models: tuple | None = None
+    exclude_fixed: bool = False
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "zeta", _number(self.zeta, "Damping zeta", lo=0, hi=1, hi_open=True))
+        set_(self, "band", _band(self.band))
+        set_(self, "models", _models(self.models))
+        set_(self, "exclude_fixed", _flag(self.exclude_fixed, "Damping exclude_fixed"))
+
+    def describe(self) -> str:
+        b = "" if self.band is None else f" for modes with {self.band[0]:g} <= |Im| <= " \
+                                         f"{self.band[1]:g} rad/s"
+        return (f"damping >= {self.zeta:g}{b}" + (" (fixed modes excluded)" if
+                                                   self.exclude_fixed else ""))
+
+
+@dataclass(frozen=True, eq=False)
+class Stable:
+    """Every closed-loop mode (weights' states included) has real part <= -``margin`` (> 0).
+    Fixed modes are left out only with ``exclude_fixed=True`` (and then listed in the result)."""
+
+    margin: float = 1e-6
+    models: tuple | None = None
+    exclude_fixed: bool = False
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        set_(self, "margin", _number(self.margin, "Stable margin", lo=0, lo_open=True))
+        set_(self, "models", _models(self.models))
+        set_(self, "exclude_fixed", _flag(self.exclude_fixed, "Stable exclude_fixed"))
+
+    def describe(self) -> str:
+        return (f"closed loop stable, Re <= -{self.margin:g}" +
+                (" (fixed modes excluded)" if self.exclude_fixed else ""))
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerStable:
+    """Every controller pole has real part <= -``margin``; ``margin=None`` allows unstable
+    controllers.  Where a structure guarantees it (lead-lag time constants > 0, poles given by
+    positive parameters) this is a bound on the parameters; otherwise smooth Hurwitz conditions on
+    the controller's characteristic polynomial (finite at repeated poles)."""
+
+    margin: float | None = 1e-6
+
+    def __post_init__(self):
+        if self.margin is not None:
+            object.__setattr__(self, "margin",
+                               _number(self.margin, "ControllerStable margin", lo=0))
+
+    def describe(self) -> str:
+        return "controllers unrestricted" if self.margin is None else \
+            f"controller poles Re <= -{self.margin:g}"
+
+
+def _flag(v, what):
+    if not isinstance(v, (bool, np.bool_)):
+        raise ModelError(f"{what} must be True or False, got {v!r}")
+    return bool(v)
+
+
+def default_grid(plants, n: int = 400) -> np.ndarray:
+    """Log-spaced frequencies two decades below and above the natural frequencies of the
+    plants' modes (zero modes ignored), at least 1e-3..1e3 rad/s around 1 if there are none."""
+    mags = []
+    for gp in plants:
+        if gp.n_states:
+            m = np.abs(np.linalg.eigvals(gp.A))
+            mags.extend(m[m > 1e-9])
+    lo, hi = (min(mags), max(mags)) if mags else (1.0, 1.0)
+    return np.logspace(np.log10(lo) - 2, np.log10(hi) + 2, n)
+
+
+@dataclass
+class Constraints:
+    """The constraint terms of a problem, sorted by kind."""
+
+    damping: list = field(default_factory=list)
+    stable: list = field(default_factory=list)
+    norms: list = field(default_factory=list)
+    controller: ControllerStable | None = None
+
+    @classmethod
+    def from_list(cls, items: Sequence) -> "Constraints":
+        out = cls()
+        for i, c in enumerate(items):
+            if isinstance(c, Damping):
+                out.damping.append(c)
+            elif isinstance(c, Stable):
+                out.stable.append(c)
+            elif isinstance(c, NormBound):
+                out.norms.append(c)
+            elif isinstance(c, ControllerStable):
+                if out.controller is not None:
+                    raise ModelError("constraints: more than one ControllerStable term")
+                out.controller = c
+            elif isinstance(c, Hinf):
+                raise ModelError(f"constraints[{i}]: a bare Hinf term is an objective; write "
+                                 "Hinf(...) <= gamma for a norm constraint")
+            else:
+                raise ModelError(f"constraints[{i}]: expected Damping, Stable, "
+                                 f"ControllerStable or Hinf(...) <= gamma, got "
+                                 f"{type(c).__name__}")
+        if not out.stable:
+            out.stable.append(Stable())
+        if out.controller is None:
+            out.controller = ControllerStable()
+        return out
