@@ -186,11 +186,14 @@ def _pst_group_machines(data, src, ms, key, size, kind) -> tuple[int, ...]:
     if kind == "machine":
         if size == len(with_states):
             return with_states
-        if size == max(with_states):  # PSTess: one column per machine, infinite buses too
+        # PSTess: one column per machine, infinite-bus machines (no states) included
+        n_mac = _matrix(data, "mac_con", src).shape[0] if "mac_con" in data else max(with_states)
+        if size == n_mac:
             return tuple(range(1, size + 1))
         raise ModelError(f"has {size} {'columns' if key.startswith('b_') else 'rows'}, "
                          f"expected one per machine ({len(with_states)} machines have states "
-                         "in mac_state)", source=src, field=key)
+                         f"in mac_state, {n_mac} in {'mac_con' if 'mac_con' in data else 'all'})",
+                         source=src, field=key)
     codes = _EXCITER_CODES if kind == "exciter" else _GOVERNOR_CODES
     con = "exc_con" if kind == "exciter" else "tg_con"
     if con in data and "mac_con" in data:  # columns follow the machine order (p_cont.m loop)
