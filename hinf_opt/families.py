@@ -563,13 +563,17 @@ def _operating_point(par, net, spec, reference_mode, electrical_power):
     share = S * par["dispatch"]
     share = share / share.sum()
     P_set = P_tot * share
-    for _ in range(3):  # distributed slack: every machine takes its share of the actual load
+    for _ in range(30):  # distributed slack: every machine takes its share of the actual load
         pf = _power_flow(Yr, P_set, par["V_set"], par["xd"], par["xdp"])
         if pf is None:
             return None
         delta, Eq = pf
         K = _k_matrices(Yr, Eq, delta, par["xd"], par["xdp"])
         P_set = K["Pe"].sum() * share
+        if np.max(np.abs(K["Pe"] - P_set)) < 1e-10 * P_set.sum():
+            break
+    else:
+        return None
     Efd = Eq + (par["xd"] - par["xdp"]) * K["Id"]
     V_bus = Mv @ K["E"]
     V_load = np.abs(V_bus[net.load_bus])
