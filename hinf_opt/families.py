@@ -1,7 +1,9 @@
 """Seeded generators of problem families (for benchmarks and examples).
 
-Every generator takes a ``seed`` (an int, or anything `numpy.random.default_rng` accepts) and
-returns identical arrays for the same seed and arguments.
+Every generator takes a ``seed`` (a non-negative int; it is mixed with the family and the sizes,
+so one seed gives unrelated problems of different sizes) and returns identical arrays for the
+same seed and arguments. Each redraws (deterministically) until its guarantees hold, and
+records how many draws it took.
 
 ========================  ========================================================================
 ``random_sof``            static-output-feedback H-infinity problems (COMPleib class): open-loop
@@ -180,6 +182,9 @@ def random_sof(seed, n_states: int, n_inputs: int, n_outputs: int, n_w: int | No
 # multi-machine power systems
 # =============================================================================================
 
+TIE_X = (2.5, 5.0)  # tie reactance per circuit, times (1/rating_a + 1/rating_b) of its areas
+DAMPING = (0.5, 8.0)  # machine damping D, machine base (pu power / pu speed)
+
 #: operating-point presets: ``load`` = total load / total machine rating; ``exciter_gain`` scales
 #: every exciter gain K_A; ``outage`` takes one circuit of the first double tie line out.
 OPERATING_POINTS: dict[str, dict[str, Any]] = {
@@ -303,9 +308,6 @@ def _draw_network(rng, n: int, n_areas: int, S: np.ndarray) -> _Network:
                     rng.uniform(0.1, 0.3, size=len(load_bus)))
 
 
-TIE_X = (2.5, 5.0)  # per circuit, times (1/rating_a + 1/rating_b)
-
-
 def _connected(n_buses: int, lines) -> bool:
     parent = list(range(n_buses))
 
@@ -391,9 +393,6 @@ def _draw_machines(rng, n: int, f_base: float) -> dict[str, Any]:
         "dispatch": rng.uniform(0.85, 1.15, size=n),
         "wb": 2.0 * math.pi * f_base,
     }
-
-
-DAMPING = (0.5, 8.0)  # machine base, pu power / pu speed
 
 
 def _state_matrices(K, par, ka_scale: float, reference_mode: bool):
@@ -605,14 +604,24 @@ def power_system(seed, machines: int, *, operating_points=("light", "heavy"),
     Heffron-Phillips model ``dPe = K1 ddelta + K2 dE'q``, ``dVt = K5 ddelta + K6 dE'q``,
     ``(x_d - x'_d) dI_d = (K3 - I) dE'q + K4 ddelta`` with analytic Jacobians.
 
-    Parameters are drawn per seed (machine ratings 0.6..1.8, H 3..8 s, D 4..14 pu (it stands
-    for the damper windings the flux-decay model lacks), x_d 1.4..2.0, x'_d 0.22..0.35, T'do
-    4..9 s, K_A 50..200, T_A 0.01..0.05 s, terminal voltages 1.00..1.05) and the whole draw is
-    repeated (deterministically) until every operating point has a converged power flow within
-    limits (angle spread <= 90 deg, 0.5 <= Efd <= 3.5, load voltages 0.9..1.1), exactly
-    ``machines - 1`` electromechanical modes, each in `EM_FREQUENCY_HZ` with damping in
-    `EM_DAMPING` (inter-area ones in `INTER_AREA_HZ`), and every other mode stable
-    (Re < `OTHER_MODES_MAX_REAL`) but the reference mode.
+    Parameters are drawn per seed: machine ratings 0.6..1.8 (system base), H 3..8 s, D 0.5..8
+    pu (it stands for the damper windings the flux-decay model lacks), x_d 1.4..2.0, x'_d
+    0.22..0.35 (machine base), step-up transformers 0.15, T'do 4..9 s, K_A 50..200, T_A
+    0.01..0.05 s, terminal voltages 1.00..1.05; area lines 0.02..0.10 (R/X = 0.1), ties
+    `TIE_X` x (1/rating_a + 1/rating_b) per circuit, load power factors 0.96..0.995, loads
+    spread unevenly over areas (so the ties carry power), dispatch proportional to rating
+    (x 0.85..1.15) with a distributed slack. The whole draw is repeated (deterministically,
+    at most ``max_draws`` times) until every operating point has a converged power flow within
+    limits (internal angle spread <= 90 deg, 0.5 <= Efd <= 3.5, load voltages 0.9..1.1, no
+    machine below 5 % of rating), exactly ``machines - 1`` electromechanical modes, each in
+    `EM_FREQUENCY_HZ` with damping in `EM_DAMPING` (inter-area ones in `INTER_AREA_HZ`), and
+    every other mode stable (Re < `OTHER_MODES_MAX_REAL`) but the reference mode. Typical
+    result (seeds 0-4, 2..16 machines, light/heavy): local modes 1.1..1.9 Hz at damping
+    -0.016..0.045 (median 0.018 light, 0.007 heavy), inter-area modes 0.45..0.8 Hz at
+    -0.001..0.086 (median 0.04 / 0.033); 1..28 draws, at most ~1 s.
+    Machines are split into ``areas`` (default: 1 below 4 machines, else min(4, max(2, n//3)))
+    in index order; ``f_base`` sets w_b = 2 pi f_base; ``electrical_power`` adds outputs
+    ``pe<k>`` = K1 ddelta + K2 dE'q.
 
     With ``reference_mode=True`` the angles are absolute: Pe, I_d and V_t depend on angle
     differences only, so K1, K4, K5 have zero row sums, the synchronising matrix is singular and
