@@ -5,8 +5,9 @@
   (e.g. the states of augw's weights W1, W2, W3) keep their open-loop eigenvalues for every
   controller: they are removed structurally, exactly.  On the rest, a PBH test finds modes that
   are (numerically) uncontrollable from the loops' controls or unobservable from their
-  measurements: ``sigma_min([A - l I, B2]) / ||[A, B2]||`` or ``sigma_min([A - l I; C2]) /
-  ||[A; C2]||`` at most ``tol`` (default 1e-6).  Those too are *fixed modes*; on request they are
+  measurements: after balancing, ``||v^H B2|| / (||v|| ||B2||)`` or ``||C2 u|| / (||C2|| ||u||)``
+  (u, v the right and left eigenvectors) at most ``tol`` (default 1e-6); the rank form
+  ``sigma_min([A - l I, B2])`` for repeated eigenvalues.  Those too are *fixed modes*; on request they are
   deflated (an orthogonal change of coordinates that splits off their invariant subspace, exact
   to the tolerance), so a damping floor or a stability margin can leave them out.  Fixed modes
   are constant, so constraints check them once, when the problem is built.
@@ -107,15 +108,38 @@ def structural_loop_states(A, B2, C2) -> np.ndarray:
 
 
 def _pbh(A, B, C, lam):
+    """Controllability and observability measures of the eigenvalues ``lam`` of A (a PBH test
+    in a form that does not depend on the states' units): after balancing A (a diagonal
+    similarity), for a simple eigenvalue with right/left eigenvectors u, v the measures are
+    ``||v^H B|| / (||v|| ||B||)`` and ``||C u|| / (||C|| ||u||)`` (zero exactly when the mode is
+    uncontrollable / unobservable); for a repeated eigenvalue, whose eigenvectors are not unique,
+    ``sigma_min([A - l I, B]) / ||[A - l I, B]||`` and its dual."""
     n = A.shape[0]
-    sc = max(np.linalg.norm(np.hstack([A, B]), 2), 1e-300)
-    so = max(np.linalg.norm(np.vstack([A, C]), 2), 1e-300)
+    if n == 0:
+        return [(1.0, 1.0) for _ in lam]
+    _, (sc, _perm) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    Ab = A * (1.0 / sc)[:, None] * sc[None, :]
+    Bb = B / sc[:, None]
+    Cb = C * sc[None, :]
+    nb = max(np.linalg.norm(Bb), 1e-300)
+    nc = max(np.linalg.norm(Cb), 1e-300)
+    ev, vl, vr = scipy.linalg.eig(Ab, left=True, right=True)
     out = []
     for mu in lam:
-        M = A - mu * np.eye(n)
-        c = np.linalg.svd(np.hstack([M, B]), compute_uv=False)[-1] / sc if n else 1.0
-        o = np.linalg.svd(np.vstack([M, C]), compute_uv=False)[-1] / so if n else 1.0
-        out.append((c, o))
+        d = np.abs(ev - mu)
+        j = int(np.argmin(d))
+        scale = max(1.0, abs(mu))
+        repeated = np.sum(d <= 1e-6 * scale) > 1
+        if not repeated:
+            v, u = vl[:, j], vr[:, j]
+            c = np.linalg.norm(np.conj(v) @ Bb) / (np.linalg.norm(v) * nb)
+            o = np.linalg.norm(Cb @ u) / (np.linalg.norm(u) * nc)
+        else:
+            M = Ab - mu * np.eye(n)
+            Mc, Mo = np.hstack([M, Bb]), np.vstack([M, Cb])
+            c = np.linalg.svd(Mc, compute_uv=False)[-1] / max(np.linalg.norm(Mc, 2), 1e-300)
+            o = np.linalg.svd(Mo, compute_uv=False)[-1] / max(np.linalg.norm(Mo, 2), 1e-300)
+        out.append((float(c), float(o)))
     return out
 
 

@@ -28,6 +28,7 @@ The solver protocol (all a solver may use; `IpoptMultistart`, `PBIL`, `CMAES` an
                                        every constraint met, finite objective)
 ``nlp(u, ...)``                        the epigraph NLP's pieces as CasADi expressions of u:
                                        squared objective rows and constraints g(u) <= 0
+``sigma2(u)``, ``objective_fn(u)``     compiled: the squared objective rows, the objective
 ``make_result(theta, ...)``            the common `Result` (exact norms, certification, modes)
 ``with_structures(...)``               a copy with other loop structures (e.g. rescaled bounds)
 =====================================  ============================================================
@@ -218,7 +219,8 @@ class Problem:
 
     def _check_fixed_modes(self) -> list[dict]:
         """Fixed modes violate no constraint that does not exclude them (else: infeasible for
-        every controller, an error now); returns the excluded ones (listed in results)."""
+        every controller, an error now); returns those that a constraint leaves out on request
+        and would otherwise fail (listed in results)."""
         excluded = []
         for m in self.models:
             d_terms, s_terms = self._terms_on(m.name)
@@ -228,23 +230,25 @@ class Problem:
                          f"({f.kind}" + (f", states {', '.join(f.states[:4])}"
                                          f"{'...' if len(f.states) > 4 else ''}" if f.states else
                                          f", PBH measure {f.measure:.2g}") + ")")
-                excl_by = []
+                excl_by = []  # terms the mode would violate, had they not excluded it
                 for c in d_terms:
                     inband = c.band is None or c.band[0] <= abs(lam.imag) <= c.band[1]
-                    if not inband:
+                    if not inband or damping_of(lam) >= c.zeta - FEAS_TOL:
                         continue
                     if c.exclude_fixed:
                         excl_by.append(c)
-                    elif damping_of(lam) < c.zeta - FEAS_TOL:
+                    else:
                         raise ModelError(
                             f"{where} has damping {damping_of(lam):.4g} < {c.zeta:g}: no "
                             f"controller moves it, so {c.describe()} cannot be met; pass "
                             "exclude_fixed=True to leave fixed modes out (they are then listed "
                             "in the result)")
                 for c in s_terms:
+                    if lam.real <= -c.margin:
+                        continue
                     if c.exclude_fixed:
                         excl_by.append(c)
-                    elif lam.real > -c.margin:
+                    else:
                         raise ModelError(
                             f"{where} has real part {lam.real:.4g} > -{c.margin:g}: no "
                             "controller moves it, so the closed loop cannot be strictly stable; "

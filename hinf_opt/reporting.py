@@ -50,6 +50,13 @@ def controller_dicts(problem, theta) -> list[dict]:
     return out
 
 
+def _axis_tol(A, lam):
+    """How close to the imaginary axis an eigenvalue counts as on it: 1e-9 relative to its
+    modulus, or 100 eps ||A|| (the accuracy of a computed eigenvalue), whichever is larger."""
+    return np.maximum(1e-9 * np.maximum(1.0, np.abs(lam)),
+                      100 * np.finfo(float).eps * np.linalg.norm(A, 1))
+
+
 def _channel_norm(cl, term, band=None, tol=1e-6):
     """Exact norm of a closed-loop channel.  Unstable modes that are uncontrollable from the
     channel's input or unobservable from its output (e.g. an excluded fixed reference mode) do
@@ -59,8 +66,7 @@ def _channel_norm(cl, term, band=None, tol=1e-6):
     A, B, C, D = ch.A, ch.B, ch.C, ch.D
     if A.size:
         lam = np.linalg.eigvals(A)
-        # modes on (or numerically at) the imaginary axis or beyond
-        bad = lam[lam.real >= -1e-9 * max(1.0, np.linalg.norm(A, 1))]
+        bad = lam[lam.real >= -_axis_tol(A, lam)]  # on (numerically at) the axis, or beyond
         if bad.size:
             unobs, unctrl = [], []
             for mu, (c, o) in zip(bad, _pbh(A, B, C, bad)):
@@ -72,11 +78,10 @@ def _channel_norm(cl, term, band=None, tol=1e-6):
                     return math.inf, None
             A, B, C = _deflate(A, B, C, unobs, left=False)
             A, B, C = _deflate(A, B, C, unctrl, left=True)
-            if A.size and np.any(np.linalg.eigvals(A).real >= 0):
-                return math.inf, None
-            if A.size and np.any(np.linalg.eigvals(A).real >= -1e-9 * max(
-                    1.0, np.linalg.norm(A, 1))):
-                return math.inf, None
+            if A.size:
+                lam = np.linalg.eigvals(A)
+                if np.any(lam.real >= -_axis_tol(A, lam)):
+                    return math.inf, None
     try:
         r = hinf_norm(A, B, C, D, band)
     except UnstableClosedLoopError:

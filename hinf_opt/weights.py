@@ -40,6 +40,13 @@ def weight(spec, *, field: str = "weight", source=None):
     if sys.ninputs != 1 or sys.noutputs != 1:
         raise ModelError("a weight must be SISO (diag_weight builds the matrix)", source=source,
                          field=field)
+    poles = np.atleast_1d(sys.poles())
+    if poles.size and np.max(poles.real) >= 0:
+        p = poles[int(np.argmax(poles.real))]
+        raise ModelError(f"the weight has a pole at {p:.4g}, not in the open left half-plane: "
+                         "no controller can stabilise a weight (its states are not in the loop); "
+                         "use a stable weight (e.g. a pole at -1e-3 instead of an integrator)",
+                         source=source, field=field)
     return sys
 
 

@@ -223,10 +223,16 @@ def test_excluded_reference_mode_design_is_feasible_and_listed():
 
 def test_unstable_weight_is_a_model_error():
     G = control.tf([1.0], [1.0, 1.0, 4.0])
-    gp = ho.augment(ho.Plant.from_control(G), W1=control.tf([1.0], [1.0, -1.0]), W3=1.0)
-    loops = [ho.Loop("e1", gp.controls[0], "K", Polynomial(1, 1))]
-    with pytest.raises(ho.ModelError, match="weight.*stable"):
-        ho.Problem(gp, loops, objective=ho.Hinf(["w1"], ["z1"], grid=W))
+    with pytest.raises(ho.ModelError, match="W1.*pole at 1.*stable weight"):
+        ho.augment(ho.Plant.from_control(G), W1=control.tf([1.0], [1.0, -1.0]), W3=1.0)
+    # an unstable state that never enters the loop (as a weight's would), in a plant built by
+    # hand: caught when the problem is built, not as a run whose every candidate fails
+    A = np.diag([-1.0, 1.0])
+    gp = ho.GeneralizedPlant.from_blocks(A, [[1.0], [1.0]], [[1.0], [0.0]], [[1.0, 1.0]],
+                                         [[1.0, 0.0]])
+    with pytest.raises(ho.ModelError, match="fixed mode 1.*cannot be strictly stable"):
+        ho.Problem(gp, [ho.Loop("y1", "u1", "K", StaticGain(1, 1))],
+                   objective=ho.Hinf(["w1"], ["z1"], grid=W))
 
 
 def test_pole_on_the_imaginary_axis_is_not_feasible_with_zero_damping_floor():
@@ -433,3 +439,24 @@ def test_problem_input_errors():
         ho.Hinf(["w1"], ["z1"], weight=-1)
     with pytest.raises(ho.ModelError, match="loops\\[0\\]: expected a Loop"):
         ho.Problem(gp, ["pss"], objective=obj)
+
+
+# ----- inputs from python-control ----------------------------------------------------------------
+
+def test_python_control_objects_as_inputs():
+    G = control.tf([[[1.0, 2.0]], [[0.5]]], [[[1.0, 1.0, 4.0]], [[1.0, 3.0]]])  # 2x1
+    gp = ho.augment(G, W1=0.1, W3=control.tf([1.0, 1.0], [0.01, 1.0]))
+    assert gp.n_w == 2 and gp.n_u == 1 and gp.n_y == 2
+    P = control.ss(np.asarray(gp.A), gp.B, gp.C, gp.D)
+    gp2 = ho.GeneralizedPlant.from_control(
+        control.ss(P.A, P.B, P.C, P.D, inputs=list(gp.exogenous) + list(gp.controls),
+                   outputs=list(gp.performance) + list(gp.measurements)),
+        exogenous=list(gp.exogenous), performance=len(gp.performance))
+    assert gp2.measurements == gp.measurements and gp2.controls == gp.controls
+    assert np.allclose(gp2.frequency_response([0.3, 3.0]), gp.frequency_response([0.3, 3.0]))
+    with pytest.raises(ho.ModelError, match="leading signals"):
+        ho.GeneralizedPlant.from_control(P, exogenous=["zz"], performance=1)
+    with pytest.raises(ho.ModelError, match="python-control"):
+        ho.GeneralizedPlant.from_control("P", exogenous=1, performance=1)
+    lp = ho.Loop(("e1", "e2"), gp.controls, "K", control.ss([], [], [], [[0.2, -0.1]]))
+    assert isinstance(lp.structure, Fixed) and lp.structure.n_inputs == 2

@@ -63,6 +63,7 @@ def test_competitors_share_the_result_type(wscc, solver):
     assert r.feasible and r.objective < 10
 
 
+@pytest.mark.slow
 def test_eskom_2pss_meets_the_thesis_design():
     """Two PSS tuned together at the thesis bounds and budget (80 x 80): damping at least the
     thesis design's 0.2342 with an objective no worse than its 1017.45."""
@@ -73,6 +74,7 @@ def test_eskom_2pss_meets_the_thesis_design():
     assert len(r.controllers) == 2 and [c["loop"] for c in r.controllers] == ["pss1", "pss2"]
 
 
+@pytest.mark.slow
 def test_eskom_pss_governor_meets_the_thesis_design():
     """PSS and governor together: damping >= 0.2141 with objective <= 999.79 (the thesis
     design's 999.7933)."""
@@ -96,6 +98,7 @@ def test_eskom_thesis_damping_policy_maximises_damping():
     assert r.objective > f.objective
 
 
+@pytest.mark.slow
 def test_ch3_against_the_full_order_optimum():
     """17-variable (16 here: gamma is inert) 8th-order controller; the full-order optimum of
     [W1 S; W3 T] is 0.7466: PBIL + IPOPT polish within 10 %."""
@@ -130,6 +133,7 @@ def test_wscc_unconstrained_norm_at_least_one_rule():
     assert "best_ever_damping" in r.history[-1]
 
 
+@pytest.mark.slow
 def test_global_search_reaches_the_best_known_3m9b_design(wscc):
     """PBIL as shipped for global search (PBIL.hybrid: thesis settings, log-uniform search from
     1e-3, IPOPT polish of the best 3): within 1 % of the best known 1.0525 in at least 10 of 20

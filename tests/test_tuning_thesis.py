@@ -16,6 +16,7 @@ def smib_result():
     return p, IpoptMultistart(starts=24, seed=1).solve(p)
 
 
+@pytest.mark.slow
 def test_smib_multistart_beats_thesis_and_reaches_090(smib_result):
     p, r = smib_result
     assert r.feasible and r.min_damping >= 0.274 - 1e-6
@@ -31,6 +32,7 @@ def test_smib_multistart_beats_thesis_and_reaches_090(smib_result):
     assert within >= 3
 
 
+@pytest.mark.slow
 def test_smib_iteration_limit_and_stalls_are_reported_not_called_success(smib_result):
     _, r = smib_result
     # the overall status is the best start's: "success"/"acceptable" only if that start
@@ -41,6 +43,7 @@ def test_smib_iteration_limit_and_stalls_are_reported_not_called_success(smib_re
     assert r.status == want
 
 
+@pytest.mark.slow
 def test_wscc_constrained_at_sqp_damping_beats_thesis_sqp():
     p = ho.cases.load("wscc_3m9b").problem("constrained", min_damping=0.2494)
     r = IpoptMultistart(starts=24, seed=1).solve(p)
