@@ -109,8 +109,9 @@ class Problem:
 
     def __init__(self, plants, loops: Sequence[Loop], objective, constraints: Sequence = (), *,
                  name: str = "", variant: str | None = None, x0=None, notes: Sequence[str] = (),
-                 fixed_tol: float = 1e-6):
+                 fixed_tol: float = 1e-6, refine: int | bool = 0):
         self.plants = _as_plants(plants)
+        self.refine = refine  # grid-refinement rounds every solver applies (hinf_opt.refine)
         self.name = name
         self.variant = variant
         self.notes = list(notes)
@@ -568,6 +569,15 @@ class Problem:
         return Problem(self.plants, loops, self.objective_terms, cons, name=self.name,
                        variant=self.variant, x0=x0, notes=self.notes, fixed_tol=self.fixed_tol)
 
+    def with_objective(self, terms) -> "Problem":
+        """A copy with other objective terms (e.g. refined grids), the same plants, loops and
+        constraints."""
+        cons = (self.constraints.damping + self.constraints.stable + self.constraints.norms +
+                [self.constraints.controller])
+        return Problem(self.plants, self.loops, list(terms), cons, name=self.name,
+                       variant=self.variant, x0=self.x0, notes=self.notes,
+                       fixed_tol=self.fixed_tol)
+
     def describe(self) -> str:
         lines = [repr(self), "  objective: max of " + "; ".join(t.describe() for t in
                                                                  self.objective_terms)]
@@ -602,7 +612,7 @@ class TuningProblem(Problem):
                  min_damping: float | None = None, controller_pole_margin: float | None = 1e-6,
                  objective_lower_bound: float | None = None, name: str = "",
                  variant: str | None = None, x0=None, notes: Sequence[str] = (),
-                 stability_margin: float = 1e-6):
+                 stability_margin: float = 1e-6, refine: int | bool = 0):
         from .analysis import Channel, validate_grid
 
         if isinstance(channels, (Channel, dict)) or (
@@ -633,7 +643,7 @@ class TuningProblem(Problem):
         if objective_lower_bound is not None:
             cons.append(NormBound(tuple(terms), lower=float(objective_lower_bound)))
         super().__init__(plant, loops, terms, cons, name=name, variant=variant, x0=x0,
-                         notes=notes)
+                         notes=notes, refine=refine)
 
     def with_structures(self, structures, *, x0=None):
         unknown = [k for k in structures if k not in [lp.name for lp in self.loops]]

@@ -45,7 +45,8 @@ def controller_dicts(problem, theta) -> list[dict]:
                      text=s.describe(th))
         else:
             A, B, C, D = s.ss(th)
-            d.update(A=A.tolist(), B=B.tolist(), C=C.tolist(), D=D.tolist())
+            d.update(A=A.tolist(), B=B.tolist(), C=C.tolist(), D=D.tolist(),
+                     text=" ".join(s.describe(th).split()))
         out.append(d)
     return out
 

@@ -90,7 +90,10 @@ class Result:
 
     @property
     def success(self) -> bool:
-        return self.feasible and self.status in ("success", "acceptable", "converged", "budget")
+        """Feasible, ended normally, and not shown wrong by its exact norm (``certified`` is
+        not False: a sampled objective far below the exact norm is no success)."""
+        return (self.feasible and self.certified is not False and
+                self.status in ("success", "acceptable", "converged", "budget"))
 
     def transfer_functions(self) -> list:
         import control
@@ -136,6 +139,11 @@ class Result:
             lines.append(f"  {c['loop']}: {c.get('text', c.get('structure'))}")
         for u in self.unmet:
             lines.append(f"  unmet: {u}")
+        if self.certified is False and self.feasible:
+            lines.append("  NOT CERTIFIED: " + str(self.certification.get("reason", "")))
+        elif self.certified:
+            lines.append(f"  certified: sampled objective = exact norm within "
+                         f"{self.certification.get('tolerance', 1e-3):g} relative")
         return "\n".join(lines)
 
 

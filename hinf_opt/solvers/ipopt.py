@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ModelError
+from ..refine import refinable
 
 __all__ = ["IpoptMultistart"]
 
@@ -38,6 +39,7 @@ STATUS = {"Solve_Succeeded": "success", "Solved_To_Acceptable_Level": "acceptabl
           "User_Requested_Stop": "interrupted"}
 
 
+@refinable
 @dataclass
 class IpoptMultistart:
     """Multistart IPOPT.
@@ -68,6 +70,7 @@ class IpoptMultistart:
     damping_form: str = "linear"
     verbose: bool = False
     ipopt_options: dict = field(default_factory=dict)
+    refine: int | bool = 0
 
     name = "ipopt"
 
@@ -77,7 +80,8 @@ class IpoptMultistart:
                 "max_iter": self.max_iter, "tol": self.tol,
                 "constr_viol_tol": self.constr_viol_tol, "hessian": self.hessian,
                 "polish": self.polish, "stall_iterations": self.stall_iterations,
-                "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options)}
+                "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options),
+                "refine": self.refine}
 
     # ---------------------------------------------------------------------------------------
     def start_points(self, problem) -> np.ndarray:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
+from ..refine import refinable
 
 __all__ = ["CMAES", "DifferentialEvolution"]
 
@@ -28,6 +29,7 @@ def _penalised(problem, U, counter, best):
     return val
 
 
+@refinable
 @dataclass
 class CMAES:
     """CMA-ES from the ``cma`` package with IPOP restarts (population doubled each restart)."""
@@ -37,6 +39,7 @@ class CMAES:
     sigma0: float = 0.3
     restarts: int = 4
     seed: int | None = 0
+    refine: int | bool = 0
     name = "cmaes"
 
     def settings(self):
@@ -81,6 +84,7 @@ class CMAES:
             history=history)
 
 
+@refinable
 @dataclass
 class DifferentialEvolution:
     """scipy.optimize.differential_evolution (vectorised, no polish) within a budget."""
@@ -89,6 +93,7 @@ class DifferentialEvolution:
     popsize: int = 15
     seed: int | None = 0
     strategy: str = "best1bin"
+    refine: int | bool = 0
     name = "de"
 
     def settings(self):

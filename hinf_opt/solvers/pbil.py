@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ModelError
+from ..refine import refinable
 from .pbil_core import BinaryEncoding, run_pbil
 
 __all__ = ["PBIL", "CandidatePool"]
@@ -72,6 +73,7 @@ def _progress_printer(total_gens: int, enabled: bool):
     return show
 
 
+@refinable
 @dataclass
 class PBIL:
     """PBIL with the thesis' defaults and the options that make it competitive.
@@ -118,6 +120,7 @@ class PBIL:
     polish_in_search_space: bool = True
     progress: bool | None = None
     callback: object = None
+    refine: int | bool = 0
 
     @classmethod
     def hybrid(cls, **overrides) -> "PBIL":
