@@ -254,8 +254,11 @@ def unmet_constraints(problem, theta, ev=None) -> list[str]:
                 lam, z = lam[keep], z[keep]
             if z.size and np.min(z) < c.zeta - 1e-6:
                 mu = lam[int(np.argmin(z))]
+                short = (z < c.zeta - 1e-6).sum() // 1
                 msgs.append(f"{c.describe()} not met on {m.name}: mode {mu.real:.4g}"
-                            f"{mu.imag:+.4g}j has damping {np.min(z):.4g}")
+                            f"{mu.imag:+.4g}j ({abs(mu.imag) / (2 * np.pi):.3g} Hz) has damping "
+                            f"{np.min(z):.4g}, {c.zeta - np.min(z):.3g} short"
+                            + (f" ({short} modes below the floor)" if short > 1 else ""))
     for c in problem.constraints.stable:
         for m in problem.models:
             if c.models is not None and m.name not in c.models:

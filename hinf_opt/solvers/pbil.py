@@ -201,7 +201,9 @@ class PBIL:
         history = _history_rows(res.history)
         for row, d in zip(history, best_damping):  # the best-ever sample's minimum damping
             row["best_ever_damping"] = d
-        extra = {"pbil_objective": float(res.objective), "pbil_violation": float(res.violation),
+        ent = res.history.get("entropy") if isinstance(res.history, dict) else None
+        extra = {"final_entropy": float(ent[-1]) if ent else None,
+                 "pbil_objective": float(res.objective), "pbil_violation": float(res.violation),
                  "restarts": res.restarts, "stop_reason": res.stop_reason}
         evals = res.evaluations
         status = "interrupted" if res.interrupted else "budget"
