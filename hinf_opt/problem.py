@@ -419,7 +419,11 @@ class Problem:
         m = self._model(model)
         a = np.asarray(self.a_loop[m.name](self.to_unit(self.check_theta(theta)))).ravel()
         n = int(round(np.sqrt(a.size)))
-        return np.linalg.eigvals(a.reshape(n, n, order="F")) if n else np.zeros(0, complex)
+        if not n:
+            return np.zeros(0, complex)
+        if not np.all(np.isfinite(a)):  # an ill-posed loop: no modes to speak of
+            return np.full(n, np.nan + 0j)
+        return np.linalg.eigvals(a.reshape(n, n, order="F"))
 
     def evaluate(self, theta) -> Evaluation:
         theta = self.check_theta(theta)
@@ -427,7 +431,7 @@ class Problem:
         worst, wm, zmin = None, None, np.inf
         for m in self.models:
             lam = self.loop_eigenvalues(theta, m.name)
-            if lam.size:
+            if lam.size and np.all(np.isfinite(lam)):
                 z = damping_of(lam)
                 i = int(np.argmin(z))
                 if z[i] < zmin:

@@ -188,6 +188,17 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
     """Objective on the grid, exact and band-limited norms, damping, verdicts (see module)."""
     theta = problem.check_theta(theta)
     ev = problem.evaluate(theta)
+    if ev.ill_posed:
+        msg = ("the loop is ill-posed: I - P22(inf) K(inf) is singular (no unique loop "
+               "solution at infinite frequency)")
+        return {"objective": ev.objective, "min_damping": ev.min_damping,
+                "controller_max_real": ev.controller_max_real, "violation": ev.violation,
+                "feasible": False, "worst_mode": None, "hinf_exact": math.inf,
+                "peak_frequency": None, "hinf_band": math.inf, "band_peak_frequency": None,
+                "unmet": [msg], "models": {}, "fixed_modes": list(problem.excluded_fixed),
+                "certified": False, "certification": {"tolerance": certify_tol,
+                                                      "certified": False, "terms": [],
+                                                      "reason": msg}}
     norms = term_norms(problem, theta, certify_tol=certify_tol)
     models = {}
     full_max_real = -math.inf

@@ -460,3 +460,25 @@ def test_python_control_objects_as_inputs():
         ho.GeneralizedPlant.from_control("P", exogenous=1, performance=1)
     lp = ho.Loop(("e1", "e2"), gp.controls, "K", control.ss([], [], [], [[0.2, -0.1]]))
     assert isinstance(lp.structure, Fixed) and lp.structure.n_inputs == 2
+
+
+def test_one_ill_posed_candidate_does_not_abort_a_batch():
+    """D22 = 0.5: the gain K = 1/D22 = 2 makes I - D22 K singular (no unique loop solution at
+    infinite frequency).  In a batch it is marked infeasible; the others are evaluated."""
+    A = np.array([[-1.0]])
+    gp = ho.GeneralizedPlant.from_blocks(A, [[1.0]], [[1.0]], [[1.0]], [[1.0]], D22=[[0.5]])
+    loops = [ho.Loop("y1", "u1", "K", StaticGain(1, 1, D=(-4, 4)))]
+    prob = ho.Problem(gp, loops, objective=ho.Hinf(["w1"], ["z1"], grid=W))
+    thetas = np.array([[-1.0], [2.0], [0.5]])
+    r = prob.evaluate_batch(thetas)
+    assert np.isinf(r["violation"][1]) and np.isinf(r["objective"][1])
+    for i in (0, 2):
+        k = thetas[i, 0]
+        # y = x + 0.5 u, u = k y -> y = x / (1 - 0.5 k); closed-loop pole -1 + k / (1 - 0.5 k)
+        pole = -1 + k / (1 - 0.5 * k)
+        assert r["max_real"][i] == pytest.approx(pole, rel=1e-12)
+        assert np.isfinite(r["objective"][i])
+    assert not prob.evaluate([2.0]).feasible and prob.evaluate([2.0]).ill_posed
+    r = prob.make_result([2.0], solver="given", status="given", message="", evaluations=0,
+                         wall_time_s=0.0)
+    assert not r.feasible and "ill-posed" in r.unmet[0]
