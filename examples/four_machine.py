@@ -20,8 +20,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-import numpy as np
-
 import hinf_opt as ho
 from hinf_opt.families import power_system_problem
 from hinf_opt.structures import LeadLag

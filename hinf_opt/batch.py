@@ -112,7 +112,7 @@ class BatchEvaluator:
         maxre = np.full(N, -np.inf)
         mode_v = np.zeros(N)
         ill = np.zeros(N, bool)
-        for m, blocks, specs in self.models:
+        for _m, blocks, specs in self.models:
             md, mr, v, bad = self._modes(blocks, specs, Ks, finite)
             mind = np.minimum(mind, md)
             maxre = np.maximum(maxre, mr)

@@ -50,23 +50,11 @@ class Loop:
     structure: Any = field(default=None, compare=False)
 
     def __post_init__(self):
+        from .systems import signal_names
+
         for attr in ("measurements", "controls"):
-            v = getattr(self, attr)
-            if isinstance(v, str):
-                v = (v,)
-            try:
-                v = tuple(v)
-            except TypeError:
-                raise ModelError(f"loop '{self.name}': {attr} must be a signal name or a list "
-                                 f"of names, got {type(v).__name__}") from None
-            if not v:
-                raise ModelError(f"loop '{self.name}' has no {attr}")
-            if not all(isinstance(s, str) and s for s in v):
-                raise ModelError(f"loop '{self.name}': {attr} must be non-empty signal names, "
-                                 f"got {v!r}")
-            if len(set(v)) != len(v):
-                raise ModelError(f"loop '{self.name}' names a signal twice in {attr}: {v}")
-            object.__setattr__(self, attr, v)
+            object.__setattr__(self, attr,
+                               signal_names(getattr(self, attr), f"loop '{self.name}' {attr}"))
         if not isinstance(self.name, str) or not self.name:
             raise ModelError(f"a loop name must be a non-empty string, got {self.name!r}")
         s = self.structure

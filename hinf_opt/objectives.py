@@ -318,7 +318,6 @@ def controller_response(structures, parts, grid):
 
     ``structures`` in loop order, ``parts`` their symbolic parameter columns (MX)."""
     w = np.asarray(grid, float)
-    nw = w.size
     nu = sum(s.n_outputs for s in structures)
     ny = sum(s.n_inputs for s in structures)
     K = [[None] * ny for _ in range(nu)]

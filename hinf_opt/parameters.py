@@ -23,7 +23,9 @@ class ParameterSpace:
 
     def __init__(self, loops: Sequence, x0=None):
         self.names = [f"{lp.name}.{n}" for lp in loops for n in lp.structure.names]
-        cat = (lambda xs: np.concatenate(xs) if xs else np.zeros(0))
+        def cat(xs):
+            return np.concatenate(xs) if xs else np.zeros(0)
+
         self.lower = cat([np.asarray(lp.structure.lower, float) for lp in loops]).astype(float)
         self.upper = cat([np.asarray(lp.structure.upper, float) for lp in loops]).astype(float)
         self.log_scale = cat([np.asarray(lp.structure.log_scale, bool)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .errors import ModelError, SignalError
 
-__all__ = ["Plant", "GeneralizedPlant", "as_matrix"]
+__all__ = ["Plant", "GeneralizedPlant", "as_matrix", "signal_names"]
 
 
 def as_matrix(value, name: str, *, source: str | None = None, shape=None) -> np.ndarray:
@@ -66,6 +66,23 @@ def _names(names, n: int, default: str, field_name: str, source) -> tuple[str, .
             raise ModelError(f"duplicate signal name '{s}'", source=source, field=field_name)
         seen.add(s)
     return names
+
+
+def signal_names(v, what: str) -> tuple[str, ...]:
+    """One signal name or a list of them, as a tuple of distinct non-empty strings; a
+    `ModelError` naming ``what`` otherwise."""
+    if isinstance(v, str):
+        v = (v,)
+    try:
+        v = tuple(v)
+    except TypeError:
+        raise ModelError(f"{what} must be a signal name or a list of names, got "
+                         f"{type(v).__name__}") from None
+    if not v or not all(isinstance(s, str) and s for s in v):
+        raise ModelError(f"{what} must be one or more non-empty signal names, got {v!r}")
+    if len(set(v)) != len(v):
+        raise ModelError(f"{what} names a signal twice: {v}")
+    return v
 
 
 def _index(names: Sequence[str], wanted, kind: str, owner: str) -> list[int]:
@@ -401,7 +418,8 @@ def _freqresp(A, B, C, D, omega, *, chunk: int = 256) -> np.ndarray:
             bad = [float(wi) for wi in w if np.linalg.matrix_rank(1j * wi * eye - A) < n]
             raise ModelError(f"the system has a pole on the imaginary axis at a grid frequency "
                              f"({', '.join(f'{b:g}' for b in bad[:3])} rad/s): its frequency "
-                             "response is infinite there; remove that frequency from the grid")
+                             "response is infinite there; remove that frequency from the grid") \
+                from None
         out[k:k + chunk] = C[None] @ X + D[None]
     if not np.all(np.isfinite(out)):
         raise ModelError("the frequency response is not finite on the grid (a pole on or "

@@ -35,18 +35,9 @@ __all__ = ["Hinf", "NormBound", "Damping", "Stable", "ControllerStable", "defaul
 
 
 def _names(v, what: str) -> tuple[str, ...]:
-    if isinstance(v, str):
-        v = (v,)
-    try:
-        v = tuple(v)
-    except TypeError:
-        raise ModelError(f"{what} must be a signal name or a list of names, got "
-                         f"{type(v).__name__}") from None
-    if not v or not all(isinstance(s, str) and s for s in v):
-        raise ModelError(f"{what} must be one or more non-empty signal names, got {v!r}")
-    if len(set(v)) != len(v):
-        raise ModelError(f"{what} names a signal twice: {v}")
-    return v
+    from .systems import signal_names
+
+    return signal_names(v, what)
 
 
 def _models(models) -> tuple[str, ...] | None:

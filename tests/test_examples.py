@@ -68,7 +68,7 @@ def test_four_machine_example_checked_with_python_control():
         assert len(r.fixed_modes) == 2 and all(f["kind"] == "unobservable"
                                                for f in r.fixed_modes)
         norms = []
-        for name, gp in prob.plants.items():
+        for gp in prob.plants.values():
             T = closed_loop_with_control(gp, prob.loops, r.transfer_functions())
             lam = np.linalg.eigvals(T.A)
             ref = lam[np.argmin(np.abs(lam))]
