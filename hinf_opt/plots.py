@@ -389,7 +389,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
     if not ds:
         raise ModelError("designs: loop_plots needs at least one design")
     nl = len(loops)
-    fig = _figure(figsize=(15.5, 4.2 * nl))
+    fig = _figure(figsize=(15.5, 5.4 * nl))
     axes = fig.subplots(nl, 3, squeeze=False)
     colors = dict(zip(ds, _colors(len(ds))))
     for i, lp in enumerate(loops):
@@ -445,7 +445,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
         axm.set_ylabel("|L| (dB)")
         axm.set_xlabel("frequency (rad/s)")
         axm.set_title(f"loop '{lp.name}': L = -G K, magnitude (: gain, -. phase crossover)")
-        axm.legend(fontsize=7.5, loc="lower left")
+        _legend_below(axm)
         lo, hi = axp.get_ylim()
         for k180 in np.arange(-180.0 + 360.0 * math.ceil((lo + 180) / 360), hi, 360.0):
             axp.axhline(k180, color="k", lw=0.8)
@@ -454,7 +454,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
         axp.set_xlabel("frequency (rad/s)")
         axp.set_title(f"loop '{lp.name}': phase (black: -180 deg mod 360)")
         axp.yaxis.set_major_locator(_deg_locator())
-        axp.legend(fontsize=7.5, loc="best")
+        _legend_below(axp)
         for ax in (axm, axp):
             ax.grid(True, which="both", alpha=0.3)
             ax.set_xlim(w[0], w[-1])
@@ -470,7 +470,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
         axn.set_ylabel("Im L(jw)")
         axn.set_title(f"loop '{lp.name}': Nyquist (w > 0 solid, w < 0 dashed)")
         axn.grid(True, alpha=0.3)
-        axn.legend(fontsize=7.5, loc="upper left")
+        _legend_below(axn)
     return fig
 
 
@@ -755,6 +755,10 @@ def _plain_log_ticks(axis):
         axis.set_minor_locator(LogLocator(base=10, subs=np.arange(1, 10)))
         axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
         axis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+
+
+def _legend_below(ax):
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(0.0, -0.16), borderaxespad=0.0)
 
 
 def _legend_right(ax):

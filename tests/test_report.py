@@ -1,0 +1,147 @@
+"""The design report: files, a self-contained HTML, table numbers equal to the closed-loop
+analysis, certification fields read when present, and no overwriting of foreign files."""
+
+import base64
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+import hinf_opt as ho
+from hinf_opt.report import GENERATOR, ReportOverwriteError, write_report
+from hinf_opt.solvers import PBIL
+
+FILES = ["report.md", "report.html", "sigma.png", "eigenvalues.png", "loops.png", "step.png",
+         "convergence.png", "tradeoff.png"]
+
+
+@pytest.fixture(scope="module")
+def smib():
+    return ho.cases.load("smib")
+
+
+@pytest.fixture(scope="module")
+def run(smib):
+    return PBIL(population=10, generations=6, seed=3).solve(smib.problem())
+
+
+@pytest.fixture(scope="module")
+def report(smib, run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "nested" / "report"  # created by write_report
+    info = write_report(smib, [run], out, thesis=True)
+    return out, info
+
+
+def _table(md: str) -> dict:
+    """The Designs table of report.md as {design: {column: cell}}."""
+    lines = md.split("## Designs", 1)[1].strip().splitlines()
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    rows = {}
+    for ln in lines[2:]:
+        if not ln.startswith("|"):
+            break
+        cells = [c.strip() for c in ln.strip().strip("|").split("|")]
+        rows[cells[0]] = dict(zip(head, cells))
+    return rows
+
+
+def test_files_and_self_contained_html(report):
+    out, info = report
+    for f in FILES:
+        assert (out / f).is_file(), f
+    h = (out / "report.html").read_text()
+    assert GENERATOR in h
+    assert not re.search(r"https?://", h)
+    assert "<link" not in h and "<script" not in h and "url(" not in h
+    srcs = re.findall(r'src="([^"]*)"', h)
+    assert len(srcs) == 6
+    pngs = {(out / f).read_bytes() for f in FILES if f.endswith(".png")}
+    for s in srcs:
+        assert s.startswith("data:image/png;base64,")
+        data = base64.b64decode(s.split(",", 1)[1])
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and data in pngs
+    md = (out / "report.md").read_text()
+    for f in FILES[2:]:
+        assert f"]({f})" in md
+    assert set(info["figures"]) == {f[:-4] for f in FILES[2:]}
+
+
+def test_table_numbers_equal_the_analysis(smib, run, report):
+    out, info = report
+    rows = _table((out / "report.md").read_text())
+    assert list(rows) == ["pbil", "thesis conventional", "thesis sqp"]
+    for lab, name in [("thesis conventional", "conventional"), ("thesis sqp", "sqp")]:
+        a = smib.analyse(name)  # the case's own analysis: objective, exact and band norms
+        r = rows[lab]
+        np.testing.assert_allclose(float(r["objective (grid)"]), a["objective"], rtol=1e-5)
+        np.testing.assert_allclose(float(r["H-inf exact"]), a["hinf_exact"], rtol=1e-5)
+        np.testing.assert_allclose(float(r["peak (rad/s)"]), a["peak_frequency"], rtol=5e-4)
+        np.testing.assert_allclose(float(r["H-inf band"]), a["hinf_band"], rtol=1e-5)
+        np.testing.assert_allclose(float(r["min damping"]), a["min_damping"], rtol=5e-5)
+        assert r["feasible"] == "no"  # both miss the 0.274 floor (CASES.md: 0.2712, 0.2717)
+        assert r["certified"] == "n/a" and r["certification"] == "n/a"
+    # CASES.md: sqp 3.2139 on the grid, 3.2141 exact at 2.28 rad/s, zeta 0.2717
+    assert rows["thesis sqp"]["objective (grid)"].startswith("3.2139")
+    cl = ho.ClosedLoop(smib.generalized, smib.loops, run.controllers)
+    r = rows["pbil"]
+    np.testing.assert_allclose(float(r["objective (grid)"]),
+                               cl.objective(smib.grid(), smib.channels()), rtol=1e-5)
+    np.testing.assert_allclose(float(r["objective (grid)"]), run.objective, rtol=1e-5)
+    np.testing.assert_allclose(float(r["min damping"]), cl.min_damping(), rtol=5e-5)
+    assert r["evaluations"] == str(run.evaluations)
+    np.testing.assert_allclose(info["rows"]["pbil"]["hinf_exact"],
+                               cl.hinf_norm(smib.channels()).value, rtol=1e-12)
+
+
+def test_eigenvalue_tables(smib, report):
+    out, _ = report
+    md = (out / "report.md").read_text()
+    tables = md.split("## Eigenvalues and damping", 1)[1]
+    for lab, ctrl in [("no controller", "none"), ("thesis sqp", "sqp")]:
+        part = tables.split(f"### {lab}\n", 1)[1].split("###", 1)[0]
+        body = [ln for ln in part.strip().splitlines()[2:] if ln.startswith("|")]
+        ref = smib.closed_loop(ctrl).damp_table()
+        assert len(body) == len(ref)
+        z = sorted(float(ln.split("|")[2]) for ln in body)
+        np.testing.assert_allclose(z, sorted(r["damping"] for r in ref), atol=5e-5)
+    assert "below floor" in tables.split("### thesis sqp", 1)[1]
+
+
+def test_certification_fields_when_present(smib, run, tmp_path):
+    r = ho.Result.from_dict(run.to_dict())
+    r.extra = {**r.extra, "certified": True, "certification": "exact norm within 1e-6"}
+    r2 = ho.Result.from_dict(run.to_dict())
+    r2.certified = False  # as an attribute, the way the lead may add it
+    info = write_report(smib, {"a": r, "b": r2}, tmp_path / "c", figures=False)
+    assert info["figures"] == {} and sorted(p.name for p in (tmp_path / "c").iterdir()) == \
+        ["report.html", "report.md"]
+    rows = _table((tmp_path / "c" / "report.md").read_text())
+    assert rows["a"]["certified"] == "yes"
+    assert rows["a"]["certification"] == "exact norm within 1e-6"
+    assert rows["b"]["certified"] == "no" and rows["b"]["certification"] == "n/a"
+
+
+def test_never_overwrites_foreign_files(smib, report, tmp_path):
+    out, _ = report
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "report.md").write_text("my own notes\n")
+    designs = {"sqp": smib.reference("sqp")}
+    with pytest.raises(ReportOverwriteError, match="report.md"):
+        write_report(smib, designs, foreign)
+    assert (foreign / "report.md").read_text() == "my own notes\n"
+    assert sorted(p.name for p in foreign.iterdir()) == ["report.md"]  # nothing written
+    (foreign / "report.md").unlink()
+    (foreign / "sigma.png").write_bytes(b"\x89PNG not ours")
+    with pytest.raises(ReportOverwriteError, match="sigma.png"):
+        write_report(smib, designs, foreign)
+    # its own earlier files are overwritten, its figures that the new report lacks removed
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    (again / "notes.txt").write_text("kept")
+    write_report(smib, designs, again, figures=["sigma"])
+    rows = _table((again / "report.md").read_text())
+    assert list(rows) == ["sqp"]
+    assert sorted(p.name for p in again.iterdir()) == ["notes.txt", "report.html", "report.md",
+                                                        "sigma.png"]
