@@ -234,7 +234,8 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
             wr = np.abs(_tf_resp(tf, omega))
             ax.loglog(omega, 1.0 / wr, color="k", ls=":", lw=1.4, label=f"1/|{lab}|")
         if bound is not None:
-            ax.axhline(bound, color="k", lw=1.0, ls="-.", label=f"full-order bound {bound:.4g}")
+            ax.axhline(bound, color="k", lw=1.0, ls="-.", zorder=1.5,
+                       label=f"full-order bound {bound:.4g}")
         _grid_marks(ax, grid)
         ax.set_title(f"channel {ch.name}: singular values")
         ax.set_xlabel("frequency (rad/s)")
@@ -305,7 +306,7 @@ def step_plot(gp, loops, designs, channels, *, T=None, open_loop: bool = True):
     Outputs may be performance outputs or measurements of the generalised plant.  Computed by
     python-control's ``step_response`` on the closed-loop state space (`ClosedLoop`).  ``T``:
     a time vector or a final time (s); default 5 time constants of the slowest closed-loop
-    mode, between 5 and 60 s.
+    mode, between 5 and 60 s, each panel then zoomed to where its responses settle (2 %).
     """
     import control
 
@@ -320,6 +321,7 @@ def step_plot(gp, loops, designs, channels, *, T=None, open_loop: bool = True):
 
     cases = ([(OPEN_LOOP, _zero_controllers(loops))] if open_loop else []) + list(ds.items())
     cls = [(lab, ClosedLoop(g2, loops, K)) for lab, K in cases]
+    user_T = T is not None
     if T is None or np.ndim(T) == 0:
         if T is None:
             slow = [np.min(np.abs(cl.eigenvalues(False).real)) for _, cl in cls
@@ -336,17 +338,29 @@ def step_plot(gp, loops, designs, channels, *, T=None, open_loop: bool = True):
     axes = np.atleast_1d(fig.subplots(nrow, ncol, squeeze=False).ravel())
     colors = dict(zip(ds, _colors(len(ds))))
     for ax, (_ch, w, z) in zip(axes, pairs):
+        t_set = T[0]
+        ys = []
         for lab, cl in cls:
             sub = cl.channel(Channel((w,), (name2(z),))).to_control()
             r = control.step_response(sub, T)
             y = np.squeeze(r.outputs)
+            ys.append(y)
             style = _OPEN_STYLE if lab == OPEN_LOOP else {"color": colors[lab]}
             ax.plot(r.time, y, lw=1.6, label=lab, **style)
+        dev = [np.abs(y - y[-1]) for y in ys]
+        thr = 0.02 * max(float(np.max(d)) for d in dev)
+        for d in dev:  # zoom each panel to where its responses settle (2 % band)
+            big = np.flatnonzero(d > thr)
+            if big.size:
+                t_set = max(t_set, float(T[big[-1]]))
         ax.set_title(f"step {w} -> {z}")
         ax.set_xlabel("time (s)")
         ax.set_ylabel(f"{z}")
         ax.grid(True, alpha=0.3)
-        ax.set_xlim(T[0], T[-1])
+        x_end = T[-1]
+        if not user_T and thr > 0:
+            x_end = float(np.clip(1.5 * t_set, min(T[-1], 2.0), T[-1]))
+        ax.set_xlim(T[0], x_end)
         ax.legend(fontsize=8)
     for ax in axes[len(pairs):]:
         ax.set_axis_off()
