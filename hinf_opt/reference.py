@@ -31,7 +31,7 @@ __all__ = ["loop_plant", "mode_residues", "lead_lag_pss", "full_order_bound"]
 # ----------------------------------------------------------------------------------------------
 # inputs: a Case or a generalised plant with loops
 # ----------------------------------------------------------------------------------------------
-def _system(system, loops=None) -> tuple[GeneralizedPlant, list[Loop], object]:
+def _system(system, loops=None, loop=None) -> tuple[GeneralizedPlant, list[Loop], object]:
     """(generalised plant, loops, case or None) from a `Case` or a `GeneralizedPlant`."""
     from .cases import Case
 
@@ -43,6 +43,8 @@ def _system(system, loops=None) -> tuple[GeneralizedPlant, list[Loop], object]:
         return system.generalized, list(loops) if loops is not None else list(system.loops), \
             system
     if isinstance(system, GeneralizedPlant):
+        if loops is None and isinstance(loop, Loop):
+            loops = [loop]
         if loops is None:
             raise ModelError("loops: a GeneralizedPlant needs the loops (hinf_opt.Loop, "
                              "measurements -> controls); got none")
@@ -102,7 +104,7 @@ def loop_plant(gp, loops=None, loop=None, controllers=None, *,
     outside ``gp.damping_states``) are dropped; the transfer function is the same.  Closing
     ``u = +K y`` around this plant gives the closed loop of `hinf_opt.ClosedLoop`.
     """
-    gp, loops, _ = _system(gp, loops)
+    gp, loops, _ = _system(gp, loops, loop)
     i = _loop_index(loops, loop)
     lp = loops[i]
     im = gp.measurement_index(lp.measurements)
@@ -204,13 +206,14 @@ def lead_lag_pss(system, loop=None, *, loops=None, controllers=None, mode=None,
        stable; if it never does, the k of the best damping on the locus.
 
     ``system`` is a `hinf_opt.cases.Case` (or a case name) with ``loop`` a loop name, or a
-    `GeneralizedPlant` with ``loops`` (a Loop or list) and ``loop``.
+    `GeneralizedPlant` with ``loop`` a `Loop` (and ``loops``, all the loops, when others
+    exist).
 
     Returns ``((num, den), info)``: the controller (u = +K y, numpy coefficients, highest power
     first) and a dict of what was done (mode, frequency, phases, stages, a, T, gain, achieved
     damping of the mode and of all loop modes, whether the target was reached).
     """
-    gp, loops, _ = _system(system, loops)
+    gp, loops, _ = _system(system, loops, loop)
     i = _loop_index(loops, loop)
     lp = loops[i]
     if phase_from not in ("residue", "bode"):

@@ -206,6 +206,24 @@ def test_tradeoff_scatter_with_thesis_points(smib, results, tmp_path):
     _png(fig, tmp_path, "tradeoff")
 
 
+def test_figures_use_no_pyplot_state(smib, designs, monkeypatch):
+    """Figures are built as matplotlib.figure.Figure: pyplot's figure manager, show and
+    savefig are never touched (python-control imports pyplot, so its presence proves
+    nothing; make every entry point fail instead)."""
+    import matplotlib.pyplot as plt
+
+    def boom(*a, **k):
+        raise AssertionError("pyplot used")
+
+    before = plt.get_fignums()
+    for name in ("figure", "subplots", "show", "savefig", "gcf", "gca", "close"):
+        monkeypatch.setattr(plt, name, boom)
+    for fig in (hp.eig_map(smib.generalized, smib.loops, designs),
+                hp.loop_plots(smib.generalized, smib.loops, designs)):
+        assert isinstance(fig, Figure)
+    assert plt.get_fignums() == before  # nothing registered with pyplot
+
+
 def test_designs_from_results_and_bad_designs(smib, results):
     d = hp.designs_from_results(results + results[:1])
     assert list(d) == ["ipopt", "pbil", "ipopt (2)"]

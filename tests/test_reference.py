@@ -49,6 +49,14 @@ def test_lead_lag_pss_damps_the_smib_mode(smib):
     assert info["open_loop_damping"] == pytest.approx(0.05852, abs=1e-5)
 
 
+def test_lead_lag_pss_on_a_generalised_plant_and_loop(smib):
+    K, info = lead_lag_pss(smib, "pss")
+    K2, info2 = lead_lag_pss(smib.generalized, ho.Loop("pss_in", "dVref", "pss"))
+    np.testing.assert_allclose(K2[0], K[0], rtol=1e-12)
+    np.testing.assert_allclose(K2[1], K[1], rtol=1e-12)
+    assert info2["min_damping"] == pytest.approx(info["min_damping"], rel=1e-12)
+
+
 def test_lead_lag_stages_follow_the_thesis_formulas(smib):
     """App. A: phi_max = asin((a-1)/(a+1)) at w_max = 1/(T sqrt a) = the mode frequency; the
     compensator's phase there (python-control) is the phase to compensate, and is a maximum."""
