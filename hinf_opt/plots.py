@@ -56,7 +56,7 @@ def designs_from_results(results, labels: Sequence[str] | None = None) -> dict:
 
 def thesis_designs(case, names: Sequence[str] | None = None) -> dict:
     """``{name: controllers}`` of a case's thesis controller sets (all, or ``names``)."""
-    names = list(case.reference_names()) if names is None else list(names)
+    names = list(case.controllers) if names is None else list(names)
     return {n: case.reference(n) for n in names}
 
 
@@ -783,7 +783,7 @@ def thesis_points(case, variant: str | None = None, names: Sequence[str] | None 
     """``{name: (objective on the variant's grid, min damping)}`` of a case's thesis designs,
     for `tradeoff_scatter`'s ``reference``."""
     out = {}
-    for n in (case.reference_names() if names is None else names):
+    for n in (case.controllers if names is None else names):
         a = case.analyse(n, variant)
         out[n] = (a["objective"], a["min_damping"])
     return out

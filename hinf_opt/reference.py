@@ -21,7 +21,9 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from .analysis import Channel, ClosedLoop, controller_ss, damping, hinf_norm
-from .closed_loop import NUMPY_OPS, Loop, lft_state_space, loop_state_mask
+from .closed_loop import NUMPY_OPS, Loop
+from .closed_loop import closed_loop_state_space as lft_state_space
+from .modes import structural_loop_states
 from .errors import ModelError, UnstableClosedLoopError
 from .systems import GeneralizedPlant, Plant
 
@@ -100,8 +102,9 @@ def loop_plant(gp, loops=None, loop=None, controllers=None, *,
     closed with ``controllers`` (a list in loop order or a dict by loop name; a loop without a
     controller is open).  ``gp`` may be a `Case` (its loops are used).
 
-    With ``loop_states_only`` the states that cannot reach the loop (augw's weight states, or any
-    outside ``gp.damping_states``) are dropped; the transfer function is the same.  Closing
+    With ``loop_states_only`` the states that cannot reach the loop (augw's weight states: not
+    reachable from its controls or not reaching its measurements) are dropped; the transfer
+    function is the same.  Closing
     ``u = +K y`` around this plant gives the closed loop of `hinf_opt.ClosedLoop`.
     """
     gp, loops, _ = _system(gp, loops, loop)
@@ -113,7 +116,8 @@ def loop_plant(gp, loops=None, loop=None, controllers=None, *,
     names_in = tuple(lp.controls)
     names_out = tuple(lp.measurements)
     if not others:
-        mask = loop_state_mask(gp, 0) if loop_states_only else np.ones(gp.n_states, bool)
+        mask = (structural_loop_states(gp.A, gp.B2[:, ic], gp.C2[im]) if loop_states_only
+                else np.ones(gp.n_states, bool))
         return Plant(gp.A[np.ix_(mask, mask)], gp.B2[mask][:, ic], gp.C2[im][:, mask],
                      gp.D22[np.ix_(im, ic)],
                      state_names=tuple(np.array(gp.state_names)[mask]), input_names=names_in,

@@ -118,7 +118,7 @@ def _field(result, key):
     if result is None:
         return None
     v = getattr(result, key, None)
-    if v is None:
+    if v is None or (isinstance(v, dict) and not v):
         v = (getattr(result, "extra", None) or {}).get(key)
     if v is None and hasattr(result, "to_dict"):
         try:
@@ -220,9 +220,10 @@ def _table_rows(designs: list[_Design]) -> tuple[list[str], list[list[str]]]:
     for d in designs:
         r, res = d.row, d.result
         cert = _field(res, "certification")
-        if isinstance(cert, dict):
-            cert = "; ".join(f"{k}: {_num(v) if not isinstance(v, str) else v}"
-                             for k, v in cert.items())
+        if isinstance(cert, dict):  # the Result's own verdict: say why, or that it agrees
+            cert = cert.get("reason") or (
+                f"sampled = exact within {cert['tolerance']:g}" if cert.get("certified") and
+                "tolerance" in cert else None)
         rows.append([d.label, d.source, _num(r["objective"]), _num(r["hinf_exact"]),
                      _freq(r["peak_frequency"]), _num(r["hinf_band"]),
                      _freq(r["band_peak_frequency"]), _num(r["min_damping"], 5),
@@ -340,7 +341,7 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
     if thesis:
         if case is None or not case.controllers:
             raise ModelError("thesis: only a case with thesis controllers has them")
-        names = case.reference_names() if thesis is True else list(thesis)
+        names = case.controllers if thesis is True else list(thesis)
         for n in names:
             designs.append(_Design(f"thesis {n}", case.reference(n), "thesis"))
     labs = [d.label for d in designs]

@@ -110,16 +110,22 @@ def test_eigenvalue_tables(smib, report):
 
 def test_certification_fields_when_present(smib, run, tmp_path):
     r = ho.Result.from_dict(run.to_dict())
-    r.extra = {**r.extra, "certified": True, "certification": "exact norm within 1e-6"}
+    assert r.certified is True  # the run's own verdict (sampled = exact within 1e-3)
     r2 = ho.Result.from_dict(run.to_dict())
-    r2.certified = False  # as an attribute, the way the lead may add it
-    info = write_report(smib, {"a": r, "b": r2}, tmp_path / "c", figures=False)
+    r2.certified = False
+    r2.certification = {**r2.certification, "certified": False,
+                        "reason": "the peak lies between grid points"}
+    r3 = ho.Result.from_dict(run.to_dict())
+    r3.certified, r3.certification = None, {}  # an older result file: no verdict
+    info = write_report(smib, {"a": r, "b": r2, "c": r3}, tmp_path / "c", figures=False)
     assert info["figures"] == {} and sorted(p.name for p in (tmp_path / "c").iterdir()) == \
         ["report.html", "report.md"]
     rows = _table((tmp_path / "c" / "report.md").read_text())
     assert rows["a"]["certified"] == "yes"
-    assert rows["a"]["certification"] == "exact norm within 1e-6"
-    assert rows["b"]["certified"] == "no" and rows["b"]["certification"] == "n/a"
+    assert rows["a"]["certification"] == "sampled = exact within 0.001"
+    assert rows["b"]["certified"] == "no"
+    assert rows["b"]["certification"] == "the peak lies between grid points"
+    assert rows["c"]["certified"] == "n/a" and rows["c"]["certification"] == "n/a"
 
 
 def test_never_overwrites_foreign_files(smib, report, tmp_path):
