@@ -7,7 +7,7 @@ thesis controllers, eigenvalue tables and reference values.
 
 from __future__ import annotations
 
-import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ from .analysis import Channel, ClosedLoop, grid_from_spec
 from .closed_loop import Loop
 from .errors import ModelError, SignalError
 from .systems import GeneralizedPlant, Plant, parse_linear_combination
+from .validation import load_json, validate_document
 from .weights import augment
 
 __all__ = ["names", "load", "Case", "model_path"]
@@ -41,26 +42,41 @@ def names() -> list[str]:
     return [n for n in order if n in found] + [n for n in found if n not in order]
 
 
+def _looks_like_path(name_or_path) -> bool:
+    """A PATH is a path object, or a string with a ``.json`` suffix or a path separator; any
+    other string is a case NAME, looked up among the shipped cases only (so a file or folder
+    named like a case in the working directory never hijacks it)."""
+    if isinstance(name_or_path, os.PathLike):
+        return True
+    s = str(name_or_path)
+    return s.lower().endswith(".json") or os.sep in s or bool(os.altsep and os.altsep in s)
+
+
 def model_path(name_or_path) -> Path:
-    p = Path(str(name_or_path))
-    if p.suffix == ".json" or p.exists():
+    """The model file of a shipped case NAME, or the given model file PATH (see `load`)."""
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise ModelError(f"a case is named by a string or a path, got {name_or_path!r}")
+    if _looks_like_path(name_or_path):
+        p = Path(name_or_path)
         if not p.exists():
-            raise FileNotFoundError(f"model file {p} does not exist")
+            raise ModelError("no such model file", source=str(p))
+        if p.is_dir():
+            raise ModelError("is a folder, not a model file", source=str(p))
         return p
-    cand = _models_dir() / f"{name_or_path}.json"
-    if not cand.exists():
-        raise ModelError(f"unknown case '{name_or_path}'; known cases: {', '.join(names())} "
-                         "(or give the path of a model file)")
-    return cand
+    name = str(name_or_path)
+    if name not in names():
+        raise ModelError(f"unknown case '{name}'; known cases: {', '.join(names())} (or give "
+                         "the path of a model file: a name ending in .json or containing a "
+                         f"'{os.sep}', e.g. ./{name}.json)")
+    return _models_dir() / f"{name}.json"
 
 
 def load(name_or_path) -> "Case":
-    """A shipped case by name, or a model file by path."""
+    """A shipped case by NAME (``"smib"``), or a model file by PATH (``"my_system.json"``,
+    ``"models/x.json"``, a `pathlib.Path`).  The file is checked against the model schema
+    (hinf_opt/schema/model.schema.json) before it is built."""
     path = model_path(name_or_path)
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"not valid JSON ({exc})", source=str(path)) from None
+    doc = load_json(path, what="model file")
     return Case.from_dict(doc, source=str(path))
 
 
@@ -91,6 +107,7 @@ class Case:
     @classmethod
     def from_dict(cls, doc: dict, source: str = "<dict>") -> "Case":
         src = source
+        validate_document(doc, "model", src)
         fmt = doc.get("format", FORMAT)
         if fmt != FORMAT:
             raise ModelError(f"unsupported format '{fmt}' (expected '{FORMAT}')", source=src,

@@ -5,11 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 from . import cases
 from .analysis import format_damp_table
 from .errors import HinfOptError
+
+CASE_HELP = ("case NAME (a shipped case: see `hinf-opt cases`) or PATH of a model file (a "
+             "path ends in .json or contains a '/'; a NAME is never looked up in the working "
+             "directory)")
 
 
 def _json_default(o):
@@ -31,9 +36,21 @@ def cmd_cases(args) -> int:
     return 0
 
 
+def _controller(case, name: str):
+    if name == "none" or name in case.controllers:
+        return name
+    if name.lower().endswith(".json") or os.sep in name:
+        raise HinfOptError(f"--controller {name}: reading the controllers of a result file is "
+                           "not supported yet; give a controller set of case "
+                           f"'{case.name}' ({', '.join(case.controllers) or 'none defined'}) "
+                           "or 'none'")
+    return name  # Case.analyse names the known sets
+
+
 def cmd_analyse(args) -> int:
     case = cases.load(args.case)
-    a = case.analyse(args.controller, args.variant)
+    controller = _controller(case, args.controller)
+    a = case.analyse(controller, args.variant)
     if args.json:
         out = {k: v for k, v in a.items() if k != "eigenvalues"}
         out["controller"] = args.controller
@@ -65,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_cases)
     s = sub.add_parser("analyse", aliases=["analyze"],
                        help="eigenvalue table and thesis objective of a given controller")
-    s.add_argument("case", help="case name or path to a model file")
+    s.add_argument("case", help=CASE_HELP)
     s.add_argument("--controller", default="none",
                    help="thesis controller (set) name, or 'none' (default)")
     s.add_argument("--variant", default=None, help="problem variant (grid/channels)")
@@ -80,17 +97,34 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
+
+
 def main(argv=None) -> int:
+    """Run the command; a `HinfOptError`, `OSError` or `ValueError` (bad input: JSON errors are
+    ValueErrors) prints one line ``hinf-opt: error: ...`` and exits 2.  Anything else is a bug
+    and shows its traceback; so does everything with HINF_OPT_DEBUG=1."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (HinfOptError, FileNotFoundError) as exc:
-        print(f"hinf-opt: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("hinf-opt: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `hinf-opt cases | head -1`: the reader left
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return 1
+    except (HinfOptError, OSError, ValueError) as exc:
+        if os.environ.get("HINF_OPT_DEBUG"):
+            raise
+        print(f"hinf-opt: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

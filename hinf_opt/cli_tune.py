@@ -1,83 +1,303 @@
-"""``hinf-opt tune``: run a solver on a case and save the Result as JSON."""
+"""``hinf-opt tune``: run a solver on a case and save the Result as JSON.
+
+Nothing the user owns is overwritten: before the run starts, ``--out`` is checked (its folder
+exists and is writable; it is absent or a regular file holding a result of ours, marked
+``"format": "hinf_opt.result/1"``; anything else only with ``--force``; never the input model
+file, not even with ``--force``).  One run at a time writes a given ``--out`` (an ``flock`` on
+``<out>.lock``): a second one is refused at once.  The result is written atomically.
+
+No run is lost: every ``--checkpoint-every`` seconds the ``--out`` file is rewritten with the
+result so far (status "running") and a ``checkpoint``; SIGINT or SIGTERM end the run with the
+result so far (status "interrupted", exit status 128 + the signal number).  ``--resume FILE``
+continues such a run (PBIL and PBIL+IPOPT from the saved search state, the IPOPT multistart by
+skipping the finished starts) to the result an uninterrupted run gives.
+"""
 
 from __future__ import annotations
 
+import argparse
+import hashlib
 import json
+import math
+import os
 import sys
+import time
 
 SOLVERS = ("ipopt", "pbil", "pbil+ipopt", "cmaes", "de")
+# what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
+SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
+            "generations", "evaluations", "polish", "processes")
+DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0}
+# settings that only some solvers use: giving them to another solver is an error
+ONLY_FOR = {"starts": ("ipopt",), "population": ("pbil", "pbil+ipopt", "cmaes", "de"),
+            "generations": ("pbil", "pbil+ipopt", "cmaes", "de"),
+            "evaluations": ("cmaes", "de"), "polish": ("ipopt", "pbil", "pbil+ipopt")}
+
+
+def _int_arg(minimum: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text, 10)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got "
+                                             f"{text!r}") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+        return v
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def _damping_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (0.0 <= v < 1.0):
+        raise argparse.ArgumentTypeError(f"expected a damping ratio in [0, 1), got {text!r}")
+    return v
+
+
+def _seconds_arg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds > 0, got {text!r}")
+    return v
 
 
 def add_tune_parser(sub):
-    s = sub.add_parser("tune", help="tune the controllers of a case; save the result as JSON")
-    s.add_argument("case", help="case name or path to a model file")
+    from .cli import CASE_HELP
+
+    s = sub.add_parser("tune", help="tune the controllers of a case; save the result as JSON",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("case", nargs="?", default=None, help=CASE_HELP + "; not needed with --resume")
     s.add_argument("--variant", default=None, help="problem variant (default: the case's first)")
-    s.add_argument("--min-damping", type=float, default=None,
-                   help="override the damping floor (plant + controller modes)")
-    s.add_argument("--solver", choices=SOLVERS, default="ipopt")
-    s.add_argument("--starts", type=int, default=20, help="IPOPT random starts (besides x0)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--population", type=int, default=None,
+    s.add_argument("--min-damping", type=_damping_arg, default=None,
+                   help="override the damping floor (plant + controller modes), in [0, 1)")
+    s.add_argument("--solver", choices=SOLVERS, default=None, help="default: ipopt")
+    s.add_argument("--starts", type=_int_arg(0), default=None,
+                   help="IPOPT random starts besides x0 (default 20; 0: x0 only)")
+    s.add_argument("--seed", type=_int_arg(0), default=None, help="default 0")
+    s.add_argument("--population", type=_int_arg(2), default=None,
                    help="PBIL samples per generation (default: the thesis script's)")
-    s.add_argument("--generations", type=int, default=None,
+    s.add_argument("--generations", type=_int_arg(1), default=None,
                    help="PBIL generations (default: the thesis script's)")
-    s.add_argument("--evaluations", type=int, default=None,
+    s.add_argument("--evaluations", type=_int_arg(1), default=None,
                    help="budget for cmaes/de (default: population x generations)")
-    s.add_argument("--polish", type=int, default=None,
+    s.add_argument("--polish", type=_int_arg(0), default=None,
                    help="IPOPT polish of the best N candidates (pbil+ipopt: default 3)")
-    s.add_argument("--processes", type=int, default=None, help="IPOPT worker processes")
-    s.add_argument("--out", required=True, help="where to write the result JSON")
+    s.add_argument("--processes", type=_int_arg(1), default=None, help="IPOPT worker processes")
+    s.add_argument("--out", default=None,
+                   help="where to write the result JSON (required; with --resume the default "
+                        "is the resumed file)")
+    s.add_argument("--force", action="store_true",
+                   help="replace --out even if it is not a result file of ours (never the "
+                        "input model file)")
+    s.add_argument("--resume", metavar="FILE", default=None,
+                   help="continue the interrupted (or crashed) run saved in FILE; its case and "
+                        "settings are used (options given again must agree)")
+    s.add_argument("--checkpoint-every", type=_seconds_arg, default=30.0, metavar="SECONDS",
+                   help="rewrite --out with the state so far this often (default 30)")
     s.add_argument("--quiet", action="store_true", help="no progress output")
     s.set_defaults(func=cmd_tune)
 
 
-def build_solver(args, case):
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-") if name != "case" else "CASE"
+
+
+def _run_settings(args) -> tuple[dict, dict | None, dict | None]:
+    """The settings of this run, the checkpoint to resume from (or None) and the problem
+    settings recorded by the run to resume."""
+    from .errors import HinfOptError
+    from .result import Result
+
+    given = {k: getattr(args, k) for k in SETTINGS if getattr(args, k) is not None}
+    if args.resume is None:
+        if "case" not in given:
+            raise HinfOptError("tune: give a CASE (or --resume FILE)")
+        run = {k: given.get(k, DEFAULTS.get(k)) for k in SETTINGS}
+        for k, solvers in ONLY_FOR.items():
+            if given.get(k) is not None and run["solver"] not in solvers:
+                raise HinfOptError(f"argument {_flag(k)}: not used by --solver {run['solver']} "
+                                   f"(only by {', '.join(solvers)})")
+        return run, None, None
+    prev = Result.load(args.resume)
+    ck = prev.checkpoint
+    if prev.status not in ("running", "interrupted") or not ck or "cli" not in ck:
+        raise HinfOptError(f"--resume {args.resume}: holds no resumable run (status "
+                           f"'{prev.status}'{', no checkpoint' if not ck else ''}); "
+                           "only interrupted ipopt, pbil and pbil+ipopt runs can be resumed")
+    run = dict(ck["cli"])
+    for k, v in given.items():
+        was = run.get(k)
+        if k == "case":
+            same = v == was or (os.path.exists(v) and was and os.path.exists(was)
+                                and os.path.samefile(v, was))
+        else:
+            same = v == was
+        if not same:
+            raise HinfOptError(f"argument {_flag(k)}: {v} differs from the run in "
+                               f"{args.resume} ({_flag(k)} {was}); leave it out to resume")
+    return run, {k: v for k, v in ck.items() if k != "cli"}, prev.settings.get("problem")
+
+
+def _model_digest(path) -> str:
+    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+
+
+def build_solver(run: dict, case, quiet: bool):
     from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
     from .solvers.pbil import thesis_pbil_settings
 
-    progress = None if not args.quiet else False
-    if args.solver == "ipopt":
-        return IpoptMultistart(starts=args.starts, seed=args.seed, processes=args.processes,
-                               polish=args.polish or 0,
-                               verbose=(sys.stderr.isatty() and not args.quiet))
-    pb = thesis_pbil_settings(case, args.variant)
-    pop = args.population or pb.get("population", 30)
-    gens = args.generations or pb.get("generations", 100)
-    if args.solver in ("pbil", "pbil+ipopt"):
-        polish = args.polish if args.polish is not None else (3 if args.solver == "pbil+ipopt"
-                                                              else 0)
+    progress = None if not quiet else False
+    if run["solver"] == "ipopt":
+        return IpoptMultistart(starts=run["starts"], seed=run["seed"],
+                               processes=run["processes"],
+                               polish=run["polish"] if run["polish"] is not None else 0,
+                               verbose=(sys.stderr.isatty() and not quiet))
+    pb = thesis_pbil_settings(case, run["variant"])
+    pop = run["population"] if run["population"] is not None else pb.get("population", 30)
+    gens = run["generations"] if run["generations"] is not None else pb.get("generations", 100)
+    if run["solver"] in ("pbil", "pbil+ipopt"):
+        polish = run["polish"] if run["polish"] is not None else (
+            3 if run["solver"] == "pbil+ipopt" else 0)
         kw = {k: pb[k] for k in ("bits", "learning_rate", "mutation_prob", "mutation_shift")
               if k in pb}
-        if args.solver == "pbil+ipopt":  # the shipped global search (PBIL.hybrid)
+        if run["solver"] == "pbil+ipopt":  # the shipped global search (PBIL.hybrid)
             kw["log_search"] = 1e-3
-        return PBIL(population=pop, generations=gens, seed=args.seed, polish=polish,
-                    progress=progress, polish_options={"processes": args.processes}, **kw)
-    budget = args.evaluations or pop * gens
-    if args.solver == "cmaes":
-        return CMAES(evaluations=budget, seed=args.seed)
-    return DifferentialEvolution(evaluations=budget, seed=args.seed)
+        return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
+                    progress=progress, polish_options={"processes": run["processes"]}, **kw)
+    budget = run["evaluations"] if run["evaluations"] is not None else pop * gens
+    if run["solver"] == "cmaes":
+        return CMAES(evaluations=budget, seed=run["seed"])
+    return DifferentialEvolution(evaluations=budget, seed=run["seed"])
+
+
+class _Checkpointer:
+    """Called by the solver after every generation / start: rewrites --out with the result so
+    far when ``every`` seconds have passed.  A checkpoint that cannot be written is a warning,
+    not the end of the run."""
+
+    def __init__(self, out, every, run, protect, force, quiet):
+        self.out, self.every, self.run = out, every, run
+        self.protect, self.force, self.quiet = protect, force, quiet
+        self.last = time.monotonic()
+        self.warned = False
+        self.written = 0
+
+    def __call__(self, build):
+        from .errors import HinfOptError
+
+        if time.monotonic() - self.last < self.every:
+            return
+        try:
+            r = build()
+            r.checkpoint["cli"] = self.run
+            r.save(self.out, force=self.force, protect=self.protect)
+            self.written += 1
+        except (HinfOptError, OSError) as exc:
+            if not self.warned and not self.quiet:
+                print(f"hinf-opt: warning: checkpoint not written ({exc})", file=sys.stderr)
+            self.warned = True
+        self.last = time.monotonic()
 
 
 def cmd_tune(args) -> int:
-    from . import cases
+    from . import cases, interrupts
+    from .errors import HinfOptError
+    from .result import _clean
+    from .safeio import OutputLock, _locked_by_other, check_output
 
-    case = cases.load(args.case)
-    kw = {}
-    if args.min_damping is not None:
-        kw["min_damping"] = args.min_damping
-    problem = case.problem(args.variant, **kw)
-    solver = build_solver(args, case)
-    if not args.quiet:
-        print(f"tuning {problem} with {args.solver}", file=sys.stderr)
-    try:
-        result = solver.solve(problem)
-    except KeyboardInterrupt:
-        print("hinf-opt: interrupted before any result was available", file=sys.stderr)
-        return 130
-    result.save(args.out)
+    run, resume, prev_problem = _run_settings(args)
+    out = args.out or args.resume
+    if out is None:
+        raise HinfOptError("tune: --out is required (where to write the result JSON)")
+    model = cases.model_path(run["case"])
+    digest = _model_digest(model)
+    if resume is None:
+        if cases._looks_like_path(run["case"]):
+            run["case"] = os.path.abspath(run["case"])
+        run["model_sha256"] = digest
+    elif run.get("model_sha256") != digest:
+        raise HinfOptError(f"--resume {args.resume}: the model {model} changed since the run "
+                           "started; it cannot be continued")
+    protect = [model]
+    continuing = bool(args.resume and os.path.exists(out) and os.path.exists(args.resume)
+                      and os.path.samefile(out, args.resume))
+    check_output(out, force=args.force, protect=protect, allow_resumable=continuing)
+    if args.resume and not continuing and _locked_by_other(os.path.abspath(args.resume)):
+        raise HinfOptError(f"--resume {args.resume}: that run is still going on (its file is "
+                           "locked by another hinf-opt process)")
+    with OutputLock(out):
+        check_output(out, force=args.force, protect=protect, allow_resumable=continuing)
+        case = cases.load(model)
+        kw = {} if run["min_damping"] is None else {"min_damping": run["min_damping"]}
+        problem = case.problem(run["variant"], **kw)
+        solver = build_solver(run, case, args.quiet)
+        if resume is not None:
+            if _json(prev_problem) != _json(_clean(problem.settings())):
+                raise HinfOptError(f"--resume {args.resume}: the problem differs from the one "
+                                   "the run started on; it cannot be continued")
+        if not args.quiet:
+            print(f"{'resuming' if resume else 'tuning'} {problem} with {run['solver']}",
+                  file=sys.stderr)
+        ck = _Checkpointer(out, args.checkpoint_every, run, protect, args.force, args.quiet)
+        resumable = run["solver"] in ("ipopt", "pbil", "pbil+ipopt")
+        with interrupts.handling(sigterm=True):
+            try:
+                if resumable:
+                    result = solver.solve(problem, resume=resume, checkpoint=ck)
+                else:
+                    result = solver.solve(problem)
+            except KeyboardInterrupt:
+                sig = interrupts.last_signal()
+                print("hinf-opt: interrupted before any result was available", file=sys.stderr)
+                return 128 + (sig or 2)
+            if result.checkpoint is not None:
+                result.checkpoint["cli"] = run
+            with interrupts.deferred():
+                code = _save(result, out, args, protect)
+            sig = interrupts.last_signal()
+    if code:
+        return code
     if not args.quiet:
         print(result.summary(), file=sys.stderr)
-    print(json.dumps({k: result.to_dict()[k] for k in (
+    d = result.to_dict()
+    print(json.dumps({k: d[k] for k in (
         "solver", "status", "objective", "hinf_exact", "min_damping", "feasible",
         "evaluations", "wall_time_s", "seed")}))
-    return 0 if result.status != "interrupted" else 130
+    if result.status == "interrupted":
+        if result.extra.get("stop_reason") == "worker_died":
+            print(f"hinf-opt: error: a worker process died ({result.extra.get('error')}); the "
+                  f"finished work is saved in {out}: continue with --resume {out}",
+                  file=sys.stderr)
+            return 2
+        if not args.quiet:
+            print(f"hinf-opt: interrupted; the result so far is saved in {out}: continue with "
+                  f"--resume {out}", file=sys.stderr)
+        return 128 + (sig or 2)
+    return 0
+
+
+def _json(o):
+    return None if o is None else json.loads(json.dumps(o))
+
+
+def _save(result, out, args, protect) -> int:
+    """Write the result; if that fails, say so and print the whole result on stdout (the run is
+    not lost)."""
+    from .errors import HinfOptError
+
+    try:
+        result.save(out, force=args.force, protect=protect)
+        return 0
+    except (HinfOptError, OSError) as exc:
+        print(f"hinf-opt: error: the result could not be saved ({exc}); it follows on stdout",
+              file=sys.stderr)
+        sys.stdout.write(result.to_json())
+        sys.stdout.flush()
+        return 2

@@ -1,4 +1,11 @@
-"""One Result type for every solver, saved to and loaded from JSON."""
+"""One Result type for every solver, saved to and loaded from JSON.
+
+A result file is a JSON object with ``"format": "hinf_opt.result/1"`` (the marker by which
+``hinf-opt`` recognises its own files: it never replaces a file without it unless forced) and
+the fields of `Result`; its schema is hinf_opt/schema/result.schema.json (further fields are
+allowed).  ``status`` "running" (a periodic checkpoint of a run in progress) and "interrupted"
+come with a ``checkpoint`` from which ``hinf-opt tune --resume`` continues the run.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .safeio import RESULT_FORMAT
 
 __all__ = ["Result", "compare"]
 
@@ -75,6 +84,7 @@ class Result:
     settings: dict = field(default_factory=dict)
     history: list[dict] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    checkpoint: dict | None = None
 
     @property
     def x(self) -> np.ndarray:
@@ -96,25 +106,41 @@ class Result:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return _clean(asdict(self))
+        return {"format": RESULT_FORMAT, **_clean(asdict(self))}
 
-    def save(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
-        tmp.replace(path)  # atomic: an interrupted save never leaves half a file
-        return path
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n"
+
+    def save(self, path, *, force: bool = False, protect=()) -> Path:
+        """Write the result to ``path`` atomically (see `hinf_opt.safeio`): a uniquely named
+        temporary file in the same folder, fsync, rename.  The folder must exist; ``path``, if
+        it exists, must be a result file of ours unless ``force``; ``protect`` lists files that
+        are never replaced (e.g. the input model).  Raises `OutputError`."""
+        from .safeio import atomic_write_text
+
+        return atomic_write_text(path, self.to_json(), force=force, protect=protect)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Result":
+    def from_dict(cls, d: dict, source: str = "<dict>") -> "Result":
+        """A Result from its JSON form; validated against the result schema (`ModelError`
+        naming the field otherwise).  Unknown fields are ignored."""
+        from .errors import ModelError
+        from .validation import validate_document
+
+        validate_document(d, "result", source)
+        if len(d["names"]) != len(d["theta"]):
+            raise ModelError(f"{len(d['names'])} names for {len(d['theta'])} parameters",
+                             source=source, field="theta")
         d = _unclean(dict(d))
         known = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in d.items() if k in known})
 
     @classmethod
     def load(cls, path) -> "Result":
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """Read a result file (a truncated or corrupted one gives a `ModelError` naming it)."""
+        from .validation import load_json
+
+        return cls.from_dict(load_json(path, what="result file"), source=str(path))
 
     def summary(self) -> str:
         lines = [f"{self.solver} on {self.problem}{'/' + self.variant if self.variant else ''}: "

@@ -15,17 +15,24 @@ is kept.
 from __future__ import annotations
 
 import multiprocessing as mp
+import numbers
 import os
+import signal
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from ..errors import ModelError
+from .. import interrupts
+from ..errors import HinfOptError, ModelError
+from ..safeio import close_inherited_locks
+from ..validation import check_choice, check_int, check_real
 
-__all__ = ["IpoptMultistart"]
+__all__ = ["IpoptMultistart", "WorkerDiedError"]
 
 STATUS = {"Solve_Succeeded": "success", "Solved_To_Acceptable_Level": "acceptable",
           "Maximum_Iterations_Exceeded": "iteration_limit",
@@ -105,62 +112,168 @@ class IpoptMultistart:
             pts.extend(sample)
         return np.array(pts, float).reshape(-1, p)
 
-    def solve(self, problem, x0=None):
-        """Run every start; return the common `Result` (best feasible ending)."""
+    def __post_init__(self):
+        self.starts = check_int("starts", self.starts, 0)
+        self.processes = check_int("processes", self.processes, 1, allow_none=True)
+        self.max_iter = check_int("max_iter", self.max_iter, 1)
+        self.polish = check_int("polish", self.polish, 0)
+        self.stall_iterations = check_int("stall_iterations", self.stall_iterations, 1,
+                                          allow_none=True)
+        self.tol = check_real("tol", self.tol, lo=0, lo_open=True)
+        self.constr_viol_tol = check_real("constr_viol_tol", self.constr_viol_tol, lo=0,
+                                          lo_open=True)
+        check_choice("sampler", self.sampler, ("sobol", "lhs", "uniform"))
+        check_choice("hessian", self.hessian, ("limited-memory", "exact"))
+        check_choice("damping_form", self.damping_form, ("linear", "ratio"))
+        if isinstance(self.seed, (numbers.Real, bool)):
+            self.seed = check_int("seed", self.seed, 0)
+
+    def solve(self, problem, x0=None, *, resume=None, checkpoint=None):
+        """Run every start; return the common `Result` (best feasible ending).
+
+        ``resume`` and ``checkpoint``: see `solve_from`."""
         if x0 is not None:
             problem.x0 = problem.check_theta(x0, "x0")
-        return self.solve_from(problem, self.start_points(problem))
+        return self.solve_from(problem, self.start_points(problem), resume=resume,
+                               checkpoint=checkpoint)
 
-    def solve_from(self, problem, U0):
-        """Run IPOPT from the given unit-coordinate start points (rows of U0)."""
+    def solve_from(self, problem, U0, *, resume=None, checkpoint=None):
+        """Run IPOPT from the given unit-coordinate start points (rows of U0).
+
+        Ctrl+C (or SIGTERM under ``hinf-opt tune``) ends the run with the starts finished so
+        far (status "interrupted", a ``checkpoint`` in the Result); a worker process that dies
+        ends it the same way (``extra["stop_reason"] == "worker_died"``).  ``resume``: the
+        ``checkpoint`` of such a Result (same problem and start points): its finished starts are
+        kept and only the others run, so the result equals an uninterrupted run's (up to
+        timings).  ``checkpoint``: called as ``checkpoint(build)`` after every finished start;
+        ``build()`` gives the Result so far (status "running").  No start finished: the
+        `KeyboardInterrupt` (or `WorkerDiedError`) propagates.
+        """
+        with interrupts.handling():
+            return self._solve_from(problem, U0, resume, checkpoint)
+
+    def _solve_from(self, problem, U0, resume, checkpoint):
         t0 = time.perf_counter()
         U0 = np.atleast_2d(np.asarray(U0, float))
         if U0.shape[0] == 0:
             raise ModelError("no start points: set starts > 0 or include_x0")
         if U0.shape[1] != problem.n_params or np.any(U0 < 0) or np.any(U0 > 1):
             raise ModelError("start points must be unit coordinates in [0, 1]^n_params")
-        outcomes = self._run_all(problem, U0)
-        interrupted = any(o.get("status") == "interrupted" for o in outcomes) or \
-            len(outcomes) < U0.shape[0]
-        if self.polish and outcomes:
-            outcomes = self._polish(problem, outcomes)
-        wall = time.perf_counter() - t0
-        return self._result(problem, outcomes, wall, interrupted, U0.shape[0])
+        done: dict[int, dict] = {}
+        phase, wall0 = "starts", 0.0
+        if resume is not None:
+            phase, wall0 = self._restore(resume, U0, done)
+        n = U0.shape[0]
+
+        def state(ph):
+            return {"kind": "ipopt", "phase": ph, "U0": U0.tolist(),
+                    "outcomes": [done[i] for i in sorted(done)],
+                    "wall_time_s": wall0 + time.perf_counter() - t0}
+
+        def on_outcome(o):
+            if checkpoint is not None:
+                checkpoint(lambda: self._result(problem, list(done.values()),
+                                                wall0 + time.perf_counter() - t0, "running", n,
+                                                state("starts")))
+
+        stop = died = None
+        if phase == "starts":
+            stop, died = self._run_all(problem, U0, done, on_outcome)
+        outcomes = [done[i] for i in sorted(done)]
+        if stop is None and self.polish and outcomes:
+            polished = self._polish(problem, [dict(o) for o in outcomes])
+            if polished is None:
+                stop = "interrupted"
+                phase = "polish"
+            else:
+                outcomes = polished
+        if not outcomes:
+            if stop == "worker_died":
+                raise WorkerDiedError("an IPOPT worker process died before any start finished "
+                                      f"({died})")
+            raise KeyboardInterrupt("interrupted before any start finished")
+        wall = wall0 + time.perf_counter() - t0
+        if stop is None:
+            return self._result(problem, outcomes, wall, None, n, None)
+        ck = state("polish" if phase == "polish" else "starts")
+        return self._result(problem, outcomes, wall, "interrupted", n, ck, stop, died)
+
+    def _restore(self, ck, U0, done):
+        if not isinstance(ck, dict) or ck.get("kind") != "ipopt":
+            raise ModelError("not a multistart checkpoint (kind 'ipopt')", field="checkpoint")
+        U = np.asarray(ck.get("U0", []), float)
+        if U.shape != U0.shape or not np.array_equal(U, U0):
+            raise ModelError(f"the checkpoint's {U.shape[0]} start points are not this run's "
+                             f"{U0.shape[0]} (different seed, starts or problem)",
+                             field="checkpoint.U0")
+        for o in ck.get("outcomes", []):
+            if "theta" in o and 0 <= int(o["start"]) < U0.shape[0]:
+                done[int(o["start"])] = dict(o)
+        return ck.get("phase", "starts"), float(ck.get("wall_time_s", 0.0))
 
     # ---------------------------------------------------------------------------------------
-    def _run_all(self, problem, U0):
+    def _nproc(self, n_todo):
         nproc = self.processes or min(os.cpu_count() or 1, 2)
-        nproc = max(1, min(nproc, U0.shape[0]))
-        outcomes = []
+        return max(1, min(nproc, n_todo))
+
+    def _run_all(self, problem, U0, done, on_outcome):
+        """Run the starts not in ``done`` (index -> outcome), adding their outcomes; returns why
+        it stopped early (None, "interrupted" or "worker_died") and the worker's error."""
+        todo = [i for i in range(U0.shape[0]) if i not in done]
+        if not todo:
+            return None, None
+        nproc = self._nproc(len(todo))
+        n = U0.shape[0]
         if nproc == 1 or sys.platform == "win32":
-            solver = _Solver(problem, self)
             try:
-                for i, u0 in enumerate(U0):
-                    o = solver.run(u0, i)
-                    outcomes.append(o)
-                    self._progress(o, len(outcomes), U0.shape[0])
+                solver = _Solver(problem, self)
+                for i in todo:
+                    with interrupts.deferred():  # the iteration callback stops IPOPT instead
+                        o = solver.run(U0[i], i)
+                        if not interrupts.requested():  # else the start did not finish
+                            done[i] = o
+                            self._progress(o, len(done), n)
+                            on_outcome(o)
             except KeyboardInterrupt:
-                outcomes.append({"start": len(outcomes), "status": "interrupted"})
-            return [o for o in outcomes if "theta" in o] + \
-                [o for o in outcomes if "theta" not in o]
+                return "interrupted", None
+            return None, None
         global _WORKER
         _WORKER = (problem, self)
-        ctx = mp.get_context("fork")
-        pool = ctx.Pool(nproc)
+        ex = ProcessPoolExecutor(nproc, mp_context=mp.get_context("fork"),
+                                 initializer=_init_worker, initargs=(os.getpid(),))
+        stop = died = None
+        clean = False
         try:
-            it = pool.imap_unordered(_work, list(enumerate(U0)))
-            for o in it:
-                outcomes.append(o)
-                self._progress(o, len(outcomes), U0.shape[0])
-            pool.close()
+            with interrupts.deferred():  # polled below: no exception inside the executor
+                futures = {ex.submit(_work, (i, U0[i])): i for i in todo}
+                pending = set(futures)
+                while pending and stop is None:
+                    finished, pending = wait(pending, timeout=0.2,
+                                             return_when=FIRST_COMPLETED)
+                    for f in sorted(finished, key=futures.get):
+                        try:
+                            o = f.result()
+                        except BrokenProcessPool as exc:
+                            stop, died = "worker_died", str(exc)
+                            continue
+                        if "theta" not in o:
+                            continue
+                        done[o["start"]] = o
+                        self._progress(o, len(done), n)
+                        on_outcome(o)
+                    if interrupts.requested():
+                        stop = "interrupted"
+            clean = stop is None
         except KeyboardInterrupt:
-            pool.terminate()
-            outcomes.append({"start": -1, "status": "interrupted"})
+            stop = "interrupted"
         finally:
-            pool.join()
+            if not clean:  # interrupted, a worker died, or an error: end the workers now
+                for proc in list(getattr(ex, "_processes", {}).values()):
+                    if proc.is_alive():
+                        proc.terminate()
+            ex.shutdown(wait=True, cancel_futures=True)
             _WORKER = None
-        done = sorted([o for o in outcomes if "theta" in o], key=lambda o: o["start"])
-        return done + [o for o in outcomes if "theta" not in o]
+        return stop, died
 
     def _progress(self, o, k, n):
         if self.verbose and "theta" in o:
@@ -170,32 +283,39 @@ class IpoptMultistart:
                   f"{o['seconds']:.2f} s", file=sys.stderr, flush=True)
 
     def _polish(self, problem, outcomes):
+        """Re-solve the best endings with tighter tolerances; None when interrupted."""
         good = sorted([o for o in outcomes if "theta" in o],
                       key=lambda o: (not o["feasible"], o["objective"]))[: self.polish]
         tight = IpoptMultistart(**{**self.__dict__, "tol": self.tol * 1e-2,
                                    "max_iter": self.max_iter, "stall_iterations": None})
-        solver = _Solver(problem, tight)
-        for o in good:
-            r = solver.run(problem.to_unit(np.asarray(o["theta"])), o["start"])
-            r["polished_from"] = o["objective"]
-            if (r["feasible"], -r["objective"]) > (o["feasible"], -o["objective"]):
-                outcomes[outcomes.index(o)] = r
-            else:
-                o["polish_attempt"] = {k: r[k] for k in ("status", "objective", "feasible")}
+        try:
+            solver = _Solver(problem, tight)
+            for o in good:
+                with interrupts.deferred():
+                    r = solver.run(problem.to_unit(np.asarray(o["theta"])), o["start"])
+                    if interrupts.requested():
+                        return None
+                r["polished_from"] = o["objective"]
+                if (r["feasible"], -r["objective"]) > (o["feasible"], -o["objective"]):
+                    outcomes[outcomes.index(o)] = r
+                else:
+                    o["polish_attempt"] = {k: r[k] for k in ("status", "objective", "feasible")}
+        except KeyboardInterrupt:
+            return None
         return outcomes
 
-    def _result(self, problem, outcomes, wall, interrupted, n_starts):
+    def _result(self, problem, outcomes, wall, override, n_starts, checkpoint, stop=None,
+                died=None):
         done = [o for o in outcomes if "theta" in o]
-        if not done:
-            raise KeyboardInterrupt("interrupted before any start finished")
+        done.sort(key=lambda o: o["start"])
         feas = [o for o in done if o["feasible"]]
         if feas:
             best = min(feas, key=lambda o: o["objective"])
         else:
             best = min(done, key=lambda o: (o["violation"], o["objective"]))
         evals = sum(o["evaluations"] for o in done)
-        if interrupted:
-            status = "interrupted"
+        if override is not None:
+            status = override
         elif not feas:
             status = "infeasible"
         else:
@@ -204,14 +324,48 @@ class IpoptMultistart:
         n_conv = sum(o["status"] in ("success", "acceptable") for o in done)
         msg = (f"{len(done)}/{n_starts} starts done, {n_conv} converged, {len(feas)} feasible; "
                f"best from start {best['start']} ({best['status']})")
+        extra = {}
+        if stop == "worker_died":
+            msg += f"; stopped: an IPOPT worker process died ({died})"
+            extra = {"stop_reason": "worker_died", "error": died}
+        elif stop is not None:
+            msg += "; stopped: interrupted"
+            extra = {"stop_reason": "interrupted"}
         history = [{k: v for k, v in o.items()} for o in done]
         r = problem.make_result(np.asarray(best["theta"]), solver=self.name, status=status,
                                 message=msg, evaluations=evals, wall_time_s=wall,
-                                seed=self.seed, settings=self.settings(), history=history)
+                                seed=self.seed, settings=self.settings(), history=history,
+                                extra=extra)
+        r.checkpoint = checkpoint
         return r
 
 
+class WorkerDiedError(HinfOptError, RuntimeError):
+    """A worker process of the multistart died (killed, out of memory) before any start
+    finished."""
+
+
 _WORKER = None
+
+
+def _init_worker(parent_pid: int):
+    """A forked worker: Ctrl+C is the parent's business (it ends the workers); SIGTERM ends a
+    worker silently; the worker dies with its parent (Linux), so a killed parent leaves no
+    workers behind to print BrokenPipeError tracebacks."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    interrupts.reset_in_child()
+    close_inherited_locks()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(0)
 
 
 def _work(args):
@@ -221,10 +375,7 @@ def _work(args):
     key = (id(problem), id(opts), os.getpid())
     if key not in cache:
         cache[key] = _Solver(problem, opts)
-    try:
-        return cache[key].run(u0, i)
-    except KeyboardInterrupt:
-        return {"start": i, "status": "interrupted"}
+    return cache[key].run(u0, i)
 
 
 class _Solver:
@@ -353,6 +504,8 @@ class _Tracker(ca.Callback):
         d = dict(zip(ca.nlpsol_out(), arg))
         x = np.asarray(d["x"]).ravel()
         g = np.asarray(d["g"]).ravel()
+        if interrupts.requested():  # Ctrl+C / SIGTERM: stop IPOPT, the caller ends the run
+            return [1]
         rest = g[self.n_sigma:]
         if rest.size == 0 or np.max(rest) <= 0.0:
             f = np.max(g[: self.n_sigma]) + x[-1]  # scaled sigma^2 max

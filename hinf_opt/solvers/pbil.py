@@ -7,14 +7,17 @@ map plus batched eigenvalues.
 
 from __future__ import annotations
 
+import secrets
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import ModelError
-from .pbil_core import BinaryEncoding, run_pbil
+from ..validation import SettingError, check_choice, check_int, check_real
+from .pbil_core import SELECTION_POLICIES, BinaryEncoding, PBILCore
 
 __all__ = ["PBIL", "CandidatePool", "thesis_pbil_settings"]
 
@@ -151,96 +154,224 @@ class PBIL:
             d["polish_in_search_space"] = self.polish_in_search_space
         return d
 
-    def _validate(self):
-        if self.population < 2:
-            raise ModelError("population must be >= 2")
-        if self.generations < 1:
-            raise ModelError("generations must be >= 1")
-        if not (0 < self.learning_rate <= 1):
-            raise ModelError("learning_rate must be in (0, 1]")
-        if not (0 <= self.mutation_prob <= 1 and 0 <= self.mutation_shift <= 1):
-            raise ModelError("mutation_prob and mutation_shift must be in [0, 1]")
-
-    def solve(self, problem):
+    def __post_init__(self):
         self._validate()
+
+    def _validate(self):
+        self.bits = check_int("bits", self.bits, 1)
+        self.population = check_int("population", self.population, 2)
+        self.generations = check_int("generations", self.generations, 1)
+        self.learning_rate = check_real("learning_rate", self.learning_rate, lo=0, hi=1,
+                                        lo_open=True)
+        self.negative_learning_rate = check_real("negative_learning_rate",
+                                                 self.negative_learning_rate, lo=0, hi=1)
+        self.n_best = check_int("n_best", self.n_best, 1)
+        if self.n_best > self.population:
+            raise SettingError("n_best", f"an integer <= population ({self.population})",
+                               self.n_best)
+        self.mutation_prob = check_real("mutation_prob", self.mutation_prob, lo=0, hi=1)
+        self.mutation_shift = check_real("mutation_shift", self.mutation_shift, lo=0, hi=1)
+        self.restarts = check_int("restarts", self.restarts, 0)
+        self.restart_entropy = check_real("restart_entropy", self.restart_entropy, lo=0, hi=1,
+                                          allow_none=True)
+        self.restart_patience = check_int("restart_patience", self.restart_patience, 1,
+                                          allow_none=True)
+        self.polish = check_int("polish", self.polish, 0)
+        if isinstance(self.policy, str):
+            check_choice("policy", self.policy, tuple(SELECTION_POLICIES))
+        if self.seed is not None:
+            self.seed = check_int("seed", self.seed, 0)
+
+    def solve(self, problem, *, resume=None, checkpoint=None):
+        """Run PBIL (and the polish) on ``problem``; return the common `Result`.
+
+        Ctrl+C (or SIGTERM under ``hinf-opt tune``) ends the run after the generation in
+        progress, with the best so far and the generation history (status "interrupted"); an
+        interrupted polish keeps the finished search (and the polish starts done).  The Result's
+        ``checkpoint`` holds the complete search state (PBILCore.state(), the polish candidates,
+        the polish's own checkpoint); pass it as ``resume`` to continue: the final result is the
+        one an uninterrupted run with the same settings gives, bit for bit (up to timings).
+        ``checkpoint``: called as ``checkpoint(build)`` after every generation (and polish
+        start); ``build()`` gives the Result so far, status "running".
+        """
+        self._validate()
+        with interrupts.handling():
+            return self._solve(problem, resume, checkpoint)
+
+    def _solve(self, problem, resume, checkpoint):
         t0 = time.perf_counter()
         p = problem.n_params
-        enc = BinaryEncoding(np.zeros(p), np.ones(p), self.bits, gray=self.gray)
-        pool = CandidatePool(self.polish)
-        counter = {"n": 0}
         log_idx, log_floor = _log_search_spec(problem, self.log_search)
         to_problem = _search_map(problem, log_idx, log_floor)
+        pool = CandidatePool(self.polish)
+        best_damping: list[float] = []
+        phase, wall0, stop_reason, polish_ck = "search", 0.0, "budget", None
+        if resume is not None:
+            core, phase, wall0, stop_reason, polish_ck = self._restore(resume, problem, pool,
+                                                                      best_damping)
+        else:
+            enc = BinaryEncoding(np.zeros(p), np.ones(p), self.bits, gray=self.gray)
+            seed = self.seed if self.seed is not None else secrets.randbits(63)
+            core = PBILCore(enc, self.population, rng=int(seed), **self._core_options())
 
-        def evaluate(V):  # V: PBIL's search coordinates (the problem's unit ones by default)
-            U = to_problem(V)
-            r = problem.evaluate_unit_batch(U)
-            counter["n"] += U.shape[0]
-            pool.offer(V, r["objective"], r["violation"])
-            return r["objective"], r["violation"], {"damping": r["min_damping"]}
+        def state(ph, pol=None):
+            return {"kind": "pbil", "phase": ph, "core": core.state(),
+                    "pool": [[list(k), u.tolist()] for k, u in pool.items],
+                    "best_damping": list(best_damping), "stop_reason": stop_reason,
+                    "polish": pol, "wall_time_s": wall0 + time.perf_counter() - t0}
+
+        def build(status, ck, u_best=None, extra_more=None, message_more=""):
+            return self._result(problem, core, to_problem, best_damping, status, ck,
+                                wall0 + time.perf_counter() - t0, stop_reason, u_best,
+                                extra_more, message_more)
 
         show = _progress_printer(self.generations,
                                  sys.stderr.isatty() if self.progress is None else self.progress)
+        interrupted = False
+        if phase == "search":
+            stop_reason, interrupted = self._search(problem, core, to_problem, pool,
+                                                    best_damping, show, checkpoint,
+                                                    lambda: build("running", state("search")))
+        if interrupted:
+            return build("interrupted", state("search"))
+        if not (self.polish and pool.items):
+            return build("budget", None)
+
+        # ---- the IPOPT polish of the best distinct candidates
+        from .ipopt import IpoptMultistart, WorkerDiedError
+
+        opts = {"processes": None, **self.polish_options}
+        ms = IpoptMultistart(starts=0, include_x0=False, seed=self.seed, **opts)
+        starts = to_problem(np.array([u for _, u in pool.items]))
+        if log_idx.size and self.polish_in_search_space:
+            pprob = _log_scaled_copy(problem, log_idx, log_floor)
+            starts = pprob.to_unit(problem.from_unit(starts))
+        else:
+            pprob = problem
+        inner = None
+        if checkpoint is not None:
+            def inner(build_polish):
+                checkpoint(lambda: build("running", state("polish",
+                                                          build_polish().checkpoint)))
+        try:
+            pol = ms.solve_from(pprob, starts, resume=polish_ck, checkpoint=inner)
+        except KeyboardInterrupt:
+            return build("interrupted", state("polish"),
+                         message_more="; interrupted before a polish start finished")
+        except WorkerDiedError as exc:
+            return build("interrupted", state("polish"),
+                         extra_more={"stop_reason": "worker_died", "error": str(exc)},
+                         message_more=f"; polish stopped: {exc}")
+        u_best = to_problem(np.asarray(core.best.x, float)[None])[0]
+        extra_more = {"polish": [{k: h[k] for k in ("status", "objective", "min_damping",
+                                                    "feasible", "iterations")}
+                                 for h in pol.history],
+                      "polish_evaluations": pol.evaluations}
+        pe = problem.evaluate(pol.theta)
+        be = problem.evaluate(problem.from_unit(u_best))
+        n_c = len(pool.items)
+        if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
+            u_best = problem.to_unit(np.asarray(pol.theta))
+            more = f"; IPOPT polish of {n_c} candidates -> {pe.objective:.6g}"
+        else:
+            more = f"; IPOPT polish of {n_c} candidates did not improve"
+        if pol.status == "interrupted":
+            extra_more.update({k: v for k, v in pol.extra.items()
+                               if k in ("stop_reason", "error")})
+            return build("interrupted", state("polish", pol.checkpoint), u_best, extra_more,
+                         more + f" ({pol.message})")
+        return build("budget", None, u_best, extra_more, more)
+
+    def _core_options(self) -> dict:
+        return {"learning_rate": self.learning_rate,
+                "negative_learning_rate": self.negative_learning_rate, "n_best": self.n_best,
+                "mutation_prob": self.mutation_prob, "mutation_shift": self.mutation_shift,
+                "elitism": self.elitism, "policy": self.policy}
+
+    def _search(self, problem, core, to_problem, pool, best_damping, show, checkpoint,
+                build_running):
+        """The generation loop of `run_pbil` (same restarts, same random stream), one generation
+        at a time under `interrupts.deferred`: a signal ends the run between generations, with
+        the state consistent.  Returns (stop_reason, interrupted)."""
+        generations, restarts = self.generations, self.restarts
+        fixed = restarts > 0 and self.restart_entropy is None and self.restart_patience is None
+        boundaries = ({round(k * generations / (restarts + 1)) for k in range(1, restarts + 1)}
+                      if fixed else set())
         user_cb = self.callback
-        best_damping: list[float] = []
+        try:
+            while core.generation < generations:
+                with interrupts.deferred():
+                    bits = core.pending
+                    if bits is None or bits.shape[0] != core.population:
+                        bits, _ = core.ask()
+                    V = core.encoding.decode(bits)
+                    r = problem.evaluate_unit_batch(to_problem(V))
+                    info = core.tell(bits, r["objective"], r["violation"],
+                                     {"damping": r["min_damping"]})
+                    pool.offer(V, r["objective"], r["violation"])
+                    if core.restarts < restarts and core.generation < generations:
+                        ent, pat = self.restart_entropy, self.restart_patience
+                        if (core.generation in boundaries
+                                or (ent is not None and core.mean_entropy() < ent)
+                                or (pat is not None and core.stall >= pat)):
+                            core.restart(keep_elite=self.restart_keep_elite)
+                            info = replace(info, restarted=True)
+                    b = info.best
+                    best_damping.append(float(b.extras.get("damping", np.nan))
+                                        if b is not None else float("nan"))
+                    if show:
+                        show(info)
+                    stop = user_cb is not None and user_cb(info)
+                    if checkpoint is not None and not stop and core.generation < generations:
+                        checkpoint(build_running)
+                    if stop:
+                        return "callback", False
+        except KeyboardInterrupt:
+            return "interrupted", True
+        return "budget", False
 
-        def callback(info):
-            b = info.best
-            best_damping.append(float(b.extras.get("damping", np.nan)) if b is not None
-                                else float("nan"))
-            if show:
-                show(info)
-            if user_cb is not None:
-                return user_cb(info)
-            return None
+    def _restore(self, ck, problem, pool, best_damping):
+        if not isinstance(ck, dict) or ck.get("kind") != "pbil":
+            raise ModelError("not a PBIL checkpoint (kind 'pbil')", field="checkpoint")
+        core = PBILCore.from_state(ck["core"], policy=None if isinstance(self.policy, str)
+                                   else self.policy)
+        mine = PBILCore(core.encoding, self.population, rng=0, **self._core_options()).options()
+        if core.options() != mine or core.encoding.n_params != problem.n_params or \
+                core.encoding.bits.tolist() != [self.bits] * problem.n_params:
+            raise ModelError("the checkpoint was made with other PBIL settings or another "
+                             f"problem: {core.options()} vs {mine}", field="checkpoint.core")
+        if self.seed is not None and core.seed != self.seed:
+            raise ModelError(f"the checkpoint was made with seed {core.seed}, not {self.seed}",
+                             field="checkpoint.core.seed")
+        pool.items = [(tuple(k), np.asarray(u, float)) for k, u in ck.get("pool", [])]
+        best_damping.extend(float(v) for v in ck.get("best_damping", []))
+        return (core, ck.get("phase", "search"), float(ck.get("wall_time_s", 0.0)),
+                ck.get("stop_reason", "budget"), ck.get("polish"))
 
-        res = run_pbil(evaluate, enc, self.generations, self.population, seed=self.seed,
-                       restarts=self.restarts, callback=callback,
-                       restart_entropy=self.restart_entropy,
-                       restart_patience=self.restart_patience,
-                       restart_keep_elite=self.restart_keep_elite,
-                       learning_rate=self.learning_rate,
-                       negative_learning_rate=self.negative_learning_rate, n_best=self.n_best,
-                       mutation_prob=self.mutation_prob, mutation_shift=self.mutation_shift,
-                       elitism=self.elitism, policy=self.policy)
-        u_best = to_problem(np.asarray(res.x, float)[None])[0]
-        history = _history_rows(res.history)
+    def _result(self, problem, core, to_problem, best_damping, status, ck, wall, stop_reason,
+                u_best=None, extra_more=None, message_more=""):
+        best = core.best
+        if best is None:
+            raise KeyboardInterrupt("interrupted before the first generation was evaluated")
+        if u_best is None:
+            u_best = to_problem(np.asarray(best.x, float)[None])[0]
+        history = _history_rows(core.history)
         for row, d in zip(history, best_damping):  # the best-ever sample's minimum damping
             row["best_ever_damping"] = d
-        extra = {"pbil_objective": float(res.objective), "pbil_violation": float(res.violation),
-                 "restarts": res.restarts, "stop_reason": res.stop_reason}
-        evals = res.evaluations
-        status = "interrupted" if res.interrupted else "budget"
-        message = (f"PBIL {res.generations} generations x {self.population}, "
-                   f"{res.restarts} restart(s); best objective {res.objective:.6g}, violation "
-                   f"{res.violation:.3g}")
-        if self.polish and pool.items and not res.interrupted:
-            from .ipopt import IpoptMultistart
-
-            opts = {"processes": None, **self.polish_options}
-            ms = IpoptMultistart(starts=0, include_x0=False, seed=self.seed, **opts)
-            starts = to_problem(np.array([u for _, u in pool.items]))
-            if log_idx.size and self.polish_in_search_space:
-                pprob = _log_scaled_copy(problem, log_idx, log_floor)
-                starts = pprob.to_unit(problem.from_unit(starts))
-            else:
-                pprob = problem
-            pol = ms.solve_from(pprob, starts)
-            evals += pol.evaluations
-            extra["polish"] = [{k: h[k] for k in ("status", "objective", "min_damping",
-                                                  "feasible", "iterations")}
-                               for h in pol.history]
-            pe = problem.evaluate(pol.theta)
-            be = problem.evaluate(problem.from_unit(u_best))
-            if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
-                u_best = problem.to_unit(np.asarray(pol.theta))
-                message += f"; IPOPT polish of {len(pool.items)} candidates -> {pe.objective:.6g}"
-            else:
-                message += f"; IPOPT polish of {len(pool.items)} candidates did not improve"
+        extra = {"pbil_objective": float(best.objective), "pbil_violation": float(best.violation),
+                 "restarts": core.restarts, "stop_reason": stop_reason}
+        evals = core.n_evaluations
+        extra.update(extra_more or {})
+        evals += int(extra.pop("polish_evaluations", 0))
+        message = (f"PBIL {core.generation} generations x {self.population}, "
+                   f"{core.restarts} restart(s); best objective {best.objective:.6g}, violation "
+                   f"{best.violation:.3g}") + message_more
         theta = problem.from_unit(u_best)
-        return problem.make_result(theta, solver=self.name, status=status, message=message,
-                                   evaluations=evals, wall_time_s=time.perf_counter() - t0,
-                                   seed=res.seed, settings=self.settings(), history=history,
-                                   extra=extra)
+        r = problem.make_result(theta, solver=self.name, status=status, message=message,
+                                evaluations=evals, wall_time_s=wall, seed=core.seed,
+                                settings=self.settings(), history=history, extra=extra)
+        r.checkpoint = ck
+        return r
 
 
 def _log_search_spec(problem, log_search):
