@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ModelError
+from ..validation import SettingError, check_int, check_real
 
 __all__ = ["CMAES", "DifferentialEvolution"]
 
@@ -39,6 +39,14 @@ class CMAES:
     seed: int | None = 0
     name = "cmaes"
 
+    def __post_init__(self):
+        self.evaluations = check_int("evaluations", self.evaluations, 1)
+        self.population = check_int("population", self.population, 2, allow_none=True)
+        self.sigma0 = check_real("sigma0", self.sigma0, lo=0, lo_open=True)
+        self.restarts = check_int("restarts", self.restarts, 0)
+        if self.seed is not None:
+            self.seed = check_int("seed", self.seed, 0)
+
     def settings(self):
         return {"evaluations": self.evaluations, "population": self.population,
                 "sigma0": self.sigma0, "restarts": self.restarts, "seed": self.seed}
@@ -46,13 +54,15 @@ class CMAES:
     def solve(self, problem):
         import cma
 
-        if self.evaluations < 1:
-            raise ModelError("evaluations must be >= 1")
+        self.__post_init__()
         t0 = time.perf_counter()
         rng = np.random.default_rng(self.seed)
         counter, best = {"n": 0}, {"val": np.inf, "u": problem.to_unit(problem.x0)}
         p = problem.n_params
         popsize = self.population or 4 + int(3 * np.log(p))
+        if self.evaluations < popsize:  # not even one generation would run
+            raise SettingError("evaluations", f"an integer >= the population ({popsize}) for "
+                               f"this {p}-parameter problem", self.evaluations)
         history, interrupted = [], False
         x0 = problem.to_unit(problem.x0)
         try:
@@ -91,6 +101,12 @@ class DifferentialEvolution:
     strategy: str = "best1bin"
     name = "de"
 
+    def __post_init__(self):
+        self.evaluations = check_int("evaluations", self.evaluations, 1)
+        self.popsize = check_int("popsize", self.popsize, 1)
+        if self.seed is not None:
+            self.seed = check_int("seed", self.seed, 0)
+
     def settings(self):
         return {"evaluations": self.evaluations, "popsize": self.popsize, "seed": self.seed,
                 "strategy": self.strategy}
@@ -98,10 +114,14 @@ class DifferentialEvolution:
     def solve(self, problem):
         from scipy.optimize import differential_evolution
 
+        self.__post_init__()
         t0 = time.perf_counter()
         p = problem.n_params
         counter, best = {"n": 0}, {"val": np.inf, "u": problem.to_unit(problem.x0)}
         npop = self.popsize * p
+        if self.evaluations < 2 * npop:  # the initial population and one generation
+            raise SettingError("evaluations", f"an integer >= 2 x popsize x parameters "
+                               f"({2 * npop}) for this {p}-parameter problem", self.evaluations)
         maxiter = max(1, self.evaluations // npop - 1)
 
         def fun(X):  # scipy passes (p, S) when vectorized
