@@ -134,6 +134,13 @@ def _describe(err) -> tuple[str, str]:
         vals = err.validator_value if v == "enum" else [err.validator_value]
         return field, f"expected {' or '.join(_show(x) for x in vals)}, got {_show(inst)}"
     if v in ("anyOf", "oneOf"):
+        # an alternative that fails only deeper inside (e.g. one bad entry of a list) names
+        # that entry; if every alternative fails here, name the alternatives
+        deeper = [e for e in err.context if len(e.relative_path) > 0]
+        if deeper:
+            from jsonschema.exceptions import best_match
+
+            return _describe(best_match(deeper))
         return field, f"expected {desc or 'another form'}, got {_show(inst)}"
     if v == "minItems":
         return field, f"expected at least {err.validator_value} item(s), got {len(inst)}"

@@ -172,3 +172,168 @@ def test_bad_structure_bounds_in_a_model_file(tmp_path, smib_doc):
     with pytest.raises(ho.ModelError, match=r"bad_model.json: field "
                                             r"'problems.thesis.loops.pss.structure'"):
         ho.cases.load(p).problem("thesis")
+
+
+# ----- model files against the schema (hinf_opt/schema/model.schema.json) -----------------------
+
+def test_missing_grid_in_a_variant_names_file_and_field(tmp_path, smib_doc):
+    del smib_doc["problems"]["thesis"]["grid"]
+    expect(tmp_path, smib_doc, "field 'problems.thesis.grid'", "missing")
+
+
+def test_missing_structure_in_a_variant_names_file_and_field(tmp_path, smib_doc):
+    del smib_doc["problems"]["thesis"]["loops"]["pss"]["structure"]
+    expect(tmp_path, smib_doc, "field 'problems.thesis.loops.pss.structure'", "missing")
+
+
+@pytest.mark.parametrize("where", ["A", "x0", "bounds", "grid_n"])
+def test_true_is_not_read_as_a_number(tmp_path, smib_doc, where):
+    if where == "A":
+        smib_doc["plant"]["A"][0][0] = True
+        field = "plant.A[0][0]"
+    elif where == "x0":
+        smib_doc["problems"]["thesis"]["loops"]["pss"]["x0"][1] = True
+        field = "problems.thesis.loops.pss.x0[1]"
+    elif where == "bounds":
+        smib_doc["problems"]["thesis"]["loops"]["pss"]["structure"]["bounds"]["k"] = [0, True]
+        field = "problems.thesis.loops.pss.structure.bounds.k[1]"
+    else:
+        smib_doc["problems"]["thesis"]["grid"] = {"logspace": [0.01, 1.5, True]}
+        field = "problems.thesis.grid.logspace[2]"
+    expect(tmp_path, smib_doc, f"field '{field}'", "got true")
+
+
+def test_schema_errors_say_what_was_expected_and_what_was_given(tmp_path, smib_doc):
+    smib_doc["loops"][0]["sign"] = 2
+    expect(tmp_path, smib_doc, "field 'loops[0].sign'", "expected -1 or 1, got 2")
+    smib_doc["loops"][0]["sign"] = -1
+    smib_doc["problems"]["thesis"]["grid"] = {"logspace": [1, 2]}
+    expect(tmp_path, smib_doc, "field 'problems.thesis.grid.logspace'",
+           "expected at least 3 item(s), got 2")
+    smib_doc["problems"]["thesis"]["grid"] = {"logspace": [0.01, 1.5, 200]}
+    smib_doc["loops"][0]["measurement"] = 5  # every alternative fails here: name them
+    expect(tmp_path, smib_doc, "field 'loops[0].measurement'",
+           'expected a linear combination such as "w1 - y2", or {signal: coefficient}, got 5')
+    smib_doc["loops"][0]["measurement"] = "w1 - y2"
+    smib_doc["plant"]["C"] = "C"
+    msg = expect(tmp_path, smib_doc, "field 'plant.C'", "expected a list", 'got "C"')
+    assert "\n" not in msg
+
+
+def test_several_problems_are_all_named(tmp_path, smib_doc):
+    del smib_doc["name"]
+    smib_doc["plant"]["A"][2][1] = "x"
+    smib_doc["problems"]["thesis"]["channels"] = []
+    expect(tmp_path, smib_doc, "field 'name': missing", "plant.A[2][1]",
+                 "problems.thesis.channels: expected at least 1 item")
+
+
+def test_duplicate_keys_are_an_error(tmp_path, smib_doc):
+    p = write(tmp_path, smib_doc)
+    p.write_text(p.read_text().replace('"title":', '"name": "other", "title":', 1))
+    with pytest.raises(ho.ModelError, match="bad_model.json: not valid JSON \\(duplicate key "
+                                            "'name'"):
+        ho.cases.load(p)
+
+
+@pytest.mark.parametrize("content,needle", [
+    (b"", "empty"), (b"\xff\xfe{}", "not UTF-8"), (b"[1, 2]", "expected an object"),
+    (b"{\"name\": \"x\"", "not valid JSON"), (b"[" * 100000, "not valid JSON")])
+def test_unreadable_model_files(tmp_path, content, needle):
+    p = tmp_path / "bad_model.json"
+    p.write_bytes(content)
+    with pytest.raises(ho.ModelError, match=needle) as exc:
+        ho.cases.load(p)
+    assert "bad_model.json" in str(exc.value)
+
+
+def test_a_folder_named_like_a_case_does_not_hijack_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "smib").mkdir()
+    (tmp_path / "wscc_3m9b").write_text("not a model")
+    assert ho.cases.load("smib").name == "smib"
+    assert ho.cases.model_path("wscc_3m9b") == ho.cases._models_dir() / "wscc_3m9b.json"
+    # a PATH has a .json suffix or a separator; a folder given as a path is a clear error
+    (tmp_path / "d.json").mkdir()
+    with pytest.raises(ho.ModelError, match="d.json: is a folder"):
+        ho.cases.load("d.json")
+    with pytest.raises(ho.ModelError, match="smib: is a folder"):
+        ho.cases.load("./smib")
+    with pytest.raises(ho.ModelError, match="nope.json: no such model file"):
+        ho.cases.load("nope.json")
+    with pytest.raises(ho.ModelError, match="unknown case 'my_model'.*ending in .json"):
+        ho.cases.load("my_model")
+
+
+def test_a_case_is_named_by_a_string_or_a_path():
+    with pytest.raises(ho.ModelError, match="named by a string or a path, got 3"):
+        ho.cases.load(3)
+
+
+def test_every_shipped_model_conforms_to_the_schema(all_cases):
+    from hinf_opt.validation import schema, validate_document
+
+    for name in ho.cases.names():
+        doc = json.loads(ho.cases.model_path(name).read_text())
+        validate_document(doc, "model", name)  # raises if not
+    assert schema("model")["$id"] == "hinf_opt.model/1"
+
+
+def test_schemas_are_valid_and_ship_as_package_data():
+    import jsonschema
+    from importlib import resources
+
+    for name in ("model", "result"):
+        f = resources.files("hinf_opt").joinpath("schema", f"{name}.schema.json")
+        s = json.loads(f.read_text())
+        jsonschema.Draft202012Validator.check_schema(s)
+    import tomllib
+    from pathlib import Path
+
+    pp = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    assert "schema/*.json" in pp["tool"]["setuptools"]["package-data"]["hinf_opt"]
+    assert any(d.startswith("jsonschema") for d in pp["project"]["dependencies"])
+
+
+# ----- result files (hinf_opt/schema/result.schema.json) ------------------------------------------
+
+@pytest.fixture(scope="module")
+def result_text():
+    from hinf_opt.solvers import PBIL
+
+    p = ho.cases.load("smib").problem("thesis")
+    return PBIL(population=6, generations=2, seed=0, progress=False).solve(p).to_json()
+
+
+@pytest.mark.parametrize("cut", [0.5, 0.99])
+def test_truncated_result_file_is_a_clear_error(tmp_path, result_text, cut):
+    p = tmp_path / "r.json"
+    p.write_text(result_text[: int(len(result_text) * cut)])
+    with pytest.raises(ho.ModelError, match=r"r.json: not valid JSON \(.* at line \d+ column"):
+        ho.result.Result.load(p)
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda d: d.pop("theta"), "field 'theta': missing"),
+    (lambda d: d.update(objective="small"), "field 'objective': expected"),
+    (lambda d: d.update(feasible=1), "field 'feasible': expected true or false, got 1"),
+    (lambda d: d.update(evaluations=-1), "field 'evaluations': expected a value >= 0"),
+    (lambda d: d.update(format="hinf_opt.result/9"), "field 'format': expected"),
+    (lambda d: d.update(names=d["names"][:-1]), "field 'theta': 4 names for 5 parameters"),
+    (lambda d: d.update(checkpoint={"kind": "sqp"}), "field 'checkpoint.kind'"),
+])
+def test_corrupted_result_file_names_the_field(tmp_path, result_text, edit, needle):
+    d = json.loads(result_text)
+    edit(d)
+    p = tmp_path / "r.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ho.ModelError, match="r.json: " + needle.replace("(", "\\(")):
+        ho.result.Result.load(p)
+
+
+def test_result_file_of_an_older_version_without_the_marker_still_loads(tmp_path, result_text):
+    d = json.loads(result_text)
+    del d["format"], d["checkpoint"]
+    p = tmp_path / "old.json"
+    p.write_text(json.dumps(d))
+    assert ho.result.Result.load(p).theta == json.loads(result_text)["theta"]
