@@ -64,6 +64,9 @@ def model_path(name_or_path) -> Path:
             raise ModelError("is a folder, not a model file", source=str(p))
         return p
     name = str(name_or_path)
+    if not name.strip():
+        raise ModelError(f"no case given: name a shipped case ({', '.join(names())}) or give "
+                         "the path of a model file")
     if name not in names():
         raise ModelError(f"unknown case '{name}'; known cases: {', '.join(names())} (or give "
                          "the path of a model file: a name ending in .json or containing a "

@@ -17,6 +17,12 @@ CASE_HELP = ("case NAME (a shipped case: see `hinf-opt cases`) or PATH of a mode
              "directory)")
 
 
+def _name_arg(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"expected a variant name, got {text!r}")
+    return text
+
+
 def _json_default(o):
     if isinstance(o, complex):
         return [o.real, o.imag]
@@ -85,7 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("case", help=CASE_HELP)
     s.add_argument("--controller", default="none",
                    help="thesis controller (set) name, or 'none' (default)")
-    s.add_argument("--variant", default=None, help="problem variant (grid/channels)")
+    s.add_argument("--variant", type=_name_arg, default=None,
+                   help="problem variant (grid/channels)")
     s.add_argument("--json", action="store_true", help="print a JSON object")
     s.set_defaults(func=cmd_analyse)
     try:
@@ -120,6 +127,10 @@ def main(argv=None) -> int:
         except (OSError, ValueError):
             pass
         return 1
+    except MemoryError as exc:  # a budget or grid too large for this machine
+        print(f"hinf-opt: error: out of memory ({_one_line(exc)}); ask for a smaller "
+              "population, grid or number of starts", file=sys.stderr)
+        return 2
     except (HinfOptError, OSError, ValueError) as exc:
         if os.environ.get("HINF_OPT_DEBUG"):
             raise

@@ -69,12 +69,13 @@ def _seconds_arg(text: str) -> float:
 
 
 def add_tune_parser(sub):
-    from .cli import CASE_HELP
+    from .cli import CASE_HELP, _name_arg
 
     s = sub.add_parser("tune", help="tune the controllers of a case; save the result as JSON",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("case", nargs="?", default=None, help=CASE_HELP + "; not needed with --resume")
-    s.add_argument("--variant", default=None, help="problem variant (default: the case's first)")
+    s.add_argument("--variant", type=_name_arg, default=None,
+                   help="problem variant (default: the case's first)")
     s.add_argument("--min-damping", type=_damping_arg, default=None,
                    help="override the damping floor (plant + controller modes), in [0, 1)")
     s.add_argument("--solver", choices=SOLVERS, default=None, help="default: ipopt")
@@ -208,13 +209,13 @@ class _Checkpointer:
 
 def cmd_tune(args) -> int:
     from . import cases, interrupts
-    from .errors import HinfOptError
+    from .errors import HinfOptError, ModelError
     from .result import _clean
     from .safeio import OutputLock, _locked_by_other, check_output
 
     run, resume, prev_problem = _run_settings(args)
     out = args.out or args.resume
-    if out is None:
+    if not out:
         raise HinfOptError("tune: --out is required (where to write the result JSON)")
     model = cases.model_path(run["case"])
     digest = _model_digest(model)
@@ -250,7 +251,14 @@ def cmd_tune(args) -> int:
         with interrupts.handling(sigterm=True):
             try:
                 if resumable:
-                    result = solver.solve(problem, resume=resume, checkpoint=ck)
+                    try:
+                        result = solver.solve(problem, resume=resume, checkpoint=ck)
+                    except ModelError as exc:
+                        if resume is None or exc.source or not str(exc.field or "").startswith(
+                                "checkpoint"):
+                            raise
+                        raise ModelError(exc.problem, source=args.resume, field=exc.field) \
+                            from None
                 else:
                     result = solver.solve(problem)
             except KeyboardInterrupt:

@@ -95,9 +95,13 @@ def check_output(path, *, force: bool = False, protect=(), allow_resumable: bool
     (status running/interrupted with a checkpoint) may be replaced without ``force``.
     ``probe``: create (and remove) a temporary file in the folder to prove it can be written.
     """
-    p = Path(os.path.abspath(os.fspath(path)))
-    if p.name in ("", ".", ".."):
-        raise OutputError(f"{what} {path}: not a file name")
+    text = os.fspath(path)
+    if not text:
+        raise OutputError(f"{what}: no file name given")
+    if text.endswith((os.sep, "/")) or os.path.basename(text) in (".", ".."):
+        raise OutputError(f"{what} {path} names a folder; give the path of the file to write "
+                          f"(e.g. {os.path.join(text, 'result.json')})")
+    p = Path(os.path.abspath(text))
     folder = p.parent
     if not folder.is_dir():
         raise OutputError(f"{what} {path}: the folder {folder} does not exist"
@@ -213,7 +217,8 @@ def atomic_write_text(path, text: str, *, force: bool = False, protect=(),
 
 
 # ---- one writer per output ------------------------------------------------------------------
-def _lock_path(p: Path) -> Path:
+def _lock_path(p) -> Path:
+    p = Path(os.path.abspath(os.fspath(p)))
     return p.with_name(p.name + ".lock")
 
 

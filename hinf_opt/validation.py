@@ -142,6 +142,8 @@ def _describe(err) -> tuple[str, str]:
 
             return _describe(best_match(deeper))
         return field, f"expected {desc or 'another form'}, got {_show(inst)}"
+    if v == "contains":
+        return field, f"expected {desc or 'another list'}, got {_show(inst)}"
     if v == "minItems":
         return field, f"expected at least {err.validator_value} item(s), got {len(inst)}"
     if v == "maxItems":
@@ -166,7 +168,7 @@ def validate_document(doc, name: str, source: str) -> None:
         return
     # an error inside a list or object also shows up as anyOf failures of its parents: name the
     # most specific ones
-    described = [_describe(e) for e in errors]
+    described = list(dict.fromkeys(_describe(e) for e in errors))
     field, problem = described[0]
     more = [f"{f}: {p}" for f, p in described[1:4]]
     if more:

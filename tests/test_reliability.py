@@ -255,33 +255,30 @@ def test_sigint_mid_run_gives_an_interrupted_result_with_the_best_so_far(tmp_pat
     assert r.checkpoint["kind"] == "pbil" and len(r.history) == r.evaluations // 30
 
 
-def test_resume_refuses_a_finished_run_a_changed_model_and_conflicting_settings(capsys,
-                                                                                tmp_path):
-    import hashlib
-
-    model = tmp_path / "m.json"
-    model.write_bytes(ho.cases.model_path("smib").read_bytes())
+def test_resume_refuses_a_finished_run_a_changed_model_and_conflicting_settings(
+        capsys, tmp_path, interrupted_run):
     out = tmp_path / "r.json"
-    assert run(capsys, "tune", model, *QUICK, "--out", out)[0] == 0
+    assert run(capsys, "tune", "smib", *QUICK, "--out", out)[0] == 0
     code, _, err = run(capsys, "tune", "--resume", out)
     assert code == 2 and "holds no resumable run (status 'budget'" in err
-    # an unfinished run (as a signal leaves it; the checkpoint's content is not needed here)
-    d = json.loads(out.read_text())
-    d["status"] = "interrupted"
-    d["checkpoint"] = {"kind": "pbil", "cli": {
-        **{k: None for k in ("variant", "min_damping", "starts", "evaluations", "polish",
-                             "processes")},
-        "case": str(model), "solver": "pbil", "seed": 0, "population": 6, "generations": 3,
-        "model_sha256": hashlib.sha256(model.read_bytes()).hexdigest()}}
-    out.write_text(json.dumps(d))
-    code, _, err = run(capsys, "tune", "--resume", out, "--seed", "5")
+    f = tmp_path / "unfinished.json"
+    f.write_text(json.dumps(interrupted_run))
+    code, _, err = run(capsys, "tune", "--resume", f, "--seed", "5")
     assert code == 2 and "argument --seed: 5 differs from the run" in err
+    code, _, err = run(capsys, "tune", "--resume", f, "--solver", "de")
+    assert code == 2 and "argument --solver: de differs from the run" in err
     # a fresh run does not silently replace an unfinished one
-    code, _, err = run(capsys, "tune", "smib", *QUICK, "--out", out)
+    code, _, err = run(capsys, "tune", "smib", *QUICK, "--out", f)
     assert code == 2 and "holds an unfinished run" in err and "--resume" in err
-    model.write_text(model.read_text() + "\n")
-    code, _, err = run(capsys, "tune", "--resume", out)
+    # the model file changed since the run started
+    model = tmp_path / "m.json"
+    model.write_text(ho.cases.model_path("smib").read_text() + "\n")
+    d = json.loads(json.dumps(interrupted_run))
+    d["checkpoint"]["cli"]["case"] = str(model)
+    f.write_text(json.dumps(d))
+    code, _, err = run(capsys, "tune", "--resume", f)
     assert code == 2 and "changed since the run started" in err
+    assert json.loads(f.read_text()) == d
 
 
 def _interrupt_after(solve, seconds):
@@ -553,3 +550,91 @@ def test_a_closed_stdout_pipe_is_quiet():
     err = p.stderr.read().decode()
     p.wait(timeout=60)
     assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
+# ===== attacks beyond the tester's findings ========================================================
+
+def test_out_ending_in_a_separator_or_naming_a_folder_is_refused(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    for bad in ("newdir/", ".", "..", "sub/.."):
+        code, _, err = run(capsys, "tune", "smib", *QUICK, "--out", bad)
+        assert code == 2 and "names a folder" in err, err
+    assert sorted(os.listdir(tmp_path)) == []  # before: `--out newdir/` wrote a file "newdir"
+
+
+def test_an_empty_variant_is_refused_instead_of_silently_using_the_default(capsys, tmp_path):
+    with pytest.raises(SystemExit):
+        main(["tune", "smib", "--variant", "", "--out", str(tmp_path / "r.json")])
+    assert "argument --variant: expected a variant name, got ''" in capsys.readouterr().err
+
+
+def test_a_budget_too_large_for_memory_is_one_line(capsys, tmp_path):
+    code, _, err = run(capsys, "tune", "smib", "--solver", "pbil", "--population", "10**9"
+                       .replace("10**9", "1000000000"), "--generations", "1", "--quiet",
+                       "--out", tmp_path / "r.json")
+    assert code == 2 and err.startswith("hinf-opt: error: out of memory") and \
+        err.count("\n") == 1
+
+
+@pytest.fixture(scope="module")
+def interrupted_run(tmp_path_factory):
+    """A real interrupted `hinf-opt tune` file (SIGTERM), to tamper with."""
+    out = tmp_path_factory.mktemp("interrupted") / "run.json"
+    p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
+                                  "--quiet", "--out", out, "--checkpoint-every", "0.05"),
+                         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _interrupt_when(out, lambda d: d.get("status") == "running", p, signal.SIGTERM)
+    return json.loads(out.read_text())
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda c: c["core"].__setitem__("probability", [0.5] * 3),
+     "field 'checkpoint': damaged checkpoint"),
+    (lambda c: c["core"]["rng"].__setitem__("bit_generator", "os.system"),
+     "field 'checkpoint.core.rng.bit_generator': expected"),
+    (lambda c: c.pop("core"), "field 'checkpoint.core': missing"),
+    (lambda c: c.__setitem__("pool", [[1, 2]]), "field 'checkpoint.pool[0][0]': expected a list"),
+    (lambda c: c.__setitem__("kind", "ipopt"), "field 'checkpoint.U0': missing"),
+    (lambda c: c["cli"].__setitem__("solver", "magic"), "field 'checkpoint.cli.solver'"),
+    (lambda c: c["cli"].__setitem__("generations", -4),
+     "field 'checkpoint.cli.generations': expected a value >= 1, got -4"),
+    (lambda c: c.__setitem__("best_damping", [0.1]), "damaged checkpoint"),
+    (lambda c: c["cli"].__setitem__("case", "wscc_3m9b"), "changed since the run started"),
+])
+def test_a_tampered_checkpoint_is_a_clear_error(capsys, tmp_path, interrupted_run, edit, needle):
+    d = json.loads(json.dumps(interrupted_run))
+    edit(d["checkpoint"])
+    f = tmp_path / "run.json"
+    f.write_text(json.dumps(d))
+    code, _, err = run(capsys, "tune", "--resume", f, "--quiet")
+    assert code == 2 and needle in err and err.count("\n") == 1, err
+    assert json.loads(f.read_text()) == d  # left as it was
+
+
+def test_a_checkpoint_that_cannot_be_written_is_a_warning_not_the_end_of_the_run(capsys,
+                                                                              smib_problem):
+    from hinf_opt.cli_tune import _Checkpointer
+
+    ck = _Checkpointer("/proc/no/r.json", 0.0, {"case": "smib"}, [], False, False)
+    r = PBIL(population=6, generations=4, seed=0, progress=False).solve(smib_problem,
+                                                                       checkpoint=ck)
+    assert r.status == "budget" and ck.written == 0
+    err = capsys.readouterr().err
+    assert err.count("hinf-opt: warning: checkpoint not written") == 1
+
+
+def test_resume_of_a_run_still_going_on_is_refused(capsys, tmp_path):
+    out = tmp_path / "c.json"
+    p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
+                                  "--quiet", "--out", out, "--checkpoint-every", "0.05"),
+                         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: (read_status(out) or {}).get("status") == "running", proc=p)
+        code, _, err = run(capsys, "tune", "--resume", out, "--out", tmp_path / "other.json")
+        assert code == 2 and "still going on" in err
+        code, _, err = run(capsys, "tune", "--resume", out)
+        assert code == 2 and "being written by another hinf-opt run" in err
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.communicate(timeout=60)
+    assert not (tmp_path / "other.json").exists()

@@ -201,14 +201,22 @@ class IpoptMultistart:
     def _restore(self, ck, U0, done):
         if not isinstance(ck, dict) or ck.get("kind") != "ipopt":
             raise ModelError("not a multistart checkpoint (kind 'ipopt')", field="checkpoint")
-        U = np.asarray(ck.get("U0", []), float)
+        try:
+            U = np.asarray(ck.get("U0", []), float)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"damaged checkpoint ({exc})", field="checkpoint.U0") from None
         if U.shape != U0.shape or not np.array_equal(U, U0):
             raise ModelError(f"the checkpoint's {U.shape[0]} start points are not this run's "
                              f"{U0.shape[0]} (different seed, starts or problem)",
                              field="checkpoint.U0")
         for o in ck.get("outcomes", []):
-            if "theta" in o and 0 <= int(o["start"]) < U0.shape[0]:
-                done[int(o["start"])] = dict(o)
+            ok = isinstance(o, dict) and isinstance(o.get("start"), int) and \
+                0 <= o["start"] < U0.shape[0] and len(o.get("theta", ())) == U0.shape[1]
+            if not ok:
+                raise ModelError(f"damaged checkpoint: outcome {str(o)[:80]} does not fit the "
+                                 f"{U0.shape[0]} starts of this problem",
+                                 field="checkpoint.outcomes")
+            done[o["start"]] = dict(o)
         return ck.get("phase", "starts"), float(ck.get("wall_time_s", 0.0))
 
     # ---------------------------------------------------------------------------------------

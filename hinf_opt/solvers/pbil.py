@@ -333,8 +333,19 @@ class PBIL:
     def _restore(self, ck, problem, pool, best_damping):
         if not isinstance(ck, dict) or ck.get("kind") != "pbil":
             raise ModelError("not a PBIL checkpoint (kind 'pbil')", field="checkpoint")
-        core = PBILCore.from_state(ck["core"], policy=None if isinstance(self.policy, str)
-                                   else self.policy)
+        try:
+            core = PBILCore.from_state(ck["core"], policy=None if isinstance(self.policy, str)
+                                       else self.policy)
+            items = [(tuple(float(v) for v in k), np.asarray(u, float))
+                     for k, u in ck.get("pool", [])]
+            damping = [float(v) for v in ck.get("best_damping", [])]
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            raise ModelError(f"damaged checkpoint ({type(exc).__name__}: {exc})",
+                             field="checkpoint") from None
+        if any(u.shape != (problem.n_params,) for _, u in items) or \
+                len(damping) != core.generation:
+            raise ModelError("damaged checkpoint (polish candidates or damping history do not "
+                             "fit the problem and the generations done)", field="checkpoint")
         mine = PBILCore(core.encoding, self.population, rng=0, **self._core_options()).options()
         if core.options() != mine or core.encoding.n_params != problem.n_params or \
                 core.encoding.bits.tolist() != [self.bits] * problem.n_params:
@@ -343,8 +354,8 @@ class PBIL:
         if self.seed is not None and core.seed != self.seed:
             raise ModelError(f"the checkpoint was made with seed {core.seed}, not {self.seed}",
                              field="checkpoint.core.seed")
-        pool.items = [(tuple(k), np.asarray(u, float)) for k, u in ck.get("pool", [])]
-        best_damping.extend(float(v) for v in ck.get("best_damping", []))
+        pool.items = items
+        best_damping.extend(damping)
         return (core, ck.get("phase", "search"), float(ck.get("wall_time_s", 0.0)),
                 ck.get("stop_reason", "budget"), ck.get("polish"))
 
