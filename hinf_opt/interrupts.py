@@ -78,15 +78,15 @@ def deferred():
 @contextmanager
 def handling(sigterm: bool = False):
     """Install the handler for SIGINT (if Python's default one is in place) and, with
-    ``sigterm``, for SIGTERM (if it has its default action).  Nests."""
+    ``sigterm``, for SIGTERM and SIGHUP (if they have their default action).  Nests."""
     global _installed, _pending, _last
     if threading.current_thread() is not threading.main_thread():
         yield
         return
     old = {}
     wanted = [(signal.SIGINT, signal.default_int_handler)]
-    if sigterm:
-        wanted.append((signal.SIGTERM, signal.SIG_DFL))
+    if sigterm:  # and SIGHUP (the terminal closed), unless ignored (nohup)
+        wanted += [(signal.SIGTERM, signal.SIG_DFL), (signal.SIGHUP, signal.SIG_DFL)]
     for sig, default in wanted:
         if signal.getsignal(sig) is default:
             old[sig] = signal.signal(sig, _handler)

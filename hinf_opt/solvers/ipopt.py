@@ -362,6 +362,8 @@ def _init_worker(parent_pid: int):
     workers behind to print BrokenPipeError tracebacks."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
     interrupts.reset_in_child()
     close_inherited_locks()
     if sys.platform.startswith("linux"):
