@@ -18,6 +18,7 @@ from .analysis import Channel, ClosedLoop, grid_from_spec
 from .closed_loop import Loop
 from .errors import ModelError, SignalError
 from .systems import GeneralizedPlant, Plant, parse_linear_combination
+from .safeio import RESULT_FORMAT
 from .validation import load_json, validate_document
 from .weights import augment
 
@@ -110,6 +111,9 @@ class Case:
     @classmethod
     def from_dict(cls, doc: dict, source: str = "<dict>") -> "Case":
         src = source
+        if isinstance(doc, dict) and doc.get("format") == RESULT_FORMAT:
+            raise ModelError(f"is a result file (format {RESULT_FORMAT}), not a model file",
+                             source=src)
         validate_document(doc, "model", src)
         fmt = doc.get("format", FORMAT)
         if fmt != FORMAT:

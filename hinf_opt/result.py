@@ -127,6 +127,9 @@ class Result:
         from .errors import ModelError
         from .validation import validate_document
 
+        if isinstance(d, dict) and d.get("format") == "hinf_opt.model/1":
+            raise ModelError("is a model file (format hinf_opt.model/1), not a result file",
+                             source=source)
         validate_document(d, "result", source)
         if len(d["names"]) != len(d["theta"]):
             raise ModelError(f"{len(d['names'])} names for {len(d['theta'])} parameters",

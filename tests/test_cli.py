@@ -71,3 +71,29 @@ def test_console_script_is_installed():
     r = subprocess.run([sys.executable, "-m", "hinf_opt.cli", "cases"], capture_output=True,
                        text=True, check=True)
     assert r.stdout.split()[0] == "smib"
+
+
+def test_help_says_what_a_case_name_and_a_path_are(capsys):
+    for cmd in ("analyse", "tune"):
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        out = " ".join(capsys.readouterr().out.split())
+        assert "ends in .json or contains a '/'" in out
+        assert "never looked up in the working directory" in out
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    for flag in ("--force", "--resume FILE", "--checkpoint-every SECONDS"):
+        assert flag in out
+
+
+def test_a_result_file_given_as_a_case_and_a_model_given_to_resume(capsys, tmp_path):
+    r = tmp_path / "r.json"
+    assert main(["tune", "smib", "--solver", "pbil", "--population", "6", "--generations", "2",
+                 "--quiet", "--out", str(r)]) == 0
+    capsys.readouterr()
+    code, _, err = run(capsys, "analyse", str(r))
+    assert code == 2 and "r.json: is a result file (format hinf_opt.result/1), not a model" in err
+    m = ho.cases.model_path("smib")
+    code, _, err = run(capsys, "tune", "--resume", str(m))
+    assert code == 2 and "is a model file (format hinf_opt.model/1), not a result file" in err

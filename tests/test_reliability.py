@@ -243,13 +243,14 @@ def test_sigterm_mid_run_then_resume_gives_the_identical_result(tmp_path, capsys
     assert strip_timing(a) == strip_timing(b)
 
 
-def test_sigint_mid_run_gives_an_interrupted_result_with_the_best_so_far(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP], ids=["SIGINT", "SIGHUP"])
+def test_sigint_mid_run_gives_an_interrupted_result_with_the_best_so_far(tmp_path, sig):
     out = tmp_path / "run.json"
     p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
                                   "--quiet", "--out", out, "--checkpoint-every", "0.05"),
                          env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _, err = _interrupt_when(out, lambda d: d.get("status") == "running", p, signal.SIGINT)
-    assert p.returncode == 130 and "Traceback" not in err
+    _, err = _interrupt_when(out, lambda d: d.get("status") == "running", p, sig)
+    assert p.returncode == 128 + sig and "Traceback" not in err
     r = Result.load(out)
     assert r.status == "interrupted" and np.isfinite(r.objective) and r.feasible
     assert r.checkpoint["kind"] == "pbil" and len(r.history) == r.evaluations // 30
