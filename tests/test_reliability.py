@@ -171,13 +171,18 @@ def test_two_concurrent_runs_on_one_out_the_second_is_refused(capsys, tmp_path):
         assert code == 2 and "being written by another hinf-opt run" in err
         with pytest.raises(safeio.OutputError, match="another hinf-opt run"):
             Result.load(out).save(out)
+        # nor can the running run be resumed elsewhere (or in place) meanwhile
+        code, _, err = run(capsys, "tune", "--resume", out, "--out", tmp_path / "other.json")
+        assert code == 2 and "still going on" in err
+        code, _, err = run(capsys, "tune", "--resume", out)
+        assert code == 2 and "being written by another hinf-opt run" in err
     finally:
         p.send_signal(signal.SIGTERM)
         p.communicate(timeout=60)
     assert p.returncode == 128 + signal.SIGTERM
     d = json.loads(out.read_text())
     assert d["status"] == "interrupted" and d["solver"] == "pbil"  # the first run's, kept
-    assert not (tmp_path / "c.json.lock").exists()
+    assert not (tmp_path / "c.json.lock").exists() and not (tmp_path / "other.json").exists()
 
 
 def test_result_is_not_lost_when_the_final_write_fails(capsys, tmp_path, monkeypatch):
@@ -243,7 +248,9 @@ def test_sigterm_mid_run_then_resume_gives_the_identical_result(tmp_path, capsys
     assert strip_timing(a) == strip_timing(b)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP], ids=["SIGINT", "SIGHUP"])
+@pytest.mark.parametrize("sig", [signal.SIGINT,
+                                 pytest.param(signal.SIGHUP, marks=pytest.mark.slow)],
+                         ids=["SIGINT", "SIGHUP"])
 def test_sigint_mid_run_gives_an_interrupted_result_with_the_best_so_far(tmp_path, sig):
     out = tmp_path / "run.json"
     p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
@@ -622,20 +629,3 @@ def test_a_checkpoint_that_cannot_be_written_is_a_warning_not_the_end_of_the_run
     assert r.status == "budget" and ck.written == 0
     err = capsys.readouterr().err
     assert err.count("hinf-opt: warning: checkpoint not written") == 1
-
-
-def test_resume_of_a_run_still_going_on_is_refused(capsys, tmp_path):
-    out = tmp_path / "c.json"
-    p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
-                                  "--quiet", "--out", out, "--checkpoint-every", "0.05"),
-                         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        wait_for(lambda: (read_status(out) or {}).get("status") == "running", proc=p)
-        code, _, err = run(capsys, "tune", "--resume", out, "--out", tmp_path / "other.json")
-        assert code == 2 and "still going on" in err
-        code, _, err = run(capsys, "tune", "--resume", out)
-        assert code == 2 and "being written by another hinf-opt run" in err
-    finally:
-        p.send_signal(signal.SIGTERM)
-        p.communicate(timeout=60)
-    assert not (tmp_path / "other.json").exists()
