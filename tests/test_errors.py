@@ -291,7 +291,7 @@ def test_schemas_are_valid_and_ship_as_package_data():
     from pathlib import Path
 
     pp = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    assert "schema/*.json" in pp["tool"]["setuptools"]["package-data"]["hinf_opt"]
+    assert "*.json" in pp["tool"]["setuptools"]["package-data"]["hinf_opt.schema"]
     assert any(d.startswith("jsonschema") for d in pp["project"]["dependencies"])
 
 
