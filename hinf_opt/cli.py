@@ -42,21 +42,40 @@ def cmd_cases(args) -> int:
     return 0
 
 
+def _load_result(path: str):
+    from .result import Result
+
+    if not os.path.exists(path):
+        raise HinfOptError(f"{path}: no such result file")
+    return Result.load(path)
+
+
 def _controller(case, name: str):
+    """A controller set name of the case, 'none', or a result file (its tuned controllers,
+    and the result itself)."""
     if name == "none" or name in case.controllers:
-        return name
+        return name, None
     if name.lower().endswith(".json") or os.sep in name:
-        raise HinfOptError(f"--controller {name}: reading the controllers of a result file is "
-                           "not supported yet; give a controller set of case "
-                           f"'{case.name}' ({', '.join(case.controllers) or 'none defined'}) "
-                           "or 'none'")
-    return name  # Case.analyse names the known sets
+        r = _load_result(name)
+        if r.problem and r.problem != case.name:
+            raise HinfOptError(f"--controller {name}: the result was tuned on case "
+                               f"'{r.problem}', not '{case.name}'")
+        if len(r.controllers) != len(case.loops):
+            raise HinfOptError(f"--controller {name}: {len(r.controllers)} controller(s) for "
+                               f"the {len(case.loops)} loop(s) of case '{case.name}'")
+        return r.transfer_functions(), r
+    return name, None  # Case.analyse names the known sets
 
 
 def cmd_analyse(args) -> int:
     case = cases.load(args.case)
-    controller = _controller(case, args.controller)
-    a = case.analyse(controller, args.variant)
+    controller, res = _controller(case, args.controller)
+    variant = args.variant or (res.variant if res is not None else None)
+    a = case.analyse(controller, variant)
+    if res is not None:
+        a["result"] = {"solver": res.solver, "objective": res.objective, "feasible": res.feasible,
+                       "certified": res.certified,
+                       "certification": (res.certification or {}).get("reason", "")}
     if args.json:
         out = {k: v for k, v in a.items() if k != "eigenvalues"}
         out["controller"] = args.controller
@@ -78,6 +97,38 @@ def cmd_analyse(args) -> int:
               f"{a['hinf_band']:.6g} at {a['hinf_band_peak_frequency']:.4g} rad/s")
     else:
         print("the closed loop is UNSTABLE: its H-infinity norm is infinite")
+    if "result" in a:
+        r = a["result"]
+        verdict = {True: "certified", False: "NOT certified", None: "no verdict"}[r["certified"]]
+        print(f"result file: {r['solver']}, objective {r['objective']:.6g}, "
+              f"{'feasible' if r['feasible'] else 'infeasible'}, {verdict}"
+              + (f": {r['certification']}" if r["certification"] else ""))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .report import write_report
+
+    results = [_load_result(p) for p in args.results]
+    names = {r.problem for r in results}
+    case_name = args.case or (names.pop() if len(names) == 1 else None)
+    if case_name is None:
+        raise HinfOptError(f"report: the results are of different problems ({sorted(names)}); "
+                           "report one case at a time or give --case")
+    case = cases.load(case_name)
+    variants = {r.variant for r in results}
+    variant = args.variant or (variants.pop() if len(variants) == 1 else None)
+    floors = {(r.settings.get("problem") or {}).get("min_damping") for r in results}
+    kw = {"min_damping": floors.pop()} if len(floors) == 1 else {}
+    labels, designs = [], {}
+    for p, r in zip(args.results, results):
+        lab = r.solver if r.solver not in labels else f"{r.solver} ({os.path.basename(p)})"
+        labels.append(lab)
+        designs[lab] = r
+    rep = write_report(case, designs, args.out, variant=variant, thesis=not args.no_thesis,
+                       figures=not args.no_figures, **kw)
+    print(rep["markdown"])
+    print(rep["html"])
     return 0
 
 
@@ -90,11 +141,24 @@ def build_parser() -> argparse.ArgumentParser:
                        help="eigenvalue table and thesis objective of a given controller")
     s.add_argument("case", help=CASE_HELP)
     s.add_argument("--controller", default="none",
-                   help="thesis controller (set) name, or 'none' (default)")
+                   help="thesis controller (set) name, a result file of `hinf-opt tune` "
+                        "(RESULT.json: its tuned controllers), or 'none' (default)")
     s.add_argument("--variant", type=_name_arg, default=None,
                    help="problem variant (grid/channels)")
     s.add_argument("--json", action="store_true", help="print a JSON object")
     s.set_defaults(func=cmd_analyse)
+    s = sub.add_parser("report", help="a Markdown + self-contained HTML design report of "
+                                      "result files, with figures, eigenvalue tables and "
+                                      "certification verdicts")
+    s.add_argument("results", nargs="+", metavar="RESULT.json", help="result files of one case")
+    s.add_argument("--out", required=True, help="folder for report.md, report.html, PNGs")
+    s.add_argument("--case", default=None, help="the case (default: the results' own); "
+                                                + CASE_HELP)
+    s.add_argument("--variant", type=_name_arg, default=None,
+                   help="problem variant (default: the results' own)")
+    s.add_argument("--no-thesis", action="store_true", help="leave out the thesis designs")
+    s.add_argument("--no-figures", action="store_true", help="tables only")
+    s.set_defaults(func=cmd_report)
     try:
         from .cli_tune import add_tune_parser
     except ImportError:  # tuning not available in this build

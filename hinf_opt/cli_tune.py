@@ -26,8 +26,8 @@ import time
 SOLVERS = ("ipopt", "pbil", "pbil+ipopt", "cmaes", "de")
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
 SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
-            "generations", "evaluations", "polish", "processes")
-DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0}
+            "generations", "evaluations", "polish", "processes", "refine")
+DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0, "refine": 0}
 # settings that only some solvers use: giving them to another solver is an error
 ONLY_FOR = {"starts": ("ipopt",), "population": ("pbil", "pbil+ipopt", "cmaes", "de"),
             "generations": ("pbil", "pbil+ipopt", "cmaes", "de"),
@@ -91,6 +91,11 @@ def add_tune_parser(sub):
     s.add_argument("--polish", type=_int_arg(0), default=None,
                    help="IPOPT polish of the best N candidates (pbil+ipopt: default 3)")
     s.add_argument("--processes", type=_int_arg(1), default=None, help="IPOPT worker processes")
+    s.add_argument("--refine", type=_int_arg(0), nargs="?", const=3, default=None,
+                   metavar="ROUNDS",
+                   help="grid refinement: add the exact peak frequencies of the best designs to "
+                        "the grid and re-solve from them until certified (default 3 rounds "
+                        "when given without a number)")
     s.add_argument("--out", default=None,
                    help="where to write the result JSON (required; with --resume the default "
                         "is the resumed file)")
@@ -154,12 +159,13 @@ def build_solver(run: dict, case, quiet: bool):
     from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
     from .thesis import thesis_pbil_settings
 
-    progress = None if not quiet else False
+    progress = not quiet  # on stderr: starts done / generation, best so far
+    refine = run.get("refine") or 0
     if run["solver"] == "ipopt":
         return IpoptMultistart(starts=run["starts"], seed=run["seed"],
                                processes=run["processes"],
                                polish=run["polish"] if run["polish"] is not None else 0,
-                               verbose=(sys.stderr.isatty() and not quiet))
+                               verbose=not quiet, refine=refine)
     pb = thesis_pbil_settings(case, run["variant"])
     pop = run["population"] if run["population"] is not None else pb.get("population", 30)
     gens = run["generations"] if run["generations"] is not None else pb.get("generations", 100)
@@ -171,11 +177,12 @@ def build_solver(run: dict, case, quiet: bool):
         if run["solver"] == "pbil+ipopt":  # the shipped global search (PBIL.hybrid)
             kw["log_search"] = 1e-3
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
-                    progress=progress, polish_options={"processes": run["processes"]}, **kw)
+                    progress=progress, polish_options={"processes": run["processes"]},
+                    refine=refine, **kw)
     budget = run["evaluations"] if run["evaluations"] is not None else pop * gens
     if run["solver"] == "cmaes":
-        return CMAES(evaluations=budget, seed=run["seed"])
-    return DifferentialEvolution(evaluations=budget, seed=run["seed"])
+        return CMAES(evaluations=budget, seed=run["seed"], refine=refine)
+    return DifferentialEvolution(evaluations=budget, seed=run["seed"], refine=refine)
 
 
 class _Checkpointer:

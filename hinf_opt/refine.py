@@ -95,8 +95,14 @@ def refine_result(solver, problem, result, rounds: int):
         prob = new
         base = IpoptMultistart(**_ipopt_options(solver))
         starts = np.array([prob.to_unit(th) for th in designs])
-        r = base.solve_from(prob, starts)
+        try:
+            r = base.solve_from(prob, starts)
+        except KeyboardInterrupt:  # keep the finished solve; say the refinement was cut short
+            log.append({"round": k, "note": "interrupted before a start finished"})
+            best.extra["refinement_interrupted"] = True
+            break
         evals += r.evaluations
+        cut = r.status == "interrupted"
         # keep the better of the re-solved design and the old best, on the refined problem
         old = prob.evaluate(np.asarray(best.theta))
         if (old.feasible, -old.objective) > (r.feasible, -r.objective):
@@ -111,8 +117,12 @@ def refine_result(solver, problem, result, rounds: int):
                     "certified": r.certified, "evaluations": r.evaluations,
                     "starts": len(designs)})
         best = r
+        if cut:
+            best.extra["refinement_interrupted"] = True
+            break
     if best is not result:
         best.solver, best.seed, best.status = result.solver, result.seed, result.status
+        best.checkpoint = None  # the refined design is not a resumable state of the solver
         best.history = result.history
         best.extra = {**result.extra, **best.extra}
         best.settings = {**best.settings, "solver": result.settings.get("solver", {})}

@@ -97,3 +97,24 @@ def test_a_result_file_given_as_a_case_and_a_model_given_to_resume(capsys, tmp_p
     m = ho.cases.model_path("smib")
     code, _, err = run(capsys, "tune", "--resume", str(m))
     assert code == 2 and "is a model file (format hinf_opt.model/1), not a result file" in err
+
+
+def test_analyse_and_report_a_result_file(tmp_path, capsys):
+    """`hinf-opt tune` -> `analyse CASE --controller RESULT.json` (the tuned controllers through
+    the analysis path give the result's own objective) -> `report RESULT.json --out DIR`."""
+    out = tmp_path / "r.json"
+    assert main(["tune", "smib", "--solver", "ipopt", "--starts", "1", "--seed", "3",
+                 "--processes", "1", "--out", str(out), "--quiet"]) == 0
+    capsys.readouterr()
+    r = ho.Result.load(out)
+    assert main(["analyse", "smib", "--controller", str(out), "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert a["objective"] == pytest.approx(r.objective, rel=1e-9)
+    assert a["result"]["certified"] == r.certified
+    assert main(["analyse", "wscc_3m9b", "--controller", str(out)]) == 2
+    assert "tuned on case 'smib', not 'wscc_3m9b'" in capsys.readouterr().err
+    rep = tmp_path / "rep"
+    assert main(["report", str(out), "--out", str(rep), "--no-figures"]) == 0
+    md = (rep / "report.md").read_text()
+    assert "ipopt" in md and "thesis sqp" in md
+    assert (rep / "report.html").exists()

@@ -521,11 +521,10 @@ def test_solver_constructors_reject_bad_budgets(make, name, expected, got):
 
 # ===== 5. the command line ===========================================================================
 
-def test_analyse_controller_naming_a_result_file_is_a_clear_error(capsys, tmp_path):
+def test_analyse_controller_naming_a_missing_result_file_is_a_clear_error(capsys, tmp_path):
     code, out, err = run(capsys, "analyse", "smib", "--controller", tmp_path / "r.json")
     assert code == 2 and out == ""
-    assert "reading the controllers of a result file is not supported yet" in err
-    assert "conventional, sqp" in err and err.count("\n") == 1
+    assert "r.json: no such result file" in err and err.count("\n") == 1
 
 
 @pytest.mark.parametrize("exc", [ho.ModelError("bad model", field="plant"),

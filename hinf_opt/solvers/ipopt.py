@@ -153,6 +153,7 @@ class IpoptMultistart:
         ``build()`` gives the Result so far (status "running").  No start finished: the
         `KeyboardInterrupt` (or `WorkerDiedError`) propagates.
         """
+        self._best_so_far = np.inf  # for the progress lines
         with interrupts.handling():
             return self._solve_from(problem, U0, resume, checkpoint)
 
@@ -289,10 +290,15 @@ class IpoptMultistart:
 
     def _progress(self, o, k, n):
         if self.verbose and "theta" in o:
+            if o["feasible"] and o["objective"] < getattr(self, "_best_so_far", np.inf):
+                self._best_so_far = o["objective"]
+            best = getattr(self, "_best_so_far", np.inf)
+            tail = f"best feasible so far {best:.6g}" if np.isfinite(best) else \
+                "no feasible start yet"
             print(f"[ipopt] start {o['start']:3d} ({k}/{n}): {o['status']:16s} objective "
                   f"{o['objective']:.6g} min damping {o['min_damping']:.4f} "
                   f"{'feasible' if o['feasible'] else 'infeasible'} {o['iterations']} it "
-                  f"{o['seconds']:.2f} s", file=sys.stderr, flush=True)
+                  f"{o['seconds']:.2f} s; {tail}", file=sys.stderr, flush=True)
 
     def _polish(self, problem, outcomes):
         """Re-solve the best endings with tighter tolerances; None when interrupted."""

@@ -64,15 +64,23 @@ def _progress_printer(total_gens: int, enabled: bool):
         return None
     t0 = time.perf_counter()
 
+    tty = sys.stderr.isatty()
+    step = max(1, total_gens // 10)
+
     def show(info):
         g = info.generation
         frac = g / total_gens
-        bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
         best = info.best.objective if info.best is not None else np.nan
-        print(f"\r[pbil] [{bar}] {g}/{total_gens} best {best:.6g} "
-              f"{time.perf_counter() - t0:6.1f} s", end="", file=sys.stderr, flush=True)
-        if g >= total_gens:
-            print(file=sys.stderr)
+        feas = "" if info.best is None or info.best.violation <= 0 else " (infeasible)"
+        if tty:  # one line redrawn in place
+            bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+            print(f"\r[pbil] [{bar}] {g}/{total_gens} best {best:.6g}{feas} "
+                  f"{time.perf_counter() - t0:6.1f} s", end="", file=sys.stderr, flush=True)
+            if g >= total_gens:
+                print(file=sys.stderr)
+        elif g % step == 0 or g == 1 or g >= total_gens:  # a log: a line every 10 %
+            print(f"[pbil] generation {g}/{total_gens}: best {best:.6g}{feas}, "
+                  f"{time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return show
 
 
