@@ -1,6 +1,7 @@
 """The example design reports in examples/reports/: the thesis designs against ours on the
 thesis settings of SMIB (App. D) and the 3-machine system (App. F, damping floor 0.202), with
-the classical lead-lag PSS of App. A and the verified full-order H-infinity level as references.
+the classical lead-lag PSS of App. A as a reference (the verified full-order H-infinity level is
+shown where it means something: both channels here vanish with no controller, so it is 0).
 
     python examples/make_reports.py [--out examples/reports]
 
@@ -44,11 +45,14 @@ def main(argv=None) -> int:
             print(r.summary(), file=sys.stderr)
         (num, den), info = lead_lag_pss(case, case.loops[0].name, target_damping=0.3)
         designs = {**runs, "lead-lag (App. A)": [(num, den)]}
-        try:
-            bound = full_order_bound(case, case.channels(variant))
-        except ho.HinfOptError as exc:
-            print(f"{name}: no full-order bound ({exc})", file=sys.stderr)
-            bound = None
+        bound = None
+        if case.analyse("none", variant)["objective"] > 0:
+            # (the thesis' SMIB/3M9B channels vanish with no controller: their full-order
+            # level is 0, and only the damping floor makes the problem meaningful)
+            try:
+                bound = full_order_bound(case, case.channels(variant))
+            except ho.HinfOptError as exc:
+                print(f"{name}: no full-order bound ({exc})", file=sys.stderr)
         rep = write_report(case, designs, out, variant=variant, thesis=True, bound=bound,
                            min_damping=prob.constraints.damping[0].zeta,
                            title=f"{case.title}: thesis designs vs ours")

@@ -246,7 +246,13 @@ class Case:
             if bounds and lp.name in bounds:
                 s = s.bounds(**{k: tuple(v) for k, v in bounds[lp.name].items()})
             if ls is not None and "x0" in ls and not (structures and lp.name in structures):
-                x0.append(np.asarray(ls["x0"], float))
+                v = np.asarray(ls["x0"], float).ravel()
+                if v.size != s.n_params:
+                    raise ModelError(f"x0 has {v.size} entries, the structure has {s.n_params} "
+                                     f"free parameters ({', '.join(s.names)})",
+                                     source=self.source,
+                                     field=f"problems.{variant}.loops.{lp.name}.x0")
+                x0.append(v)
             else:
                 x0.append(s.x0)
             loops.append(lp.with_structure(s))
@@ -254,13 +260,26 @@ class Case:
         olb = spec.get("objective_lower_bound") if objective_lower_bound is ... else \
             objective_lower_bound
         theta0 = np.concatenate(x0)
-        return TuningProblem(
-            self.generalized, loops, channels if channels is not None else self.channels(variant),
-            grid if grid is not None else self.grid(variant), min_damping=md,
-            controller_pole_margin=controller_pole_margin, objective_lower_bound=olb,
-            name=self.name, variant=variant, notes=spec.get("notes", []),
-            x0=np.clip(theta0, np.concatenate([lp.structure.lower for lp in loops]),
-                       np.concatenate([lp.structure.upper for lp in loops])))
+        try:
+            return TuningProblem(
+                self.generalized, loops,
+                channels if channels is not None else self.channels(variant),
+                grid if grid is not None else self.grid(variant), min_damping=md,
+                controller_pole_margin=controller_pole_margin, objective_lower_bound=olb,
+                name=self.name, variant=variant, notes=spec.get("notes", []),
+                x0=np.clip(theta0, np.concatenate([lp.structure.lower for lp in loops]),
+                           np.concatenate([lp.structure.upper for lp in loops])))
+        except (ModelError, SignalError) as exc:
+            if exc.args and self.source and self.source in str(exc):
+                raise
+            given = [k for k, v in (("channels", channels), ("grid", grid)) if v is not None]
+            given += ["min_damping"] if min_damping is not ... else []
+            where = f"problems.{variant}" + (f" (with {', '.join(given)} given)" if given
+                                             else "")
+            cls = SignalError if isinstance(exc, SignalError) else ModelError
+            if cls is SignalError:
+                raise SignalError(f"{self.source}: field '{where}': {exc}") from None
+            raise ModelError(str(exc), source=self.source, field=where) from None
 
     # ----- analysis -----------------------------------------------------------------------
     def closed_loop(self, controllers) -> ClosedLoop:

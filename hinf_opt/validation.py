@@ -27,9 +27,12 @@ class SettingError(ModelError):
 
 
 # ---- settings ---------------------------------------------------------------------------------
-def check_int(name: str, value, minimum: int | None = None, *, allow_none: bool = False):
-    """``value`` as an int (>= ``minimum``); bools and non-integral numbers are refused."""
-    what = "an integer" + (f" >= {minimum}" if minimum is not None else "")
+def check_int(name: str, value, minimum: int | None = None, *, allow_none: bool = False,
+              hi: int | None = None):
+    """``value`` as an int (>= ``minimum``, <= ``hi``); bools and non-integral numbers are
+    refused."""
+    what = "an integer" + (f" >= {minimum}" if minimum is not None else "") + \
+        (f" and <= {hi}" if hi is not None else "")
     if value is None and allow_none:
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
@@ -39,7 +42,7 @@ def check_int(name: str, value, minimum: int | None = None, *, allow_none: bool 
         else:
             raise SettingError(name, what + (" or None" if allow_none else ""), value)
     value = int(value)
-    if minimum is not None and value < minimum:
+    if (minimum is not None and value < minimum) or (hi is not None and value > hi):
         raise SettingError(name, what + (" or None" if allow_none else ""), value)
     return value
 

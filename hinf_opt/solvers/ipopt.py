@@ -33,6 +33,8 @@ from ..safeio import close_inherited_locks
 from ..validation import check_choice, check_int, check_real
 from ..refine import refinable
 
+MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
+
 __all__ = ["IpoptMultistart", "WorkerDiedError"]
 
 STATUS = {"Solve_Succeeded": "success", "Solved_To_Acceptable_Level": "acceptable",
@@ -117,7 +119,7 @@ class IpoptMultistart:
         return np.array(pts, float).reshape(-1, p)
 
     def __post_init__(self):
-        self.starts = check_int("starts", self.starts, 0)
+        self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
         self.processes = check_int("processes", self.processes, 1, allow_none=True)
         self.max_iter = check_int("max_iter", self.max_iter, 1)
         self.polish = check_int("polish", self.polish, 0)
