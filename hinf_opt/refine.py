@@ -133,14 +133,27 @@ def refine_result(solver, problem, result, rounds: int):
     return best
 
 
-def _designs(problem, result, n: int = 4):
-    """The best design and up to n-1 distinct feasible ones from the solver's history."""
+def _designs(problem, result, n: int = 4, pool: int = 32):
+    """Where to re-solve from: the best design, and the distinct feasible designs of the
+    solver's history ranked by their honest value max(sampled, exact norm) (a design that games
+    the grid ranks by its exact norm), n in all."""
+    from .reporting import term_norms
+
     out = [np.asarray(result.theta, float)]
     cands = [h for h in result.history if isinstance(h, dict) and "theta" in h and
              h.get("feasible")]
     cands.sort(key=lambda h: h.get("objective", math.inf))
-    for h in cands:
+    scored = []
+    for h in cands[:pool]:
         th = np.clip(np.asarray(h["theta"], float), problem.lower, problem.upper)
+        try:
+            rows = term_norms(problem, th)
+        except Exception:  # noqa: BLE001 - a design the report cannot handle is not a start
+            continue
+        honest = max(max(r["sampled"], r["exact"]) for r in rows)
+        scored.append((honest, th))
+    scored.sort(key=lambda t: t[0])
+    for _, th in scored:
         u = problem.to_unit(th)
         if all(np.max(np.abs(u - problem.to_unit(o))) > 1e-3 for o in out):
             out.append(th)

@@ -46,9 +46,16 @@ def test_smib_iteration_limit_and_stalls_are_reported_not_called_success(smib_re
 @pytest.mark.slow
 def test_wscc_constrained_at_sqp_damping_beats_thesis_sqp():
     p = ho.cases.load("wscc_3m9b").problem("constrained", min_damping=0.2494)
-    r = IpoptMultistart(starts=24, seed=1).solve(p)
-    assert r.feasible and r.min_damping >= 0.2494 - 1e-6
-    assert r.objective <= 1.3895
+    r0 = IpoptMultistart(starts=24, seed=1).solve(p)
+    assert r0.feasible and r0.min_damping >= 0.2494 - 1e-6
+    assert r0.objective <= 1.3895  # on the thesis' own terms (its grid)
+    # certified (grid refined until sampled = exact): the design's true norm beats the thesis
+    # SQP design's true norm, 2.1322 at DC (CASES.md; its sampled 1.3895 games the grid)
+    r = IpoptMultistart(starts=24, seed=1, refine=3).solve(p)
+    assert r.feasible and r.certified and r.hinf_exact <= r.objective * (1 + 1e-3)
+    sqp = ho.cases.load("wscc_3m9b").analyse("sqp", "constrained")
+    assert sqp["hinf_exact"] == pytest.approx(2.1322, rel=1e-3)
+    assert r.hinf_exact < sqp["hinf_exact"]
 
 
 def test_wscc_thesis_sqp_design_value():
