@@ -1,128 +1,97 @@
 """An optional compiled kernel for the batched damping path: eigenvalues of a stack of small
-real matrices (``_native/eigvals.c``).
+real matrices (the extension module ``hinf_opt._native._eigvals``, sources in ``_native/``).
 
 On the thesis loops (10-24 states) numpy's ``eigvals`` spends most of its time in LAPACK's
 general-purpose driver; the kernel (permutation + scaling as dgebal, Householder Hessenberg
-reduction, Francis double-shift QR on the active window, no Schur vectors) is 2-3x faster and
-releases the GIL for any stack size.  It is compiled on first use with the system C compiler
-into a per-user cache and loaded with ctypes.  Without a compiler, with ``HINF_OPT_NATIVE=0``,
-or for matrices larger than 64 x 64, numpy is used; a matrix whose QR iteration does not
-converge is recomputed with numpy.  tests/test_native.py checks every eigenvalue against
-LAPACK by backward error on the thesis loops and on hostile random stacks.
+reduction, Francis double-shift QR on the active window, no Schur vectors) is faster up to
+`MAX_N` states and releases the GIL.  The extension is built when the package is installed
+(setup.py) and is optional: if it was not built (no C compiler), with ``HINF_OPT_NATIVE=0``,
+for matrices larger than `MAX_N`, or if its self-test fails, numpy/LAPACK is used.  Nothing is
+compiled, written or loaded from a path at run time: the kernel is an ordinary import.
+
+At first use the kernel is checked against LAPACK on every size class it serves (`SELF_TEST_SIZES`;
+dense, badly scaled, triangular, Hessenberg and defective matrices) by backward error; a failure
+disables it, with the reason in `status()`.  A matrix whose QR iteration does not converge, or
+whose eigenvalues overflow, is recomputed with LAPACK.
+
+`blas_threads_limited` caps the BLAS library's own threads (threadpoolctl) around code that
+already runs on several Python threads.
 """
 
 from __future__ import annotations
 
-import ctypes
-import hashlib
+import importlib
 import os
-import platform
-import shlex
-import subprocess
-import sys
-import sysconfig
-import tempfile
 import threading
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 
-__all__ = ["available", "eigvals", "status"]
+__all__ = ["MAX_N", "available", "blas_threads_limited", "eigvals", "status"]
 
-MAX_N = 64  # the kernel's Householder buffer
+MODULE = "hinf_opt._native._eigvals"
+KERNEL_API = 1  # the calling convention of the extension (its KERNEL_API constant)
+# Largest matrix served by the kernel; LAPACK above (benchmarks/bench_native.py: the kernel is
+# faster up to here on one thread, LAPACK's blocked multishift QR wins from ~100 states).
+MAX_N = 64
+# One representative (the largest) of every size class the kernel serves: (0, 1], (1, 2], ...
+SELF_TEST_SIZES = (1, 2, 3, 4, 7, 12, 24, 40, MAX_N)
 _GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
+_EPS = np.finfo(float).eps
 _LOCK = threading.Lock()
 _STATE: dict = {}
 
 
-def _source() -> bytes:
-    return resources.files("hinf_opt._native").joinpath("eigvals.c").read_bytes()
+class SelfTestError(RuntimeError):
+    """The compiled kernel disagrees with LAPACK on a self-test matrix."""
 
 
-def _cache_dirs():
-    env = os.environ.get("HINF_OPT_CACHE")
-    if env:
-        yield Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    yield Path(base) / "hinf_opt"
-    yield Path(tempfile.gettempdir()) / f"hinf_opt-{os.getuid() if hasattr(os, 'getuid') else 0}"
+def _import_kernel():
+    """The installed extension module (tests replace this to inject a faulty kernel)."""
+    return importlib.import_module(MODULE)
 
 
-def _compiler() -> list[str]:
-    cc = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
-    return shlex.split(cc)
-
-
-def _private(d: Path) -> bool:
-    """The directory is ours and nobody else can write to it (we load code from it)."""
-    if not hasattr(os, "getuid"):
-        return True
-    st = d.stat()
-    return st.st_uid == os.getuid() and not (st.st_mode & 0o022)
-
-
-def _build(src: bytes) -> Path:
-    tag = hashlib.sha256(src + sys.platform.encode() + platform.machine().encode()).hexdigest()
-    name = f"hinf_eigvals_{tag[:16]}.so"
-    errors = []
-    for d in _cache_dirs():
-        lib = d / name
-        try:
-            d.mkdir(parents=True, exist_ok=True, mode=0o700)
-            if not _private(d):
-                raise OSError("not a private directory (owner or permissions)")
-            if lib.exists():
-                return lib
-            with tempfile.TemporaryDirectory(dir=d) as tmp:
-                c = Path(tmp) / "eigvals.c"
-                c.write_bytes(src)
-                out = Path(tmp) / name
-                cmd = _compiler() + ["-O3", "-shared", "-fPIC", "-o", str(out), str(c), "-lm"]
-                r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-                if r.returncode != 0:
-                    raise OSError(f"{' '.join(cmd)} failed: {r.stderr.strip()[:500]}")
-                os.replace(out, lib)  # atomic: concurrent builders leave one complete file
-            return lib
-        except (OSError, subprocess.SubprocessError) as e:
-            errors.append(f"{d}: {e}")
-    raise OSError("; ".join(errors))
+def _disabled() -> bool:
+    return os.environ.get("HINF_OPT_NATIVE", "1").strip().lower() in ("0", "false", "no", "off")
 
 
 def _load():
-    if "lib" in _STATE:  # the hot path: no lock once loaded
-        return _STATE["lib"]
+    """The kernel's ``eigvals(a, wr, wi)`` function, or None (numpy is used); decided once."""
+    if "fn" in _STATE:  # the hot path: no lock once decided
+        return _STATE["fn"]
     with _LOCK:
-        if "lib" in _STATE:
-            return _STATE["lib"]
-        lib, why = None, ""
-        if os.environ.get("HINF_OPT_NATIVE", "1").strip().lower() in ("0", "false", "no", "off"):
+        if "fn" in _STATE:
+            return _STATE["fn"]
+        fn, why = None, ""
+        if _disabled():
             why = "disabled by HINF_OPT_NATIVE"
         else:
             try:
-                lib = ctypes.CDLL(str(_build(_source())))
-                f = lib.hinf_eigvals
-                f.restype = ctypes.c_int
-                f.argtypes = [ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 4
-                _self_test(f)
-                why = "compiled kernel loaded"
-            except Exception as e:  # no compiler, read-only file systems, ...: numpy instead
-                lib, why = None, f"numpy fallback ({type(e).__name__}: {e})"
-        _STATE["lib"], _STATE["status"] = lib, why
-        return lib
+                mod = _import_kernel()
+            except ImportError as e:
+                why = (f"numpy fallback: the optional compiled kernel {MODULE} is not installed "
+                       f"(built without a C compiler?): {e}")
+            else:
+                where = getattr(mod, "__file__", MODULE)
+                api = getattr(mod, "KERNEL_API", None)
+                if api != KERNEL_API:
+                    why = (f"numpy fallback: {where} has KERNEL_API {api!r}, this hinf_opt needs "
+                           f"{KERNEL_API} (reinstall the package)")
+                else:
+                    try:
+                        _self_test(mod.eigvals)
+                        fn = mod.eigvals
+                        why = (f"compiled kernel {MODULE} ({where}) for n <= {MAX_N}, self-test "
+                               f"passed on n = {', '.join(map(str, SELF_TEST_SIZES))}")
+                    except Exception as e:  # SelfTestError, or a kernel that raises
+                        why = f"numpy fallback: compiled kernel self-test failed: {e}"
+        _STATE["fn"], _STATE["status"] = fn, why
+        return fn
 
 
-def _self_test(f) -> None:
-    """A miscompiled or stale kernel must not be used: compare with LAPACK once."""
-    M = np.random.default_rng(0).standard_normal((4, 7, 7))
-    M[1] = np.triu(M[1])
-    wr, wi = np.empty((4, 7)), np.empty((4, 7))
-    if f(4, 7, M.ctypes.data, wr.ctypes.data, wi.ctypes.data, np.empty(49).ctypes.data):
-        raise RuntimeError("self-test: QR did not converge")
-    ref = np.linalg.eigvals(M)
-    for a, b in zip(wr + 1j * wi, ref):
-        if not np.allclose(np.sort_complex(a), np.sort_complex(b), rtol=1e-9, atol=1e-12):
-            raise RuntimeError("self-test: eigenvalues differ from LAPACK")
+def _reset() -> None:
+    """Forget the decision (tests only): the next use imports and self-tests again."""
+    with _LOCK:
+        _STATE.clear()
 
 
 def available() -> bool:
@@ -131,10 +100,151 @@ def available() -> bool:
 
 
 def status() -> str:
-    """One line: whether the kernel is loaded, and why not."""
+    """One line: which backend computes the eigenvalues, and why."""
     _load()
     return _STATE["status"]
 
+
+# ---------------------------------------------------------------------------------------------
+# self-test
+
+def _test_matrices(n: int, rng: np.random.Generator) -> tuple[list[str], np.ndarray]:
+    """Named matrices of order n that exercise every branch of the kernel: dense, badly scaled,
+    eigenvalues isolated by permutation, already Hessenberg, defective, closed-loop-like.
+    Above 24 states only badly scaled, triangular and defective ones (the self-test must stay
+    cheap; the other kinds take no size-dependent branch of the kernel)."""
+    out = {}
+    big = n > 24
+    if not big:
+        out["dense"] = rng.standard_normal((n, n))
+    D = 10.0 ** rng.uniform(-5, 5, size=n)  # undone by the scaling step
+    out["badly scaled"] = D[:, None] * rng.standard_normal((n, n)) / D[None, :]
+    if n >= 2:
+        out["triangular"] = np.triu(rng.standard_normal((n, n)))  # isolated by permutation
+    if n >= 2 and not big:
+        P = np.eye(n)[rng.permutation(n)]  # a permuted triangular matrix, with a dense block
+        T = np.triu(rng.standard_normal((n, n)))
+        k = n // 2
+        T[k:, k:] = rng.standard_normal((n - k, n - k))
+        out["permuted triangular"] = P @ T @ P.T
+    if n >= 3 and not big:
+        out["Hessenberg"] = np.triu(rng.standard_normal((n, n)), -1)
+    if n >= 3:
+        # defective: a Jordan block (eigenvalue -0.5, multiplicity up to 4) beside well
+        # separated eigenvalues, in an orthogonal similarity (a Householder reflection)
+        m = min(4, n)
+        J = np.diag(np.linspace(1.0, 3.0, n) * rng.choice([-1.0, 1.0], size=n))
+        J += np.triu(rng.standard_normal((n, n)), 1) / n
+        J[:m, :m] = -0.5 * np.eye(m) + np.eye(m, k=1)
+        v = rng.standard_normal(n)
+        Q = np.eye(n) - (2.0 / (v @ v)) * np.outer(v, v)
+        out["Jordan block"] = Q @ J @ Q
+    if n >= 3 and not big:
+        # closed-loop-like: companion blocks (the first with a double conjugate pair of roots)
+        # coupled by a few weak entries, in a random symmetric permutation
+        C = np.zeros((n, n))
+        C[rng.random((n, n)) < 2.0 / n] = 0.01
+        i = 0
+        while i < n:
+            b = min(6, n - i) if n - i != 7 else 4
+            r = -rng.uniform(0.3, 3.0, size=b) + 1j * rng.uniform(0.5, 8.0, size=b)
+            r = np.concatenate([r[: b // 2], r[: b // 2].conj(), r.real[: b % 2]])
+            if i == 0 and b >= 4:
+                r[1], r[b // 2 + 1] = r[0], r[b // 2]  # the double pair
+            C[i:i + b, i:i + b] = 0.0
+            C[i, i:i + b] = -np.real(np.poly(r))[1:]
+            C[i + 1:i + b, i:i + b - 1] += np.eye(b - 1)
+            i += b
+        P = np.eye(n)[rng.permutation(n)]
+        out["companion blocks"] = P @ C @ P.T
+    return list(out), np.ascontiguousarray(np.array(list(out.values())))
+
+
+def _backward_errors(M: np.ndarray, lam: np.ndarray):
+    """Upper bounds on the backward errors sigma_min(M - lam I) / ||M||_F of every computed
+    eigenvalue lam of every matrix of the stack M, and LAPACK's own (its eigenpair residuals).
+
+    numpy.linalg.eig gives LAPACK's eigenpairs (mu, x), ||x|| = 1, and for any unit x,
+    sigma_min(M - lam I) <= ||(M - mu I) x|| + |lam - mu|: cheap, and tight wherever the two
+    codes agree to round-off.  Defective eigenvalues, which both codes get only to eps^(1/m),
+    need a vector of their own; see `_exact_backward_error`."""
+    w, V = np.linalg.eig(M)
+    V = V.astype(complex, copy=False)
+    w = w.astype(complex, copy=False)
+    res = np.linalg.norm(M @ V - V * w[:, None, :], axis=1)  # (k, n): ||M x_j - mu_j x_j||
+    norm = np.maximum(np.linalg.norm(M, axis=(1, 2)), np.finfo(float).tiny)[:, None]
+    ours = np.min(res[:, None, :] + np.abs(lam[:, :, None] - w[:, None, :]), axis=2) / norm
+    return ours, res / norm
+
+
+def _exact_backward_error(M: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """sigma_min(M_i - lam_i I) / ||M_i||_F for a stack of matrices and one eigenvalue each:
+    first bounded from above by inverse iteration (any unit x gives sigma_min <=
+    ||(M - lam I) x||), then, where that bound is not below 1e-12, by an SVD."""
+    n = M.shape[-1]
+    E = M - lam[:, None, None] * np.eye(n)
+    norm = np.maximum(np.linalg.norm(M, axis=(1, 2)), np.finfo(float).tiny)
+    out = np.full(lam.shape, np.inf)
+    try:
+        with np.errstate(all="ignore"):
+            x = np.ones(E.shape[:2], complex)
+            for _ in range(2):  # the smaller residual of the two (near a defective eigenvalue
+                x = np.linalg.solve(E, x[..., None])[..., 0]  # the second step can be worse)
+                x /= np.linalg.norm(x, axis=1, keepdims=True)
+                r = np.linalg.norm(np.einsum("kij,kj->ki", E, x), axis=1) / norm
+                out = np.fmin(out, np.where(np.isfinite(r), r, np.inf))
+    except np.linalg.LinAlgError:  # exactly singular: lam is exact, the SVD will show it
+        pass
+    todo = ~(out < 1e-12)
+    if todo.any():
+        out[todo] = np.linalg.svd(E[todo], compute_uv=False)[:, -1] / norm[todo]
+    return out
+
+
+def _self_test(fn) -> None:
+    """Run the kernel on `_test_matrices` of every size in `SELF_TEST_SIZES`; raise
+    SelfTestError unless every eigenvalue has a backward error within 10x LAPACK's worst on
+    the same matrix (or below 64 n eps) and the eigenvalues' sum and sum of squares match
+    trace(M) and trace(M^2) (a repeated or a missing eigenvalue changes them)."""
+    rng = np.random.default_rng(20240611)
+    # tiny LAPACK and matmul calls: BLAS threads only cost here (x4 on a loaded machine)
+    with blas_threads_limited(1):
+        for n in SELF_TEST_SIZES:
+            names, M = _test_matrices(n, rng)
+            k = M.shape[0]
+            wr, wi = np.full((k, n), np.nan), np.full((k, n), np.nan)
+            failed = fn(M, wr, wi)
+            lam = wr + 1j * wi
+            bad = np.flatnonzero(~np.all(np.isfinite(lam), axis=1))
+            if failed or bad.size:
+                raise SelfTestError(
+                    f"n = {n}: no eigenvalues for {bad.size} of {k} test matrices ("
+                    f"{', '.join(names[i] for i in bad)}; the kernel reported {failed})")
+            ours, ref = _backward_errors(M, lam)
+            tol = np.maximum(10 * ref.max(axis=1), 64 * n * _EPS)  # per matrix
+            i, j = np.nonzero(~(ours <= tol[:, None]))
+            if i.size:
+                exact = _exact_backward_error(M[i], lam[i, j])
+                worst = np.argmax(exact / tol[i])
+                if not exact[worst] <= tol[i[worst]]:
+                    a, b = i[worst], j[worst]
+                    raise SelfTestError(
+                        f"n = {n}, {names[a]} test matrix: eigenvalue {lam[a, b]:.6g} has "
+                        f"backward error {exact[worst]:.2e}, LAPACK's worst {ref[a].max():.2e}")
+            norm = np.linalg.norm(M, axis=(1, 2))
+            e1 = np.abs(lam.sum(1) - np.trace(M, axis1=1, axis2=2)) / norm
+            e2 = np.abs((lam * lam).sum(1) - np.einsum("kij,kji->k", M, M)) / norm**2
+            bad = np.flatnonzero(~((e1 <= 1e3 * n * _EPS) & (e2 <= 1e3 * n * _EPS)))
+            if bad.size:
+                a = bad[0]
+                raise SelfTestError(
+                    f"n = {n}, {names[a]} test matrix: the sum / sum of squares of the "
+                    f"eigenvalues differ from trace(M) / trace(M^2) by {e1[a]:.2e} / "
+                    f"{e2[a]:.2e} (relative to ||M||_F, ||M||_F^2)")
+
+
+# ---------------------------------------------------------------------------------------------
+# eigenvalues
 
 def _eigvals_releasing_gil(M: np.ndarray) -> np.ndarray:
     """``np.linalg.eigvals`` of a stack, padded with zero matrices (free: balancing isolates
@@ -148,26 +258,25 @@ def _eigvals_releasing_gil(M: np.ndarray) -> np.ndarray:
 
 
 def eigvals(stack: np.ndarray, *, threaded: bool = False) -> np.ndarray:
-    """Eigenvalues of a (N, n, n) real stack (order within a matrix unspecified), like
-    ``np.linalg.eigvals``; non-finite matrices give NaN rows.  ``threaded``: the caller runs
-    several stacks on threads at once, so the numpy fallback makes numpy release the GIL."""
+    """Eigenvalues of a (N, n, n) real stack as a (N, n) complex array (order within a matrix
+    unspecified), like ``np.linalg.eigvals``; non-finite matrices give NaN rows.  ``threaded``:
+    the caller runs several stacks on threads at once, so the numpy fallback makes numpy release
+    the GIL (the kernel always does)."""
     stack = np.asarray(stack, dtype=float)
     if stack.ndim != 3 or stack.shape[1] != stack.shape[2]:
-        raise ValueError(f"expected a (N, n, n) stack, got shape {stack.shape}")
+        raise ValueError(f"stack: expected a (N, n, n) array, got shape {stack.shape}")
     N, n = stack.shape[0], stack.shape[1]
-    lib = _load() if n <= MAX_N else None
-    if lib is None or N == 0 or n == 0:
+    fn = _load() if 0 < n <= MAX_N and N > 0 else None
+    if fn is None:
         out = np.full((N, n), np.nan + 0j)
-        ok = np.all(np.isfinite(stack.reshape(N, -1)), axis=1)
+        ok = np.all(np.isfinite(stack.reshape(N, n * n)), axis=1)
         if ok.any():
             out[ok] = (_eigvals_releasing_gil if threaded else np.linalg.eigvals)(stack[ok])
         return out
     a = np.ascontiguousarray(stack)
     wr = np.empty((N, n))
     wi = np.empty((N, n))
-    work = np.empty(n * n)
-    failed = lib.hinf_eigvals(N, n, a.ctypes.data, wr.ctypes.data, wi.ctypes.data,
-                              work.ctypes.data)  # ctypes releases the GIL for the call
+    failed = fn(a, wr, wi)  # releases the GIL
     out = wr + 1j * wi
     bad = np.flatnonzero(~np.all(np.isfinite(wr) & np.isfinite(wi), axis=1))
     if failed or bad.size:  # no convergence, or overflow on huge entries: LAPACK for those
@@ -175,3 +284,70 @@ def eigvals(stack: np.ndarray, *, threaded: bool = False) -> np.ndarray:
         if fin.size:
             out[fin] = np.linalg.eigvals(a[fin])
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# BLAS threads
+
+_BLAS_LOCK = threading.Lock()
+_BLAS: dict = {"depth": 0, "saved": None, "libs": None}
+
+
+def _blas_libs():
+    """threadpoolctl's controllers of the BLAS libraries loaded now (numpy's and scipy's, as
+    hinf_opt imports both); found once, on first use."""
+    if _BLAS["libs"] is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS["libs"] = ThreadpoolController().select(user_api="blas").lib_controllers
+    return _BLAS["libs"]
+
+
+class blas_threads_limited:
+    """Context manager: at most ``n`` BLAS threads inside (OpenBLAS, MKL, BLIS via
+    threadpoolctl), restored on exit.  For code that already runs on several Python threads,
+    where the BLAS library's own threads would compete with them for the cores.
+
+    The setting is process-wide, so entries from several threads share it: the first entry
+    saves the thread counts, every entry may lower them (never raise), and the last exit
+    restores them.  Re-entrant and reusable; a no-op where threadpoolctl finds no BLAS.
+    """
+
+    __slots__ = ("n",)
+
+    def __init__(self, n: int = 1):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n: expected a positive integer number of threads, got {n!r}")
+        self.n = int(n)
+
+    def __enter__(self):
+        with _BLAS_LOCK:
+            libs = _blas_libs()
+            if _BLAS["depth"] == 0:
+                _BLAS["saved"] = [lib.get_num_threads() for lib in libs]
+            _BLAS["depth"] += 1
+            for lib in libs:
+                k = lib.get_num_threads()
+                if k is not None and k > self.n:
+                    _set_blas_threads(lib, self.n)
+        return self
+
+    def __exit__(self, *exc):
+        with _BLAS_LOCK:
+            _BLAS["depth"] -= 1
+            if _BLAS["depth"] == 0:
+                for lib, k in zip(_BLAS["libs"], _BLAS["saved"]):
+                    if k is not None and lib.get_num_threads() != k:
+                        _set_blas_threads(lib, k)
+                _BLAS["saved"] = None
+        return False
+
+
+def _set_blas_threads(lib, k: int) -> None:
+    """Set a library's thread count (under _BLAS_LOCK).  threadpoolctl >= 3.6 lets only one
+    'controlling' Python thread change a process-wide OpenBLAS pool; our own entries are
+    serialised by the lock, so the thread that just set it releases that role at once."""
+    lib.set_num_threads(k)
+    clear = getattr(type(lib), "clear_controlling_thread", None)
+    if clear is not None:
+        clear()

@@ -1,5 +1,5 @@
-/* Eigenvalues of a stack of small real matrices (n <= a few dozen), for the batched damping
- * path of hinf_opt.  Per matrix: permutation isolating eigenvalues and diagonal scaling by
+/* Eigenvalues of a stack of small real matrices (a few to a few dozen states), for the batched
+ * damping path of hinf_opt.  Per matrix: permutation isolating eigenvalues and diagonal scaling by
  * powers of two (as LAPACK's dgebal), Householder reduction of the active block to upper
  * Hessenberg form, Francis double-shift QR (Golub & Van Loan, Matrix Computations, Alg. 7.5.1
  * and 7.5.2) on the active window only: eigenvalues, no Schur vectors.
@@ -10,7 +10,9 @@
 #include <string.h>
 #include <float.h>
 
-#define H(i, j) h[(i) * n + (j)]
+#include "eigvals.h"
+
+#define H(i, j) h[(size_t)(i) * n + (j)]
 
 static void swap_rc(double *h, int n, int a, int b)
 {
@@ -72,9 +74,9 @@ static void scale(double *h, int n, int lo, int hi)
     }
 }
 
-static void hessenberg(double *h, int n, int lo, int hi)
+/* v, t: scratch of n doubles each */
+static void hessenberg(double *h, int n, int lo, int hi, double *v, double *t)
 {
-    double v[64];
     for (int k = lo; k < hi - 1; k++) {
         int m = hi - k;  /* length of x = H(k+1..hi, k) */
         double sigma = 0.0, x0 = H(k + 1, k);
@@ -85,19 +87,25 @@ static void hessenberg(double *h, int n, int lo, int hi)
         double beta = 2.0 * v0 * v0 / (sigma + v0 * v0);
         v[0] = 1.0;
         for (int i = 1; i < m; i++) v[i] /= v0;
-        /* left: rows k+1..hi, columns k..hi */
-        for (int j = k; j <= hi; j++) {
-            double t = 0.0;
-            for (int i = 0; i < m; i++) t += v[i] * H(k + 1 + i, j);
-            t *= beta;
-            for (int i = 0; i < m; i++) H(k + 1 + i, j) -= t * v[i];
+        /* left: rows k+1..hi, columns k..hi; t = beta v' H, accumulated row by row so that
+         * the matrix is read along its rows (same sums, same order as column by column) */
+        for (int j = k; j <= hi; j++) t[j] = 0.0;
+        for (int i = 0; i < m; i++) {
+            const double vi = v[i], *row = &H(k + 1 + i, 0);
+            for (int j = k; j <= hi; j++) t[j] += vi * row[j];
+        }
+        for (int j = k; j <= hi; j++) t[j] *= beta;
+        for (int i = 0; i < m; i++) {
+            const double vi = v[i];
+            double *row = &H(k + 1 + i, 0);
+            for (int j = k; j <= hi; j++) row[j] -= t[j] * vi;
         }
         /* right: rows lo..hi, columns k+1..hi */
         for (int i = lo; i <= hi; i++) {
-            double t = 0.0;
-            for (int j = 0; j < m; j++) t += H(i, k + 1 + j) * v[j];
-            t *= beta;
-            for (int j = 0; j < m; j++) H(i, k + 1 + j) -= t * v[j];
+            double *row = &H(i, k + 1), s = 0.0;
+            for (int j = 0; j < m; j++) s += row[j] * v[j];
+            s *= beta;
+            for (int j = 0; j < m; j++) row[j] -= s * v[j];
         }
         for (int i = k + 2; i <= hi; i++) H(i, k) = 0.0;
     }
@@ -181,7 +189,7 @@ static void eig2(double a, double b, double c, double d, double *wr, double *wi)
 }
 
 /* returns 0 on success, 1 when the QR iteration did not converge */
-static int eig_one(double *h, int n, double *wr, double *wi)
+static int eig_one(double *h, int n, double *wr, double *wi, double *scratch)
 {
     int lo, hi;
     permute(h, n, &lo, &hi);
@@ -189,11 +197,15 @@ static int eig_one(double *h, int n, double *wr, double *wi)
     for (int i = hi + 1; i < n; i++) { wr[i] = H(i, i); wi[i] = 0.0; }
     if (hi < lo) return 0;
     scale(h, n, lo, hi);
-    hessenberg(h, n, lo, hi);
+    hessenberg(h, n, lo, hi, scratch, scratch + n);
     double norm = 0.0;
     for (int i = lo; i <= hi; i++)
         for (int j = (i > lo ? i - 1 : lo); j <= hi; j++) norm += fabs(H(i, j));
-    int nn = hi, its = 0, total = 0;
+    /* iterations since the last deflation: at most 30 max(10, n) (as LAPACK's dlahqr); a
+     * defective eigenvalue (a Jordan block, e.g. a double root of a companion matrix) converges
+     * only linearly and may need more than a hundred */
+    const int itmax = 30 * (n > 10 ? n : 10);
+    int nn = hi, its = 0;
     while (nn >= lo) {
         int l;
         for (l = nn; l > lo; l--) {
@@ -208,11 +220,19 @@ static int eig_one(double *h, int n, double *wr, double *wi)
                  wi + nn - 1);
             nn -= 2; its = 0;
         } else {
-            if (its >= 30 || total >= 30 * n) return 1;
+            if (its >= itmax) return 1;
             double s, t;
-            if (its == 10 || its == 20) {  /* exceptional shift */
-                double e = fabs(H(nn, nn - 1)) + fabs(H(nn - 1, nn - 2));
-                double a = H(nn, nn) + 0.75 * e;
+            if (its > 0 && its % 10 == 0) {
+                /* exceptional shifts, as dlahqr: from the bottom of the window at the 20th,
+                 * 40th, ... iteration, from its top at the 10th, 30th, ... */
+                double e, a;
+                if (its % 20 == 0) {
+                    e = fabs(H(nn, nn - 1)) + fabs(H(nn - 1, nn - 2));
+                    a = H(nn, nn) + 0.75 * e;
+                } else {
+                    e = fabs(H(l + 1, l)) + fabs(H(l + 2, l + 1));
+                    a = H(l, l) + 0.75 * e;
+                }
                 s = 2.0 * a;
                 t = a * a + 0.4375 * e * e;
             } else {
@@ -220,23 +240,23 @@ static int eig_one(double *h, int n, double *wr, double *wi)
                 t = H(nn - 1, nn - 1) * H(nn, nn) - H(nn - 1, nn) * H(nn, nn - 1);
             }
             francis_step(h, n, l, nn, s, t);
-            its++; total++;
+            its++;
         }
     }
     return 0;
 }
 
-/* count matrices of n x n (row-major, contiguous) -> wr, wi (count x n); returns the number of
- * matrices that failed (their eigenvalues are NaN) */
-int hinf_eigvals(int count, int n, const double *a, double *wr, double *wi, double *work)
+ptrdiff_t hinf_eigvals(ptrdiff_t count, int n, const double *a, double *wr, double *wi,
+                       double *work)
 {
-    int failed = 0;
-    for (int m = 0; m < count; m++) {
-        memcpy(work, a + (size_t)m * n * n, sizeof(double) * n * n);
+    ptrdiff_t failed = 0;
+    const size_t nn = (size_t)n * n;
+    for (ptrdiff_t m = 0; m < count; m++) {
+        memcpy(work, a + (size_t)m * nn, sizeof(double) * nn);
         double *r = wr + (size_t)m * n, *im = wi + (size_t)m * n;
         int bad = 0;
-        for (int i = 0; i < n * n; i++) if (!isfinite(work[i])) { bad = 1; break; }
-        if (!bad) bad = eig_one(work, n, r, im);
+        for (size_t i = 0; i < nn; i++) if (!isfinite(work[i])) { bad = 1; break; }
+        if (!bad) bad = eig_one(work, n, r, im, work + nn);
         if (bad) {
             for (int i = 0; i < n; i++) { r[i] = NAN; im[i] = NAN; }
             failed++;
