@@ -2,7 +2,7 @@
 """The compiled eigenvalue kernel (hinf_opt._native._eigvals) against numpy.linalg.eigvals,
 side by side in one process, and the cost and effect of native.blas_threads_limited.
 
-    python benchmarks/bench_native.py [--sizes 10 24 50 64 100 200 300 500] [--reps 7]
+    python benchmarks/bench_native.py [--sizes 10 24 50 64 80 100 200 300 500] [--reps 7]
                                       [--work 0.04] [--section kernel blas]
 
 kernel: stacks of random dense real matrices and of closed-loop-like ones (lightly damped
@@ -99,7 +99,7 @@ def bench_kernel(sizes, reps, work, pool):
           f" {'1 thread, BLAS dflt':>21} | {'2 threads, BLAS 1':>21} {'2 thr, BLAS dflt':>21}")
     for kind, gen in (("dense", dense), ("closed-loop", closed_loop_like)):
         for n in sizes:
-            N = max(2, int(round(work / (n ** 3 * 1.0e-9 * 12)))) // 2 * 2  # ~work s per call
+            N = max(4, int(round(work / (n ** 3 * 1.0e-9 * 12)))) // 2 * 2  # ~work s per call
             M = np.ascontiguousarray(gen(N, n, rng))
             c = {"k1": lambda M=M: run_kernel(M), "n1": lambda M=M: np1(M),
                  "nd": lambda M=M: np.linalg.eigvals(M),
@@ -166,7 +166,8 @@ def bench_blas(reps, pool):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 24, 50, 64, 100, 200, 300, 500])
+    ap.add_argument("--sizes", type=int, nargs="+",
+                    default=[10, 24, 50, 64, 80, 100, 200, 300, 500])
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--work", type=float, default=0.04,
                     help="seconds of LAPACK work per call (sets the stack size)")

@@ -30,15 +30,19 @@ __all__ = ["MAX_N", "available", "blas_threads_limited", "eigvals", "status"]
 
 MODULE = "hinf_opt._native._eigvals"
 KERNEL_API = 1  # the calling convention of the extension (its KERNEL_API constant)
-# Largest matrix served by the kernel; LAPACK above (benchmarks/bench_native.py: the kernel is
-# faster up to here on one thread, LAPACK's blocked multishift QR wins from ~100 states).
-MAX_N = 64
+# Largest matrix served by the kernel; LAPACK above.  benchmarks/bench_native.py: the kernel
+# is faster up to 100 states (LAPACK switches to its multishift QR with aggressive early
+# deflation at 75, which costs more than it saves until ~130), LAPACK from ~130-150 on.
+MAX_N = 100
 # One representative (the largest) of every size class the kernel serves: (0, 1], (1, 2], ...
-SELF_TEST_SIZES = (1, 2, 3, 4, 7, 12, 24, 40, MAX_N)
+# The classes up to _SMALL_MAX are tested at first use; the larger ones (a third of the cost)
+# at the first use of such a matrix.
+SELF_TEST_SIZES = (1, 2, 3, 4, 7, 12, 24, 40, 64, MAX_N)
+_SMALL_MAX = 64
 _GIL_THRESHOLD = 500  # numpy's gufuncs release the GIL only for loops larger than this
 _EPS = np.finfo(float).eps
 _LOCK = threading.Lock()
-_STATE: dict = {}
+_STATE: dict = {}  # "fn": for n <= _SMALL_MAX, "fn_large": above; None: numpy; "status"
 
 
 class SelfTestError(RuntimeError):
@@ -54,38 +58,62 @@ def _disabled() -> bool:
     return os.environ.get("HINF_OPT_NATIVE", "1").strip().lower() in ("0", "false", "no", "off")
 
 
-def _load():
-    """The kernel's ``eigvals(a, wr, wi)`` function, or None (numpy is used); decided once."""
-    if "fn" in _STATE:  # the hot path: no lock once decided
-        return _STATE["fn"]
+def _kernel(n: int):
+    """The kernel's ``eigvals(a, wr, wi)`` function for matrices of order n (<= MAX_N), or None
+    (numpy is used); decided, and self-tested, once."""
+    key = "fn" if n <= _SMALL_MAX else "fn_large"
+    if key in _STATE:  # the hot path: no lock once decided
+        return _STATE[key]
+    return _load(large=n > _SMALL_MAX)
+
+
+def _load(large: bool = False):
+    """Import and self-test the kernel (the size classes above _SMALL_MAX too if ``large``);
+    returns the function for the classes asked for, or None."""
     with _LOCK:
-        if "fn" in _STATE:
-            return _STATE["fn"]
-        fn, why = None, ""
-        if _disabled():
-            why = "disabled by HINF_OPT_NATIVE"
-        else:
-            try:
-                mod = _import_kernel()
-            except ImportError as e:
-                why = (f"numpy fallback: the optional compiled kernel {MODULE} is not installed "
-                       f"(built without a C compiler?): {e}")
-            else:
-                where = getattr(mod, "__file__", MODULE)
-                api = getattr(mod, "KERNEL_API", None)
-                if api != KERNEL_API:
-                    why = (f"numpy fallback: {where} has KERNEL_API {api!r}, this hinf_opt needs "
-                           f"{KERNEL_API} (reinstall the package)")
-                else:
-                    try:
-                        _self_test(mod.eigvals)
-                        fn = mod.eigvals
-                        why = (f"compiled kernel {MODULE} ({where}) for n <= {MAX_N}, self-test "
-                               f"passed on n = {', '.join(map(str, SELF_TEST_SIZES))}")
-                    except Exception as e:  # SelfTestError, or a kernel that raises
-                        why = f"numpy fallback: compiled kernel self-test failed: {e}"
-        _STATE["fn"], _STATE["status"] = fn, why
-        return fn
+        if "fn" not in _STATE:
+            _STATE["fn"], _STATE["status"] = _decide()
+        if large and "fn_large" not in _STATE:
+            fn = _STATE["fn"]
+            if fn is not None:
+                try:
+                    _self_test(fn, [m for m in SELF_TEST_SIZES if m > _SMALL_MAX])
+                    _STATE["status"] = _passed(_STATE["where"], SELF_TEST_SIZES)
+                except Exception as e:  # a kernel wrong anywhere is used nowhere
+                    fn = _STATE["fn"] = None
+                    _STATE["status"] = f"numpy fallback: compiled kernel self-test failed: {e}"
+            _STATE["fn_large"] = fn
+        return _STATE["fn_large"] if large else _STATE["fn"]
+
+
+def _passed(where: str, sizes) -> str:
+    s = (f"compiled kernel {MODULE} ({where}) for n <= {MAX_N}, self-test passed on "
+         f"n = {', '.join(map(str, sizes))}")
+    if max(sizes) < MAX_N:
+        s += f"; n = {max(sizes) + 1}..{MAX_N} tested at the first such matrix"
+    return s
+
+
+def _decide():
+    """(function or None, status) for the size classes up to _SMALL_MAX."""
+    if _disabled():
+        return None, "disabled by HINF_OPT_NATIVE"
+    try:
+        mod = _import_kernel()
+    except ImportError as e:
+        return None, (f"numpy fallback: the optional compiled kernel {MODULE} is not installed "
+                      f"(built without a C compiler?): {e}")
+    where = getattr(mod, "__file__", MODULE)
+    api = getattr(mod, "KERNEL_API", None)
+    if api != KERNEL_API:
+        return None, (f"numpy fallback: {where} has KERNEL_API {api!r}, this hinf_opt needs "
+                      f"{KERNEL_API} (reinstall the package)")
+    try:
+        _self_test(mod.eigvals, [m for m in SELF_TEST_SIZES if m <= _SMALL_MAX])
+    except Exception as e:  # SelfTestError, or a kernel that raises
+        return None, f"numpy fallback: compiled kernel self-test failed: {e}"
+    _STATE["where"] = where
+    return mod.eigvals, _passed(where, [m for m in SELF_TEST_SIZES if m <= _SMALL_MAX])
 
 
 def _reset() -> None:
@@ -95,13 +123,14 @@ def _reset() -> None:
 
 
 def available() -> bool:
-    """Whether the compiled kernel is in use."""
-    return _load() is not None
+    """Whether the compiled kernel is in use (for n <= 64; above, once that class passed its
+    self-test at the first such matrix)."""
+    return _kernel(1) is not None
 
 
 def status() -> str:
     """One line: which backend computes the eigenvalues, and why."""
-    _load()
+    _kernel(1)
     return _STATE["status"]
 
 
@@ -111,14 +140,14 @@ def status() -> str:
 def _test_matrices(n: int, rng: np.random.Generator) -> tuple[list[str], np.ndarray]:
     """Named matrices of order n that exercise every branch of the kernel: dense, badly scaled,
     eigenvalues isolated by permutation, already Hessenberg, defective, closed-loop-like.
-    Above 24 states only badly scaled, triangular and defective ones (the self-test must stay
-    cheap; the other kinds take no size-dependent branch of the kernel)."""
+    Above 24 states two: a triangular one and a badly scaled defective one (the self-test
+    must stay cheap; the other kinds take no size-dependent branch of the kernel)."""
     out = {}
     big = n > 24
+    D = 10.0 ** rng.uniform(-5, 5, size=n)  # undone by the scaling step
     if not big:
         out["dense"] = rng.standard_normal((n, n))
-    D = 10.0 ** rng.uniform(-5, 5, size=n)  # undone by the scaling step
-    out["badly scaled"] = D[:, None] * rng.standard_normal((n, n)) / D[None, :]
+        out["badly scaled"] = D[:, None] * rng.standard_normal((n, n)) / D[None, :]
     if n >= 2:
         out["triangular"] = np.triu(rng.standard_normal((n, n)))  # isolated by permutation
     if n >= 2 and not big:
@@ -138,7 +167,10 @@ def _test_matrices(n: int, rng: np.random.Generator) -> tuple[list[str], np.ndar
         J[:m, :m] = -0.5 * np.eye(m) + np.eye(m, k=1)
         v = rng.standard_normal(n)
         Q = np.eye(n) - (2.0 / (v @ v)) * np.outer(v, v)
-        out["Jordan block"] = Q @ J @ Q
+        if big:
+            out["badly scaled Jordan block"] = D[:, None] * (Q @ J @ Q) / D[None, :]
+        else:
+            out["Jordan block"] = Q @ J @ Q
     if n >= 3 and not big:
         # closed-loop-like: companion blocks (the first with a double conjugate pair of roots)
         # coupled by a few weak entries, in a random symmetric permutation
@@ -201,16 +233,15 @@ def _exact_backward_error(M: np.ndarray, lam: np.ndarray) -> np.ndarray:
     return out
 
 
-def _self_test(fn) -> None:
-    """Run the kernel on `_test_matrices` of every size in `SELF_TEST_SIZES`; raise
+def _self_test(fn, sizes=SELF_TEST_SIZES) -> None:
+    """Run the kernel on `_test_matrices` of every size in ``sizes``; raise
     SelfTestError unless every eigenvalue has a backward error within 10x LAPACK's worst on
     the same matrix (or below 64 n eps) and the eigenvalues' sum and sum of squares match
     trace(M) and trace(M^2) (a repeated or a missing eigenvalue changes them)."""
-    rng = np.random.default_rng(20240611)
     # tiny LAPACK and matmul calls: BLAS threads only cost here (x4 on a loaded machine)
     with blas_threads_limited(1):
-        for n in SELF_TEST_SIZES:
-            names, M = _test_matrices(n, rng)
+        for n in sizes:
+            names, M = _test_matrices(n, np.random.default_rng([20240611, n]))
             k = M.shape[0]
             wr, wi = np.full((k, n), np.nan), np.full((k, n), np.nan)
             failed = fn(M, wr, wi)
@@ -266,7 +297,7 @@ def eigvals(stack: np.ndarray, *, threaded: bool = False) -> np.ndarray:
     if stack.ndim != 3 or stack.shape[1] != stack.shape[2]:
         raise ValueError(f"stack: expected a (N, n, n) array, got shape {stack.shape}")
     N, n = stack.shape[0], stack.shape[1]
-    fn = _load() if 0 < n <= MAX_N and N > 0 else None
+    fn = _kernel(n) if 0 < n <= MAX_N and N > 0 else None
     if fn is None:
         out = np.full((N, n), np.nan + 0j)
         ok = np.all(np.isfinite(stack.reshape(N, n * n)), axis=1)

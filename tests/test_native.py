@@ -36,9 +36,10 @@ needs_kernel = pytest.mark.skipif(not native.available(),
 
 CASES = [("smib", "thesis"), ("ch3_siso", "thesis"), ("wscc_3m9b", "constrained"),
          ("eskom_2pss", "thesis"), ("eskom_pss_gov", "thesis")]
-# every size up to 16, then both sides of every self-test size and a few others
-SAMPLED = sorted(set(range(1, 17)) | {n + d for n in native.SELF_TEST_SIZES for d in (-1, 0, 1)
-                                      if 16 < n + d <= native.MAX_N} | {30, 50, 57})
+# every size up to 12, then both sides of every self-test size (the SVDs of the reference
+# backward errors cost n^4 per matrix)
+SAMPLED = sorted(set(range(1, 13)) | {n + d for n in native.SELF_TEST_SIZES for d in (-1, 0, 1)
+                                      if 12 < n + d <= native.MAX_N})
 
 
 @pytest.fixture
@@ -51,10 +52,19 @@ def fresh_native(monkeypatch):
 
 
 def backward_error(M, lam):
+    """sigma_min(M - lam I) / ||M||_F for every eigenvalue, by SVDs (one BLAS thread: with
+    OpenBLAS's own threads these SVDs ran 40x slower at n = 100 on the loaded 2-core machine)."""
     n = M.shape[-1]
     E = M[:, None, :, :] - lam[:, :, None, None] * np.eye(n)
     scale = np.maximum(np.linalg.norm(M, axis=(1, 2)), 1e-300)[:, None]
-    return np.linalg.svd(E, compute_uv=False)[..., -1] / scale
+    with native.blas_threads_limited(1):
+        return np.linalg.svd(E, compute_uv=False)[..., -1] / scale
+
+
+def assert_backward_stable(M, ours, ref):
+    """Our backward errors within 10x LAPACK's worst on the stack, or below 1e-14."""
+    be, be_ref = backward_error(M, ours), backward_error(M, ref)
+    assert be.max() <= max(10 * be_ref.max(), 1e-14), (M.shape, be.max(), be_ref.max())
 
 
 def matched_error(a, b):
@@ -62,7 +72,7 @@ def matched_error(a, b):
     return np.max(np.abs(a[i] - b[j]) / np.maximum(1.0, np.abs(a[i])))
 
 
-def loop_stack(case, variant, N=200, seed=0):
+def loop_stack(case, variant, N=120, seed=0):
     p = ho.cases.load(case).problem(variant)
     U = np.random.default_rng(seed).uniform(size=(N, p.n_params))
     _, Ks = p._split_batch(np.asarray(p.batch_map(N)(U.T)), N)
@@ -71,7 +81,7 @@ def loop_stack(case, variant, N=200, seed=0):
 
 def kernel_direct(M):
     """The kernel function native uses, called without native.eigvals' LAPACK recomputation."""
-    fn = native._load()
+    fn = native._kernel(M.shape[-1])
     wr, wi = np.empty(M.shape[:2]), np.empty(M.shape[:2])
     assert fn(np.ascontiguousarray(M), wr, wi) == 0
     return wr + 1j * wi
@@ -85,7 +95,7 @@ def test_thesis_loops_against_lapack(case, variant):
     ours, ref = kernel_direct(M), np.linalg.eigvals(M)
     assert np.array_equal(native.eigvals(M), ours)
     assert np.all(np.isfinite(ours))
-    assert backward_error(M, ours).max() <= max(10 * backward_error(M, ref).max(), 1e-14)
+    assert_backward_stable(M, ours, ref)
     scale = np.linalg.norm(M, axis=(1, 2))
     assert np.max(np.abs(ours.sum(1) - np.trace(M, axis1=1, axis2=2)) / scale) < 1e-13
     assert np.max(np.abs(np.min(damping_of(ours), 1) - np.min(damping_of(ref), 1))) < 1e-7
@@ -139,8 +149,7 @@ def check_against_lapack(M, kind=""):
     n = M.shape[-1]
     ours, ref = kernel_direct(M), np.linalg.eigvals(M)
     assert np.all(np.isfinite(ours)), n
-    be, be_ref = backward_error(M, ours), backward_error(M, ref)
-    assert be.max() <= max(10 * be_ref.max(), 1e-14), (n, be.max(), be_ref.max())
+    assert_backward_stable(M, ours, ref)
     scale = np.maximum(np.linalg.norm(M, axis=(1, 2)), 1.0)
     assert np.all(np.abs(ours.sum(1) - np.trace(M, axis1=1, axis2=2)) / scale < 1e-12), n
     if kind == "jordan block":  # eigenvalue -2 of multiplicity n: a perturbation d of the
@@ -158,15 +167,16 @@ def check_against_lapack(M, kind=""):
 def test_hostile_stacks(kind):
     rng = np.random.default_rng(KINDS.index(kind))
     for n in SAMPLED:
-        check_against_lapack(hostile(kind, n, rng), kind)
+        M = hostile(kind, n, rng)
+        check_against_lapack(M if n <= 41 else M[:1], kind)
 
 
 @needs_kernel
 def test_every_served_size():
+    """Every size up to 64, every 8th above: a badly scaled Gaussian matrix."""
     rng = np.random.default_rng(11)
-    for n in range(1, native.MAX_N + 1):
-        check_against_lapack(np.concatenate([hostile("gaussian", n, rng)[:1],
-                                             hostile("badly scaled", n, rng)[:1]]))
+    for n in [*range(1, 65), *range(72, native.MAX_N, 8), native.MAX_N]:
+        check_against_lapack(hostile("badly scaled", n, rng)[:1], "badly scaled")
 
 
 @needs_kernel
@@ -210,7 +220,7 @@ def test_non_finite_rows_and_large_matrices():
 
 @needs_kernel
 def test_the_extension_checks_its_buffers():
-    fn = native._load()
+    fn = native._kernel(3)
     a, wr = np.zeros((2, 3, 3)), np.empty((2, 3))
     with pytest.raises(ValueError, match="shape"):
         fn(a, wr, np.empty((2, 4)))
@@ -243,9 +253,10 @@ def test_problem_results_with_and_without_the_kernel(fresh_native):
 
 @needs_kernel
 def test_the_real_kernel_passes_its_self_test():
+    native.eigvals(np.zeros((1, native.MAX_N, native.MAX_N)))  # the large classes too
     assert native.status().startswith("compiled kernel hinf_opt._native._eigvals")
-    assert "self-test passed on n = 1, 2, 3, 4, 7, 12, 24, 40, 64" in native.status()
-    native._self_test(native._load())  # raises on failure
+    assert native.status().endswith("self-test passed on n = 1, 2, 3, 4, 7, 12, 24, 40, 64, 100")
+    native._self_test(native._kernel(1))  # raises on failure
 
 
 def _fake(eigvals, api=native.KERNEL_API):
@@ -261,15 +272,20 @@ def _real_then(edit):
     return fn
 
 
-def _shift_one(n, wr, wi):  # one wrong eigenvalue at n = 40, by 1e-6 relative
-    if n == 40:  # the largest of the well-separated ones of the "Jordan block" test matrix
-        i = np.argmax(np.abs(wr[2] + 1j * wi[2]))
-        wr[2, i] *= 1 + 1e-6
+def _shift_one(n, wr, wi):  # one wrong eigenvalue, by 1e-6 relative
+    if n == 12:  # the largest of the dense (Gaussian) test matrix
+        i = np.argmax(np.abs(wr[0] + 1j * wi[0]))
+        wr[0, i] *= 1 + 1e-6
+
+
+def _shift_all(n, wr, wi):  # every eigenvalue a little off at n = 40
+    if n == 40:
+        wr += 1e-6 * (1 + np.abs(wr))
 
 
 def _duplicate(n, wr, wi):  # an eigenvalue twice, another missing, at n = 64
     if n == 64:  # in the triangular test matrix; each eigenvalue alone is right, only the
-        wr[1, 1] = wr[1, 0]  # multiset check can see this
+        wr[0, 1] = wr[0, 0]  # multiset check can see this
 
 
 def _no_convergence(n, wr, wi):
@@ -283,7 +299,8 @@ def _raises(a, wr, wi):
 
 
 @pytest.mark.parametrize("fake,expect", [
-    (_fake(_real_then(_shift_one)), "n = 40"),
+    (_fake(_real_then(_shift_one)), "n = 12, dense test matrix: eigenvalue"),
+    (_fake(_real_then(_shift_all)), "n = 40"),
     (_fake(_real_then(_duplicate)), "n = 64"),
     (_fake(_real_then(_no_convergence)), "n = 24"),
     (_fake(_raises), "ran out of memory"),
@@ -296,6 +313,22 @@ def test_a_wrong_kernel_is_rejected(fresh_native, fake, expect):
     assert native.status().startswith("numpy fallback") and expect in native.status()
     M = np.random.default_rng(4).standard_normal((5, 40, 40))
     assert np.array_equal(native.eigvals(M), np.linalg.eigvals(M))
+
+
+def test_a_kernel_wrong_only_on_large_matrices_is_rejected_at_the_first_one(fresh_native):
+    def wrong_at_100(n, wr, wi):
+        if n == 100:
+            wr[:, 0] += 1.0
+
+    fresh_native.delenv("HINF_OPT_NATIVE", raising=False)
+    fresh_native.setattr(native, "_import_kernel", lambda: _fake(_real_then(wrong_at_100)))
+    assert native.available()  # the classes up to 64 pass
+    assert native.status().endswith("n = 1, 2, 3, 4, 7, 12, 24, 40, 64; n = 65..100 tested at "
+                                    "the first such matrix")
+    M = np.random.default_rng(4).standard_normal((3, 80, 80))
+    assert np.array_equal(native.eigvals(M), np.linalg.eigvals(M))
+    assert not native.available()
+    assert "self-test failed: n = 100" in native.status()
 
 
 def test_a_correct_fake_kernel_is_accepted(fresh_native):
@@ -362,7 +395,7 @@ NO_WRITES = textwrap.dedent("""
     sys.addaudithook(hook)
     print(ho.native.status())
     rng = np.random.default_rng(0)
-    for n in (1, 5, 24, 64, 65):
+    for n in (1, 5, 24, 64, 65, 100, 101):
         ho.native.eigvals(rng.standard_normal((4, n, n)))
         ho.native.eigvals(rng.standard_normal((4, n, n)), threaded=True)
     with ho.native.blas_threads_limited(1):
@@ -398,7 +431,7 @@ def test_the_kernel_releases_the_gil():
     """While the kernel runs, another Python thread makes progress.  With a switch interval of
     minutes, the main thread never hands the GIL over by itself, so a kernel holding the GIL
     leaves the counter exactly unchanged; the other thread gives the GIL back by sleeping."""
-    fn = native._load()
+    fn = native._kernel(24)
     M = np.ascontiguousarray(np.random.default_rng(0).standard_normal((3000, 24, 24)))
     wr, wi = np.empty(M.shape[:2]), np.empty(M.shape[:2])
     count = [0]
