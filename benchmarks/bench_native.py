@@ -3,7 +3,7 @@
 side by side in one process, and the cost and effect of native.blas_threads_limited.
 
     python benchmarks/bench_native.py [--sizes 10 24 50 64 80 100 200 300 500] [--reps 7]
-                                      [--work 0.04] [--section kernel blas]
+                                      [--work 0.04] [--section kernel loops blas]
 
 kernel: stacks of random dense real matrices and of closed-loop-like ones (lightly damped
 companion blocks, sparse coupling, a few dense controller rows and columns) for every size.
@@ -13,6 +13,9 @@ kernel is faster).  One thread: one Python thread, BLAS limited to one thread (n
 timed with the BLAS library's default threads).  Two threads: the stack split over two Python
 threads, as hinf_opt.problem does (the kernel releases the GIL; numpy's gufunc does for more
 than 500 eigenvalues per call), numpy with one BLAS thread and with the default.
+
+loops: the loop matrices of the five thesis cases (2000 random candidates each), as the batched
+damping path builds them.
 
 blas: the enter + exit overhead of blas_threads_limited(1), and numpy eigvals of a
 (64, 100, 100) stack run in two Python threads, with and without it.
@@ -120,6 +123,44 @@ def bench_kernel(sizes, reps, work, pool):
                   f"{fmt(t['n2'] / t['k2']):>21} {fmt(t['nd2'] / t['k2']):>21}", flush=True)
 
 
+def bench_loops(reps, pool):
+    """The thesis loop matrices (as the batched damping path builds them) of every case."""
+    import hinf_opt as ho
+
+    lim = native.blas_threads_limited(1)
+    print("thesis loops, 2000 candidates each: us per matrix, kernel vs numpy (BLAS 1 thread); "
+          "ratio numpy/kernel")
+    for case, variant in (("smib", "thesis"), ("ch3_siso", "thesis"),
+                          ("wscc_3m9b", "constrained"), ("eskom_2pss", "thesis"),
+                          ("eskom_pss_gov", "thesis")):
+        p = ho.cases.load(case).problem(variant)
+        N = 2000
+        U = np.random.default_rng(0).uniform(size=(N, p.n_params))
+        _, Ks = p._split_batch(np.asarray(p.batch_map(N)(U.T)), N)
+        M = np.ascontiguousarray(p._assemble(p._loop_plant, *Ks))
+
+        def np1(M=M):
+            with lim:
+                np.linalg.eigvals(M)
+
+        c = {"k": lambda M=M: run_kernel(M), "n": np1,
+             "k2": lambda M=M: split2(pool, run_kernel, M),
+             "n2": lambda M=M: split2(pool, lambda X: np1(X), M)}
+        for f in c.values():
+            f()
+        t = {k: [] for k in c}
+        keys = list(c)
+        for r in range(reps):
+            for k in keys[r % 4:] + keys[:r % 4]:
+                t0 = time.perf_counter()
+                c[k]()
+                t[k].append(time.perf_counter() - t0)
+        t = {k: np.array(v) for k, v in t.items()}
+        print(f"  {case:>14} n = {M.shape[1]:>3}: kernel {np.median(t['k']) / N * 1e6:6.1f} us, "
+              f"numpy {np.median(t['n']) / N * 1e6:6.1f} us: {fmt(t['n'] / t['k'])}; "
+              f"2 threads: {fmt(t['n2'] / t['k2'])}", flush=True)
+
+
 def bench_blas(reps, pool):
     lim = native.blas_threads_limited(1)
     with lim:  # threadpoolctl's library discovery happens once, on first use
@@ -171,8 +212,8 @@ def main():
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--work", type=float, default=0.04,
                     help="seconds of LAPACK work per call (sets the stack size)")
-    ap.add_argument("--section", nargs="+", default=["kernel", "blas"],
-                    choices=["kernel", "blas"])
+    ap.add_argument("--section", nargs="+", default=["kernel", "loops", "blas"],
+                    choices=["kernel", "loops", "blas"])
     a = ap.parse_args()
     print(f"backend: {native.status()}")
     print(f"numpy {np.__version__}; cores {os.cpu_count()}; load average "
@@ -185,6 +226,8 @@ def main():
             print("the compiled kernel is not installed: nothing to compare")
         else:
             bench_kernel(a.sizes, a.reps, a.work, pool)
+    if "loops" in a.section and kernel is not None:
+        bench_loops(a.reps, pool)
     if "blas" in a.section:
         bench_blas(a.reps, pool)
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

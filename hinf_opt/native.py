@@ -3,16 +3,18 @@ real matrices (the extension module ``hinf_opt._native._eigvals``, sources in ``
 
 On the thesis loops (10-24 states) numpy's ``eigvals`` spends most of its time in LAPACK's
 general-purpose driver; the kernel (permutation + scaling as dgebal, Householder Hessenberg
-reduction, Francis double-shift QR on the active window, no Schur vectors) is faster up to
-`MAX_N` states and releases the GIL.  The extension is built when the package is installed
-(setup.py) and is optional: if it was not built (no C compiler), with ``HINF_OPT_NATIVE=0``,
-for matrices larger than `MAX_N`, or if its self-test fails, numpy/LAPACK is used.  Nothing is
-compiled, written or loaded from a path at run time: the kernel is an ordinary import.
+reduction, Francis double-shift QR on the active window, no Schur vectors) is 1.7-2.9x faster
+there, faster up to `MAX_N` = 100 states, and releases the GIL.  The extension is built when
+the package is installed (setup.py) and is optional: if it was not built (no C compiler), with
+``HINF_OPT_NATIVE=0``, for matrices larger than `MAX_N`, or if its self-test fails,
+numpy/LAPACK is used.  Nothing is compiled, written or loaded from a path at run time: the
+kernel is an ordinary import.
 
-At first use the kernel is checked against LAPACK on every size class it serves (`SELF_TEST_SIZES`;
-dense, badly scaled, triangular, Hessenberg and defective matrices) by backward error; a failure
-disables it, with the reason in `status()`.  A matrix whose QR iteration does not converge, or
-whose eigenvalues overflow, is recomputed with LAPACK.
+The kernel is checked against LAPACK by backward error on every size class it serves
+(`SELF_TEST_SIZES`; dense, badly scaled, triangular, Hessenberg, defective and companion-block
+matrices): the classes up to 64 states at first use, the larger one at its first matrix.  A
+failure disables it, with the reason in `status()`.  A matrix whose QR iteration does not
+converge, or whose eigenvalues overflow, is recomputed with LAPACK.
 
 `blas_threads_limited` caps the BLAS library's own threads (threadpoolctl) around code that
 already runs on several Python threads.
@@ -354,11 +356,11 @@ class blas_threads_limited:
     def __enter__(self):
         with _BLAS_LOCK:
             libs = _blas_libs()
+            now = [lib.get_num_threads() for lib in libs]
             if _BLAS["depth"] == 0:
-                _BLAS["saved"] = [lib.get_num_threads() for lib in libs]
+                _BLAS["saved"] = now
             _BLAS["depth"] += 1
-            for lib in libs:
-                k = lib.get_num_threads()
+            for lib, k in zip(libs, now):
                 if k is not None and k > self.n:
                     _set_blas_threads(lib, self.n)
         return self
