@@ -136,8 +136,7 @@ def bench_loops(reps, pool):
         p = ho.cases.load(case).problem(variant)
         N = 2000
         U = np.random.default_rng(0).uniform(size=(N, p.n_params))
-        _, Ks = p._split_batch(np.asarray(p.batch_map(N)(U.T)), N)
-        M = np.ascontiguousarray(p._assemble(p._loop_plant, *Ks))
+        M = np.ascontiguousarray(p.loop_matrices(U))
 
         def np1(M=M):
             with lim:

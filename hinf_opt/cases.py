@@ -7,7 +7,7 @@ thesis controllers, eigenvalue tables and reference values.
 
 from __future__ import annotations
 
-import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,7 +18,10 @@ from .analysis import Channel, ClosedLoop, grid_from_spec
 from .closed_loop import Loop
 from .errors import ModelError, SignalError
 from .systems import GeneralizedPlant, Plant, parse_linear_combination
+from .safeio import RESULT_FORMAT
+from .validation import load_json, validate_document
 from .weights import augment
+from . import thesis as _thesis  # noqa: F401  (registers the thesis' structures and policies)
 
 __all__ = ["names", "load", "Case", "model_path"]
 
@@ -41,26 +44,44 @@ def names() -> list[str]:
     return [n for n in order if n in found] + [n for n in found if n not in order]
 
 
+def _looks_like_path(name_or_path) -> bool:
+    """A PATH is a path object, or a string with a ``.json`` suffix or a path separator; any
+    other string is a case NAME, looked up among the shipped cases only (so a file or folder
+    named like a case in the working directory never hijacks it)."""
+    if isinstance(name_or_path, os.PathLike):
+        return True
+    s = str(name_or_path)
+    return s.lower().endswith(".json") or os.sep in s or bool(os.altsep and os.altsep in s)
+
+
 def model_path(name_or_path) -> Path:
-    p = Path(str(name_or_path))
-    if p.suffix == ".json" or p.exists():
+    """The model file of a shipped case NAME, or the given model file PATH (see `load`)."""
+    if not isinstance(name_or_path, (str, os.PathLike)):
+        raise ModelError(f"a case is named by a string or a path, got {name_or_path!r}")
+    if _looks_like_path(name_or_path):
+        p = Path(name_or_path)
         if not p.exists():
-            raise FileNotFoundError(f"model file {p} does not exist")
+            raise ModelError("no such model file", source=str(p))
+        if p.is_dir():
+            raise ModelError("is a folder, not a model file", source=str(p))
         return p
-    cand = _models_dir() / f"{name_or_path}.json"
-    if not cand.exists():
-        raise ModelError(f"unknown case '{name_or_path}'; known cases: {', '.join(names())} "
-                         "(or give the path of a model file)")
-    return cand
+    name = str(name_or_path)
+    if not name.strip():
+        raise ModelError(f"no case given: name a shipped case ({', '.join(names())}) or give "
+                         "the path of a model file")
+    if name not in names():
+        raise ModelError(f"unknown case '{name}'; known cases: {', '.join(names())} (or give "
+                         "the path of a model file: a name ending in .json or containing a "
+                         f"'{os.sep}', e.g. ./{name}.json)")
+    return _models_dir() / f"{name}.json"
 
 
 def load(name_or_path) -> "Case":
-    """A shipped case by name, or a model file by path."""
+    """A shipped case by NAME (``"smib"``), or a model file by PATH (``"my_system.json"``,
+    ``"models/x.json"``, a `pathlib.Path`).  The file is checked against the model schema
+    (hinf_opt/schema/model.schema.json) before it is built."""
     path = model_path(name_or_path)
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"not valid JSON ({exc})", source=str(path)) from None
+    doc = load_json(path, what="model file")
     return Case.from_dict(doc, source=str(path))
 
 
@@ -91,6 +112,10 @@ class Case:
     @classmethod
     def from_dict(cls, doc: dict, source: str = "<dict>") -> "Case":
         src = source
+        if isinstance(doc, dict) and doc.get("format") == RESULT_FORMAT:
+            raise ModelError(f"is a result file (format {RESULT_FORMAT}), not a model file",
+                             source=src)
+        validate_document(doc, "model", src)
         fmt = doc.get("format", FORMAT)
         if fmt != FORMAT:
             raise ModelError(f"unsupported format '{fmt}' (expected '{FORMAT}')", source=src,
@@ -143,9 +168,6 @@ class Case:
                                  source=self.source, field=f"controllers.{cname}")
 
     # ----- thesis reference -------------------------------------------------------------------
-    def reference_names(self) -> list[str]:
-        return list(self.controllers)
-
     def reference(self, name: str) -> list:
         """The thesis controller set ``name`` as `control.TransferFunction` objects, loop order."""
         import control
@@ -192,8 +214,8 @@ class Case:
         thesis values; ``bounds`` is ``{loop: {param: (lo, hi)}}``; ``structures`` replaces a
         loop's structure (``{loop: Structure}``).
         """
-        from . import structures as st
         from .problem import TuningProblem
+        from .structures import Structure
 
         spec = self.problem_spec(variant)
         variant = variant or self.default_variant()
@@ -208,7 +230,7 @@ class Case:
                                  source=self.source, field=f"problems.{variant}.loops")
             else:
                 sd = ls["structure"]
-                cls = getattr(st, sd["type"], None)
+                cls = Structure._registry.get(sd.get("type"))
                 if cls is None:
                     raise ModelError(f"unknown structure type '{sd['type']}'", source=self.source,
                                      field=f"problems.{variant}.loops.{lp.name}")
@@ -224,7 +246,13 @@ class Case:
             if bounds and lp.name in bounds:
                 s = s.bounds(**{k: tuple(v) for k, v in bounds[lp.name].items()})
             if ls is not None and "x0" in ls and not (structures and lp.name in structures):
-                x0.append(np.asarray(ls["x0"], float))
+                v = np.asarray(ls["x0"], float).ravel()
+                if v.size != s.n_params:
+                    raise ModelError(f"x0 has {v.size} entries, the structure has {s.n_params} "
+                                     f"free parameters ({', '.join(s.names)})",
+                                     source=self.source,
+                                     field=f"problems.{variant}.loops.{lp.name}.x0")
+                x0.append(v)
             else:
                 x0.append(s.x0)
             loops.append(lp.with_structure(s))
@@ -232,13 +260,26 @@ class Case:
         olb = spec.get("objective_lower_bound") if objective_lower_bound is ... else \
             objective_lower_bound
         theta0 = np.concatenate(x0)
-        return TuningProblem(
-            self.generalized, loops, channels if channels is not None else self.channels(variant),
-            grid if grid is not None else self.grid(variant), min_damping=md,
-            controller_pole_margin=controller_pole_margin, objective_lower_bound=olb,
-            name=self.name, variant=variant, notes=spec.get("notes", []),
-            x0=np.clip(theta0, np.concatenate([lp.structure.lower for lp in loops]),
-                       np.concatenate([lp.structure.upper for lp in loops])))
+        try:
+            return TuningProblem(
+                self.generalized, loops,
+                channels if channels is not None else self.channels(variant),
+                grid if grid is not None else self.grid(variant), min_damping=md,
+                controller_pole_margin=controller_pole_margin, objective_lower_bound=olb,
+                name=self.name, variant=variant, notes=spec.get("notes", []),
+                x0=np.clip(theta0, np.concatenate([lp.structure.lower for lp in loops]),
+                           np.concatenate([lp.structure.upper for lp in loops])))
+        except (ModelError, SignalError) as exc:
+            if exc.args and self.source and self.source in str(exc):
+                raise
+            given = [k for k, v in (("channels", channels), ("grid", grid)) if v is not None]
+            given += ["min_damping"] if min_damping is not ... else []
+            where = f"problems.{variant}" + (f" (with {', '.join(given)} given)" if given
+                                             else "")
+            cls = SignalError if isinstance(exc, SignalError) else ModelError
+            if cls is SignalError:
+                raise SignalError(f"{self.source}: field '{where}': {exc}") from None
+            raise ModelError(str(exc), source=self.source, field=where) from None
 
     # ----- analysis -----------------------------------------------------------------------
     def closed_loop(self, controllers) -> ClosedLoop:

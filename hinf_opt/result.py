@@ -1,4 +1,11 @@
-"""One Result type for every solver, saved to and loaded from JSON."""
+"""One Result type for every solver, saved to and loaded from JSON.
+
+A result file is a JSON object with ``"format": "hinf_opt.result/1"`` (the marker by which
+``hinf-opt`` recognises its own files: it never replaces a file without it unless forced) and
+the fields of `Result`; its schema is hinf_opt/schema/result.schema.json (further fields are
+allowed).  ``status`` "running" (a periodic checkpoint of a run in progress) and "interrupted"
+come with a ``checkpoint`` from which ``hinf-opt tune --resume`` continues the run.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .safeio import RESULT_FORMAT
 
 __all__ = ["Result", "compare"]
 
@@ -75,6 +84,15 @@ class Result:
     settings: dict = field(default_factory=dict)
     history: list[dict] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    #: the sampled objective agrees with the exact norm of every objective term (within
+    #: ``certification["tolerance"]``) and the design is feasible; None in older files
+    certified: bool | None = None
+    certification: dict = field(default_factory=dict)
+    #: per model (operating point): objective, exact norm, peak frequency, min damping, ...
+    models: dict = field(default_factory=dict)
+    #: fixed modes (no loop moves them) left out of a constraint on request
+    fixed_modes: list = field(default_factory=list)
+    checkpoint: dict | None = None
 
     @property
     def x(self) -> np.ndarray:
@@ -82,7 +100,10 @@ class Result:
 
     @property
     def success(self) -> bool:
-        return self.feasible and self.status in ("success", "acceptable", "converged", "budget")
+        """Feasible, ended normally, and not shown wrong by its exact norm (``certified`` is
+        not False: a sampled objective far below the exact norm is no success)."""
+        return (self.feasible and self.certified is not False and
+                self.status in ("success", "acceptable", "converged", "budget"))
 
     def transfer_functions(self) -> list:
         import control
@@ -96,25 +117,44 @@ class Result:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return _clean(asdict(self))
+        return {"format": RESULT_FORMAT, **_clean(asdict(self))}
 
-    def save(self, path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
-        tmp.replace(path)  # atomic: an interrupted save never leaves half a file
-        return path
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n"
+
+    def save(self, path, *, force: bool = False, protect=()) -> Path:
+        """Write the result to ``path`` atomically (see `hinf_opt.safeio`): a uniquely named
+        temporary file in the same folder, fsync, rename.  The folder must exist; ``path``, if
+        it exists, must be a result file of ours unless ``force``; ``protect`` lists files that
+        are never replaced (e.g. the input model).  Raises `OutputError`."""
+        from .safeio import atomic_write_text
+
+        return atomic_write_text(path, self.to_json(), force=force, protect=protect)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Result":
+    def from_dict(cls, d: dict, source: str = "<dict>") -> "Result":
+        """A Result from its JSON form; validated against the result schema (`ModelError`
+        naming the field otherwise).  Unknown fields are ignored."""
+        from .errors import ModelError
+        from .validation import validate_document
+
+        if isinstance(d, dict) and d.get("format") == "hinf_opt.model/1":
+            raise ModelError("is a model file (format hinf_opt.model/1), not a result file",
+                             source=source)
+        validate_document(d, "result", source)
+        if len(d["names"]) != len(d["theta"]):
+            raise ModelError(f"{len(d['names'])} names for {len(d['theta'])} parameters",
+                             source=source, field="theta")
         d = _unclean(dict(d))
         known = {f for f in cls.__dataclass_fields__}
         return cls(**{k: v for k, v in d.items() if k in known})
 
     @classmethod
     def load(cls, path) -> "Result":
-        return cls.from_dict(json.loads(Path(path).read_text()))
+        """Read a result file (a truncated or corrupted one gives a `ModelError` naming it)."""
+        from .validation import load_json
+
+        return cls.from_dict(load_json(path, what="result file"), source=str(path))
 
     def summary(self) -> str:
         lines = [f"{self.solver} on {self.problem}{'/' + self.variant if self.variant else ''}: "
@@ -128,6 +168,11 @@ class Result:
             lines.append(f"  {c['loop']}: {c.get('text', c.get('structure'))}")
         for u in self.unmet:
             lines.append(f"  unmet: {u}")
+        if self.certified is False and self.feasible:
+            lines.append("  NOT CERTIFIED: " + str(self.certification.get("reason", "")))
+        elif self.certified:
+            lines.append(f"  certified: sampled objective = exact norm within "
+                         f"{self.certification.get('tolerance', 1e-3):g} relative")
         return "\n".join(lines)
 
 

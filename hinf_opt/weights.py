@@ -40,6 +40,13 @@ def weight(spec, *, field: str = "weight", source=None):
     if sys.ninputs != 1 or sys.noutputs != 1:
         raise ModelError("a weight must be SISO (diag_weight builds the matrix)", source=source,
                          field=field)
+    poles = np.atleast_1d(sys.poles())
+    if poles.size and np.max(poles.real) >= 0:
+        p = poles[int(np.argmax(poles.real))]
+        raise ModelError(f"the weight has a pole at {p:.4g}, not in the open left half-plane: "
+                         "no controller can stabilise a weight (its states are not in the loop); "
+                         "use a stable weight (e.g. a pole at -1e-3 instead of an integrator)",
+                         source=source, field=field)
     return sys
 
 
@@ -85,7 +92,7 @@ def _is_per_channel(spec, n) -> bool:
                all(isinstance(p, (list, tuple, np.ndarray)) for p in s) for s in spec)
 
 
-def augment(G: Plant, W1=None, W2=None, W3=None, *, exogenous: Sequence[str] | None = None,
+def augment(G, W1=None, W2=None, W3=None, *, exogenous: Sequence[str] | None = None,
             name: str | None = None) -> GeneralizedPlant:
     """The augw/augtf generalised plant of G with weights W1 (on e), W2 (on u), W3 (on y).
 
@@ -95,6 +102,11 @@ def augment(G: Plant, W1=None, W2=None, W3=None, *, exogenous: Sequence[str] | N
     """
     import control
 
+    if isinstance(G, (control.StateSpace, control.TransferFunction)):
+        G = Plant.from_control(G, name=name or "")
+    elif not isinstance(G, Plant):
+        raise ModelError(f"augment: G must be a hinf_opt.Plant or a python-control system, got "
+                         f"{type(G).__name__}")
     ny, nu = G.n_outputs, G.n_inputs
     w1 = diag_weight(W1, ny, field="W1", source=G.source)
     w2 = diag_weight(W2, nu, field="W2", source=G.source)
