@@ -3,7 +3,7 @@ real matrices (the extension module ``hinf_opt._native._eigvals``, sources in ``
 
 On the thesis loops (10-24 states) numpy's ``eigvals`` spends most of its time in LAPACK's
 general-purpose driver; the kernel (permutation + scaling as dgebal, Householder Hessenberg
-reduction, Francis double-shift QR on the active window, no Schur vectors) is 1.7-2.9x faster
+reduction, Francis double-shift QR on the active window, no Schur vectors) is 1.3-2.7x faster
 there, faster up to `MAX_N` = 100 states, and releases the GIL.  The extension is built when
 the package is installed (setup.py) and is optional: if it was not built (no C compiler), with
 ``HINF_OPT_NATIVE=0``, for matrices larger than `MAX_N`, or if its self-test fails,
