@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 import casadi as ca
 import numpy as np
 
-from . import native
+from . import fused, native
 from .closed_loop import NUMPY_OPS, lft
 from .modes import damping_of
 
@@ -31,6 +31,8 @@ __all__ = ["BatchEvaluator", "threads"]
 
 _POOL: dict = {}
 _THREAD_MAP_WORK = 25_000  # CasADi's thread map pays off from candidates x frequencies ~ this
+FUSED_MIN_BATCH = 8  # the first batch of this many candidates compiles the fused kernel
+_FUSED_THREAD_WORK = 200_000  # candidates x frequencies from which the fused kernel is split
 _EIG_CHUNK_MIN = 48  # eigenvalue stacks are split over threads from 2 x this many (measured)
 
 
@@ -99,21 +101,42 @@ class BatchEvaluator:
             k += r * c
         return f, norms, Ks
 
+    def candidate_outputs(self, U: np.ndarray):
+        """(1 + norms + controller entries, N): objective, norm values, vec(Ak, Bk, Ck, Dk) of
+        every candidate, from the compiled fused kernel (`hinf_opt.fused`; chunks over the
+        worker threads) or else CasADi's map; and {model index: (N, n, n) loop matrices} where
+        the compiled kernel assembled them."""
+        N = U.shape[0]
+        fz = fused.get(self.problem, build=N >= FUSED_MIN_BATCH)
+        if fz is None:
+            return np.asarray(self.batch_map(N)(U.T)), {}
+        nt = threads()
+        if nt == 1 or N < 2 or N * self._grid_work < _FUSED_THREAD_WORK:
+            out, loops = fz.batch(U)
+        else:
+            cuts = np.array_split(np.arange(N), min(nt, N))
+            futures = [_executor(nt - 1).submit(fz.batch, U[c[0]:c[-1] + 1]) for c in cuts[1:]]
+            parts = [fz.batch(U[cuts[0][0]:cuts[0][-1] + 1])] + [fu.result() for fu in futures]
+            out = np.concatenate([x[0] for x in parts])
+            loops = {mi: np.concatenate([x[1][mi] for x in parts]) for mi in parts[0][1]}
+        return out.T, loops
+
     def evaluate(self, U: np.ndarray) -> dict:
         """``U`` (N, p) unit coordinates -> dict of (N,) arrays: objective, violation,
         min_damping (over every model's loop modes), max_real (largest real part of a loop mode),
         controller_max_real, ill_posed (bool)."""
         U = np.atleast_2d(np.asarray(U, float))
         N = U.shape[0]
-        f, norms, Ks = self._split(np.asarray(self.batch_map(N)(U.T)), N)
+        out, loops = self.candidate_outputs(U)
+        f, norms, Ks = self._split(out, N)
         finite = np.all(np.isfinite(np.concatenate([k.reshape(N, -1) for k in Ks], axis=1)),
                         axis=1) & np.isfinite(f)
         mind = np.full(N, np.inf)
         maxre = np.full(N, -np.inf)
         mode_v = np.zeros(N)
         ill = np.zeros(N, bool)
-        for m, blocks, specs in self.models:
-            md, mr, v, bad = self._modes(blocks, specs, Ks, finite)
+        for mi, (_m, blocks, specs) in enumerate(self.models):
+            md, mr, v, bad = self._modes(blocks, specs, Ks, finite, loops.get(mi))
             mind = np.minimum(mind, md)
             maxre = np.maximum(maxre, mr)
             mode_v = mode_v + v
@@ -138,12 +161,16 @@ class BatchEvaluator:
         """The (N, n, n) loop matrices of a model for unit points U (the batched path)."""
         U = np.atleast_2d(np.asarray(U, float))
         N = U.shape[0]
-        _, _, Ks = self._split(np.asarray(self.batch_map(N)(U.T)), N)
+        out, loops = self.candidate_outputs(U)
+        if model in loops:
+            return loops[model]
+        _, _, Ks = self._split(out, N)
         return self._assemble(self.models[model][1], *Ks)
 
     # ----- modes ----------------------------------------------------------------------------
-    def _modes(self, blocks, specs, Ks, finite):
-        """Per candidate: min damping, max real part, mode violation, ill-posed flag."""
+    def _modes(self, blocks, specs, Ks, finite, loops=None):
+        """Per candidate: min damping, max real part, mode violation, ill-posed flag
+        (``loops``: the loop matrices when the compiled kernel assembled them)."""
         N = Ks[0].shape[0]
         md = np.full(N, -np.inf)
         mr = np.full(N, np.inf)
@@ -153,10 +180,12 @@ class BatchEvaluator:
         if idx.size == 0:
             return md, mr, v, ill
         ks = [k[idx] for k in Ks]
+        if loops is not None:
+            ks = [loops[idx] if idx.size < N else loops]
         n = threads()
 
         def chunk(kc, threaded=False):
-            A = self._assemble(blocks, *kc)
+            A = kc[0] if loops is not None else self._assemble(blocks, *kc)
             lam = native.eigvals(A, threaded=threaded) if A.shape[1] else \
                 np.zeros((A.shape[0], 0), complex)
             return _mode_numbers(lam, specs)

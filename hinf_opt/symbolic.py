@@ -48,6 +48,20 @@ class ModelLoop:
                 np.zeros((0, nu)), np.zeros((ny, 0)), lp.D22)
 
 
+@dataclass
+class RowSpec:
+    """One objective row (term, model) as `Symbolic._sigma2` builds it: the plant response of
+    the term's channel ``H`` (nw, nz + ny, nwi + nu), rows [z; y], columns [w; u]."""
+
+    term: object
+    model: str
+    H: np.ndarray
+    nz: int
+    nwi: int
+    nu: int
+    ny: int
+
+
 def grid_key(grid: np.ndarray) -> tuple:
     return (grid.size, float(grid[0]), float(grid[-1]), hash(grid.tobytes()))
 
@@ -76,6 +90,7 @@ class Symbolic:
         self.callbacks: list = []  # CasADi callbacks must outlive the functions that call them
         self.has_callbacks = False
         self._K: dict = {}
+        self.row_specs: list[RowSpec] = []  # what the fused kernels (hinf_opt.fused) need
         # objective rows: one per (term, model), in term order then model order
         self.rows: list[tuple] = []   # (term index, model name, MX row (1 x nw))
         for ti, t in enumerate(terms):
@@ -107,6 +122,7 @@ class Symbolic:
             model.response[key] = H
         H = model.response[key]
         nz, nwi = len(iz), len(iw)
+        self.row_specs.append(RowSpec(term, model.name, H, nz, nwi, nu, ny))
 
         def entry(i, j):
             x = H[:, i, j]
