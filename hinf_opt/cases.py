@@ -55,6 +55,16 @@ def model_path(name_or_path) -> Path:
     return cand
 
 
+def title(name_or_path) -> str:
+    """A case's title, read from its model file without building the case (no python-control:
+    what ``hinf-opt cases`` lists)."""
+    path = model_path(name_or_path)
+    try:
+        return str(json.loads(path.read_text()).get("title", ""))
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"not valid JSON ({exc})", source=str(path)) from None
+
+
 def load(name_or_path) -> "Case":
     """A shipped case by name, or a model file by path."""
     path = model_path(name_or_path)

@@ -26,8 +26,7 @@ def _finite(x):
 
 def cmd_cases(args) -> int:
     for n in cases.names():
-        c = cases.load(n)
-        print(f"{n}\t{c.title}")
+        print(f"{n}\t{cases.title(n)}")
     return 0
 
 

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
-           "mode_jacobian", "n_mode_rows", "ModeBlock"]
+           "mode_jacobian", "n_mode_rows", "ModeBlock", "ModeRows"]
 
 PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inactive, constant
 
@@ -251,24 +251,25 @@ def mode_jacobian(lam, vl, vr, spec: ModeSpec, m: int | None = None):
     g, idx = _rows(lam, spec, m)
     vals = np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
     J = np.zeros((m, n * n))
-    for r, i in enumerate(idx):
-        if i < 0:
-            continue
-        u = vr[:, i]
-        v = vl[:, i]
-        s = np.vdot(v, u)  # v^H u
-        if abs(s) < 1e-300:
-            s = 1e-300
-        G = np.outer(np.conj(v), u) / s  # dl/dA[j,k]
-        li = lam[i]
-        mi = abs(li)
-        dmag = (np.conj(li) * G).real / mi if mi > 0 else np.zeros_like(G.real)
-        if spec.ratio:
-            mi = max(mi, 1e-12)
-            dg = G.real / mi - (li.real + spec.shift) * dmag / mi ** 2
-        else:
-            dg = G.real + spec.zeta * dmag
-        J[r] = dg.ravel(order="F")
+    sel = np.flatnonzero(idx >= 0)
+    if sel.size == 0:
+        return vals, J
+    ii = idx[sel]  # all rows at once: G[j, k, r] = conj(v_j) u_k / (v^H u) = dl_r / dA[j, k]
+    u = vr[:, ii]
+    v = vl[:, ii]
+    s = np.sum(np.conj(v) * u, axis=0)  # v^H u
+    s = np.where(np.abs(s) < 1e-300, 1e-300, s)
+    G = np.conj(v)[:, None, :] * (u / s)[None, :, :]
+    li = lam[ii]
+    mi = np.abs(li)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dmag = np.where(mi > 0, (np.conj(li) * G).real / np.where(mi > 0, mi, 1.0), 0.0)
+    if spec.ratio:
+        mi = np.maximum(mi, 1e-12)
+        dg = G.real / mi - (li.real + spec.shift) * dmag / mi ** 2
+    else:
+        dg = G.real + spec.zeta * dmag
+    J[sel] = dg.reshape(n * n, sel.size, order="F").T  # column-major vec(A), CasADi's layout
     return vals, J
 
 
@@ -379,3 +380,83 @@ class _ModeBlockJacobian(ca.Callback):
         lam, vl, vr = pr.cache.get(A)
         J = np.vstack([mode_jacobian(lam, vl, vr, s, pr.m)[1] for s in pr.specs])
         return [J @ np.asarray(pr.a_jac(arg[0]))]
+
+
+class ModeRows(ca.Callback):
+    """vec(A) (column-major) -> the mode constraint rows of one model for several `ModeSpec`,
+    with the exact Jacobian with respect to vec(A): `ModeBlock` without its own calls of the
+    loop-matrix functions (CasADi evaluates A(u) and chains dA/du in the NLP's graph)."""
+
+    def __init__(self, name: str, n: int, specs, fd_hessian: bool = True):
+        ca.Callback.__init__(self)
+        self.n = int(n)
+        self.specs = list(specs)
+        self.m = n_mode_rows(self.n)
+        self.fd_hessian = fd_hessian
+        self.cache = _EigCache()
+        self._jac = None
+        self.construct(name, {"enable_fd": False})
+
+    @property
+    def n_rows(self) -> int:
+        return self.m * len(self.specs)
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.n * self.n, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.n_rows, 1)
+
+    def _A(self, a):
+        return np.asarray(a).reshape(self.n, self.n, order="F")
+
+    def eval(self, arg):
+        A = self._A(arg[0])
+        if not np.all(np.isfinite(A)):
+            return [np.full(self.n_rows, np.inf)]
+        lam, _, _ = self.cache.get(A)
+        return [np.concatenate([mode_values(lam, s, self.m) for s in self.specs])]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _ModeRowsJacobian(name, self)
+        return self._jac
+
+
+class _ModeRowsJacobian(ca.Callback):
+    def __init__(self, name, parent: ModeRows):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        opts = {"enable_fd": parent.fd_hessian}
+        if parent.fd_hessian:
+            opts.update({"fd_method": "central", "fd_options": {"h": 1e-6}})
+        self.construct(name, opts)
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        pr = self.parent
+        return ca.Sparsity.dense(pr.n * pr.n, 1) if i == 0 else ca.Sparsity.dense(pr.n_rows, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.parent.n_rows, self.parent.n * self.parent.n)
+
+    def eval(self, arg):
+        pr = self.parent
+        A = pr._A(arg[0])
+        if not np.all(np.isfinite(A)):
+            return [np.zeros((pr.n_rows, pr.n * pr.n))]
+        lam, vl, vr = pr.cache.get(A)
+        return [np.vstack([mode_jacobian(lam, vl, vr, s, pr.m)[1] for s in pr.specs])]

@@ -45,7 +45,7 @@ import numpy as np
 from .batch import BatchEvaluator, threads
 from .closed_loop import Loop
 from .errors import ModelError, SignalError
-from .modes import ModeBlock, ModeSpec, damping_of
+from .modes import ModeBlock, ModeRows, ModeSpec, damping_of
 from .parameters import ParameterSpace
 from .symbolic import Symbolic, build_models, numeric_loop_blocks
 from .systems import GeneralizedPlant
@@ -449,9 +449,11 @@ class Problem:
             specs = self.mode_specs_nlp(m.name, ratio=ratio)
             if not specs:
                 continue
-            cb = self.mode_block(m.name, specs, fd_hessian=fd_hessian)
+            fun = self.a_loop[m.name]
+            n = int(round(np.sqrt(fun.size1_out(0))))
+            cb = ModeRows(f"modes_{m.name}", n, specs, fd_hessian)
             parts.callbacks.append(cb)
-            parts.constraints.append((cb(u), f"modes of {m.name}", False))
+            parts.constraints.append((cb(fun(u)), f"modes of {m.name}", False))
         rows_f = {}
         for j, nb in enumerate(self.norm_bounds):
             key = f"norm{j}"

@@ -73,11 +73,13 @@ import math
 import operator
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from functools import reduce
-from typing import Any, ClassVar, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, TypeVar
 
 import casadi as ca
-import control
 import numpy as np
+
+if TYPE_CHECKING:  # python-control (and with it scipy.signal, matplotlib) only where used
+    import control
 
 __all__ = [
     "Custom",
@@ -479,10 +481,14 @@ class Structure(abc.ABC):
 
     def to_control(self, theta: Sequence[float] | np.ndarray) -> control.StateSpace:
         """The controller as a :class:`control.StateSpace`."""
+        import control
+
         return control.ss(*self.ss(theta))
 
     def tf(self, theta: Sequence[float] | np.ndarray) -> control.TransferFunction:
         """The controller as a :class:`control.TransferFunction`."""
+        import control
+
         return control.ss2tf(self.to_control(theta))
 
     def describe(self, theta: Sequence[float] | np.ndarray) -> str:
@@ -847,6 +853,8 @@ class TransferFunctionStructure(Structure):
 
     def tf(self, theta: Sequence[float] | np.ndarray) -> control.TransferFunction:
         """The controller as a :class:`control.TransferFunction` built from :meth:`num_den`."""
+        import control
+
         return control.tf(*self.num_den(theta))
 
     def describe(self, theta: Sequence[float] | np.ndarray, form: str = "poly") -> str:

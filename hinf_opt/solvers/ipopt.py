@@ -51,6 +51,11 @@ class IpoptMultistart:
     max_iter, tol : IPOPT settings; ``hessian`` "limited-memory" (the eigenvalue constraints
         have no second derivatives)
     polish : re-solve the best ``polish`` endings with tighter tolerances
+    stall_iterations : stop a start after this many iterations without a 1e-6 relative
+        improvement of its best feasible objective (None: never)
+    active_rows : IPOPT sees the objective rows near the current peaks only (every row is
+        checked at every iterate; the set grows when a dropped row rises above it), which gives
+        the full problem's answer at a fraction of the cost of all rows
     verbose : print one line per start on stderr
     """
 
@@ -65,6 +70,7 @@ class IpoptMultistart:
     hessian: str = "limited-memory"
     polish: int = 0
     stall_iterations: int | None = 60
+    active_rows: bool = True
     damping_form: str = "linear"
     verbose: bool = False
     ipopt_options: dict = field(default_factory=dict)
@@ -77,6 +83,7 @@ class IpoptMultistart:
                 "max_iter": self.max_iter, "tol": self.tol,
                 "constr_viol_tol": self.constr_viol_tol, "hessian": self.hessian,
                 "polish": self.polish, "stall_iterations": self.stall_iterations,
+                "active_rows": self.active_rows,
                 "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options)}
 
     # ---------------------------------------------------------------------------------------
@@ -227,99 +234,311 @@ def _work(args):
         return {"start": i, "status": "interrupted"}
 
 
+class _RowBlock(ca.Callback):
+    """u -> M squared objective rows (an index set the solver sets before each solve), with
+    their exact Jacobian: the compiled fused kernel (`hinf_opt.fused`) or, without it, the
+    problem's MX functions (all rows computed, M kept)."""
+
+    def __init__(self, name, problem, fz, M: int):
+        ca.Callback.__init__(self)
+        self.problem, self.fz, self.M, self.p = problem, fz, int(M), problem.n_params
+        self.idx = np.arange(self.M)
+        self._jac = None
+        self.calls = 0
+        if fz is None:
+            u = ca.MX.sym("u", self.p)
+            rows = ca.vec(problem.sigma2(u))
+            self._rows_jac = ca.Function("rows_jac", [u], [rows, ca.jacobian(rows, u)])
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.p, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.M, 1)
+
+    def values(self, u):
+        self.calls += 1
+        if self.fz is not None:
+            return self.fz.rows(u, self.idx)
+        return np.asarray(self.problem.sigma2(u)).ravel()[self.idx]
+
+    def values_jac(self, u):
+        self.calls += 1
+        if self.fz is not None:
+            return self.fz.rows_jac(u, self.idx)
+        r, J = self._rows_jac(u)
+        return np.asarray(r).ravel()[self.idx], np.asarray(J)[self.idx]
+
+    def eval(self, arg):
+        return [self.values(np.asarray(arg[0]).ravel())]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _RowBlockJacobian(name, self)
+        return self._jac
+
+
+class _RowBlockJacobian(ca.Callback):
+    def __init__(self, name, parent: _RowBlock):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        pr = self.parent
+        return ca.Sparsity.dense(pr.p, 1) if i == 0 else ca.Sparsity.dense(pr.M, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.parent.M, self.parent.p)
+
+    def eval(self, arg):
+        return [self.parent.values_jac(np.asarray(arg[0]).ravel())[1]]
+
+
 class _Solver:
-    """The epigraph NLP for one problem, built once per process."""
+    """The epigraph NLP for one problem, built once per process.
+
+    IPOPT sees the objective rows of an *active set* of frequencies only (`active_rows`): the
+    windows around every local peak of each row curve and a coarse cover of the grid.  At every
+    iterate all rows are checked (the compiled kernel makes that cheap); when a row outside the
+    set rises above the active rows' maximum the solve stops there, the set grows (the new
+    peaks' windows) and IPOPT continues from that iterate.  A start is accepted only when no
+    row outside the set is above the accepted level, so the answer is the full problem's."""
+
+    WINDOW = 3        # rows either side of a local peak
+    COVER = 16        # a coarse cover of about this many rows per row curve
+    BUCKET = 16       # active-set sizes are rounded up to multiples of this (few NLPs to build)
+    GROW_TOL = 1e-6   # a dropped row this much (relative) above the accepted level regrows
+    INTERRUPT_TOL = 0.02  # during a solve: a dropped row this much above stops it and regrows
+    MAX_SOLVES = 8    # the last one (if reached) sees every row
+    WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+            "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-4}
 
     def __init__(self, problem, opts: IpoptMultistart):
+        from .. import fused
+
         self.problem = problem
+        self.opts = opts
         p = problem.n_params
-        u = ca.MX.sym("u", p)
-        s = ca.MX.sym("s")
+        self.fz = fused.get(problem)
+        self.u = ca.MX.sym("u", p)
+        self.s = ca.MX.sym("s")
         exact = opts.hessian == "exact"
-        parts = problem.nlp(u, ratio=opts.damping_form == "ratio", fd_hessian=exact)
-        self._callbacks = parts.callbacks  # CasADi callbacks must outlive the solver
-        S2 = parts.rows
-        f0 = float(np.max(np.asarray(problem.sigma2(problem.to_unit(problem.x0)))))
+        parts = problem.nlp(self.u, ratio=opts.damping_form == "ratio", fd_hessian=exact)
+        self._callbacks = list(parts.callbacks)  # CasADi callbacks must outlive the solver
+        self.parts = parts
+        self.n_all = int(parts.rows.numel())
+        f0 = float(np.max(self.all_rows(problem.to_unit(problem.x0))))
         self.scale = 1.0 / max(f0, 1e-12) if np.isfinite(f0) else 1.0
-        g = [S2 * self.scale - s]
-        self.n_sigma = int(S2.numel())
-        for expr, _label, scaled in parts.constraints:
-            g.append(expr * self.scale if scaled else expr)
-        G = ca.vertcat(*g)
-        self.ng = int(G.numel())
-        nlp = {"x": ca.vertcat(u, s), "f": s, "g": G}
-        # the damping optimum typically sits where modes coalesce (a non-Lipschitz point), so
-        # IPOPT may wander near it: keep the best feasible iterate it visits
-        self.tracker = _Tracker(self, opts.stall_iterations)
-        ipopt = {"print_level": 0, "sb": "yes", "max_iter": opts.max_iter, "tol": opts.tol,
-                 "constr_viol_tol": opts.constr_viol_tol,
-                 "hessian_approximation": opts.hessian, "mu_strategy": "adaptive",
-                 "acceptable_tol": 1e-6, "acceptable_constr_viol_tol": 1e-7,
-                 "acceptable_iter": 10}
-        ipopt.update(opts.ipopt_options)
-        self.solver = ca.nlpsol("epigraph", "ipopt", nlp,
-                                {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
-                                 "iteration_callback": self.tracker})
+        # where each objective row curve starts (term, model order, as Problem.sigma2)
+        sizes = [problem.terms[ti].grid.size for (ti, m, r) in problem.symbolic.rows
+                 if any(problem.terms[ti] is t for t in problem.objective_terms)]
+        self.curves = np.cumsum([0] + sizes)
+        self.use_active = opts.active_rows and self.n_all > 2 * self.BUCKET
+        self._nlps: dict = {}
         self.lbx = np.concatenate([np.zeros(p), [0.0]])
         self.ubx = np.concatenate([np.ones(p), [np.inf]])
+        self.ipopt = {"print_level": 0, "sb": "yes", "max_iter": opts.max_iter, "tol": opts.tol,
+                      "constr_viol_tol": opts.constr_viol_tol,
+                      "hessian_approximation": opts.hessian, "mu_strategy": "adaptive",
+                      "acceptable_tol": 1e-6, "acceptable_constr_viol_tol": 1e-7,
+                      "acceptable_iter": 10}
+        self.ipopt.update(opts.ipopt_options)
 
+    # ----- rows ---------------------------------------------------------------------------------
+    def all_rows(self, u) -> np.ndarray:
+        if self.fz is not None:
+            return self.fz.rows(u)
+        return np.asarray(self.problem.sigma2(u)).ravel()
+
+    def _peaks(self, s2: np.ndarray) -> np.ndarray:
+        """Rows around every local maximum of each row curve, and a coarse cover."""
+        keep = []
+        for a, b in zip(self.curves[:-1], self.curves[1:]):
+            c = s2[a:b]
+            n = c.size
+            if n == 0:
+                continue
+            with np.errstate(invalid="ignore"):
+                left = np.r_[True, c[1:] >= c[:-1]]
+                right = np.r_[c[:-1] >= c[1:], True]
+            pk = np.flatnonzero(left & right)
+            if pk.size > 8:  # a flat or noisy curve: its largest peaks
+                pk = pk[np.argsort(-np.nan_to_num(c[pk], nan=-np.inf))[:8]]
+            win = (pk[:, None] + np.arange(-self.WINDOW, self.WINDOW + 1)[None, :]).ravel()
+            cover = np.linspace(0, n - 1, min(n, self.COVER)).round().astype(int)
+            keep.append(a + np.unique(np.clip(np.r_[win, cover], 0, n - 1)))
+        return np.unique(np.concatenate(keep)) if keep else np.arange(self.n_all)
+
+    def _pad(self, idx: np.ndarray, s2: np.ndarray) -> np.ndarray:
+        M = min(self.n_all, -(-idx.size // self.BUCKET) * self.BUCKET)
+        if M > idx.size:  # fill the bucket with the largest rows left out
+            rest = np.setdiff1d(np.arange(self.n_all), idx)
+            order = rest[np.argsort(-np.nan_to_num(s2[rest], nan=-np.inf), kind="stable")]
+            idx = np.union1d(idx, order[:M - idx.size])
+        return idx
+
+    def _nlp(self, M: int, warm: bool = False):
+        if (M, warm) not in self._nlps:
+            block = _RowBlock(f"rows{M}", self.problem, self.fz, M)
+            g = [block(self.u) * self.scale - self.s]
+            for expr, _label, scaled in self.parts.constraints:
+                g.append(expr * self.scale if scaled else expr)
+            G = ca.vertcat(*g)
+            tracker = _Tracker(self, M, int(G.numel()))
+            nlp = {"x": ca.vertcat(self.u, self.s), "f": self.s, "g": G}
+            ipopt = dict(self.ipopt)
+            if warm:  # continuing a start on a grown set, from its iterate and multipliers
+                ipopt.update(self.WARM)
+            solver = ca.nlpsol(f"epigraph{M}", "ipopt", nlp,
+                               {"ipopt": ipopt, "print_time": False,
+                                "error_on_fail": False, "iteration_callback": tracker})
+            self._nlps[M, warm] = (solver, block, tracker)
+        return self._nlps[M, warm]
+
+    # ----- one start ----------------------------------------------------------------------------
     def run(self, u0, index: int) -> dict:
         pr = self.problem
         t0 = time.perf_counter()
         u0 = np.clip(np.asarray(u0, float), 0, 1)
-        s0 = float(np.max(np.asarray(pr.sigma2(u0)))) * self.scale
-        if not np.isfinite(s0):
-            s0 = 1e3
-        self.tracker.reset()
-        try:
-            sol = self.solver(x0=np.concatenate([u0, [1.01 * s0 + 1e-9]]), lbx=self.lbx,
-                              ubx=self.ubx, lbg=-np.inf, ubg=0.0)
-            stats = self.solver.stats()
-            x = np.asarray(sol["x"]).ravel()
-            raw = stats.get("return_status", "unknown")
-        except RuntimeError as exc:  # a start that crashes IPOPT is reported, not fatal
-            x = np.concatenate([u0, [s0]])
-            stats, raw = {}, f"error: {exc}"
-        theta = pr.from_unit(np.clip(x[:-1], 0, 1))
-        ev = pr.evaluate(theta)
-        tracked = False
-        if self.tracker.best is not None:
-            th2 = pr.from_unit(np.clip(self.tracker.best[:-1], 0, 1))
-            ev2 = pr.evaluate(th2)
-            if (ev2.feasible, -ev2.objective) > (ev.feasible, -ev.objective):
-                theta, ev, tracked = th2, ev2, True
-        evals = int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0))
+        s2 = self.all_rows(u0)
+        idx = self._pad(self._peaks(s2), s2) if self.use_active else np.arange(self.n_all)
+        state = _StartState(self.opts.stall_iterations)
+        x_start, lam = u0, None
+        iters = evals = solves = 0
+        raw, stats = "unknown", {}
+        cands = []
+        warm = None  # (lam_x, {row: lam}, lam of the other constraints) to continue from
+        for _ in range(self.MAX_SOLVES):
+            last = idx.size == self.n_all or _ == self.MAX_SOLVES - 1
+            solver, block, tracker = self._nlp(idx.size, warm is not None)
+            block.idx = idx
+            tracker.begin(state, idx, None if last or not self.use_active else self)
+            act = block.values(x_start)
+            s0 = float(np.max(act)) * self.scale if act.size else 0.0
+            if not np.isfinite(s0):
+                s0 = 1e3
+            kw = {}
+            if warm is not None:
+                lam_x, rowlam, other = warm
+                kw = {"lam_x0": lam_x, "lam_g0": np.concatenate(
+                    [[rowlam.get(int(i), 0.0) for i in idx], other])}
+            try:
+                sol = solver(x0=np.concatenate([x_start, [1.01 * s0 + 1e-9]]), lbx=self.lbx,
+                             ubx=self.ubx, lbg=-np.inf, ubg=0.0, **kw)
+                stats = solver.stats()
+                x = np.asarray(sol["x"]).ravel()
+                lam_g = np.asarray(sol["lam_g"]).ravel()
+                lam_x = np.asarray(sol["lam_x"]).ravel()
+                raw = stats.get("return_status", "unknown")
+            except RuntimeError as exc:  # a start that crashes IPOPT is reported, not fatal
+                x = np.concatenate([x_start, [s0]])
+                stats, raw, lam_g, lam_x = {}, f"error: {exc}", None, None
+            solves += 1
+            iters += int(stats.get("iter_count", 0))
+            evals += int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0))
+            cands.append(np.clip(x[:-1], 0, 1))
+            if last:
+                break
+            if tracker.grow is not None:  # a dropped row rose well above the active ones
+                new, full, xg = tracker.grow, tracker.grow_rows, tracker.grow_x
+                x_start = np.clip(xg[:-1], 0, 1)
+                lam_g, lam_x = tracker.grow_lam_g, tracker.grow_lam_x
+            else:  # the accepted point must have no dropped row above the active level
+                x_start = self._choose(cands, state)
+                full = self.all_rows(x_start)
+                lvl = np.max(full[idx]) if idx.size else -np.inf
+                over = np.flatnonzero(full > lvl * (1 + self.GROW_TOL))
+                if over.size == 0:
+                    break
+                new = np.union1d(over, self._peaks(full))
+            warm = None
+            if lam_g is not None and self.WARM:
+                warm = (lam_x, dict(zip(idx.tolist(), lam_g[:idx.size])), lam_g[idx.size:])
+            idx = self._pad(np.union1d(idx, new), full)
+            state.last_improvement = state.iter  # the grown problem gets its own stall window
+        theta, ev, tracked = self._final(cands, state)
         status = STATUS.get(raw, raw)
-        if status == "interrupted" and self.tracker.stalled:
+        if status == "interrupted" and state.stalled:
             status = "stalled"  # stopped by us: no progress in stall_iterations at a feasible point
         return {"start": index, "status": status, "ipopt_status": raw,
                 "objective": ev.objective, "min_damping": ev.min_damping,
                 "violation": ev.violation, "feasible": ev.feasible,
                 "controller_max_real": ev.controller_max_real,
-                "iterations": int(stats.get("iter_count", 0)), "evaluations": evals,
+                "iterations": iters, "evaluations": evals,
                 "seconds": time.perf_counter() - t0, "theta": theta.tolist(),
-                "best_iterate": tracked,
+                "best_iterate": tracked, "solves": solves, "active_rows": int(idx.size),
+                "_history": state.history,
                 "theta0": pr.from_unit(u0).tolist()}
 
+    def _choose(self, cands, state):
+        """The point a start would return: its last iterate or the best feasible one seen."""
+        theta, _, _ = self._final(cands[-1:], state)
+        return self.problem.to_unit(theta)
 
-class _Tracker(ca.Callback):
-    """IPOPT iteration callback: remembers the best feasible iterate (objective from g)."""
+    def _final(self, cands, state):
+        pr = self.problem
+        theta = pr.from_unit(cands[-1])
+        ev = pr.evaluate(theta)
+        tracked = False
+        if state.best is not None:
+            th2 = pr.from_unit(np.clip(state.best[:-1], 0, 1))
+            ev2 = pr.evaluate(th2)
+            if (ev2.feasible, -ev2.objective) > (ev.feasible, -ev.objective):
+                theta, ev, tracked = th2, ev2, True
+        return theta, ev, tracked
 
-    def __init__(self, solver: "_Solver", stall: int | None):
-        ca.Callback.__init__(self)
+
+class _StartState:
+    """What the iteration callback keeps across the solves of one start: the best feasible
+    iterate (by the full objective) and the stall counter."""
+
+    def __init__(self, stall):
         self.stall = stall
-        self.nx = solver.problem.n_params + 1
-        self.ng = solver.ng
-        self.n_sigma = solver.n_sigma
         self.best = None
         self.best_f = np.inf
-        self.construct("best_iterate", {})
-
-    def reset(self):
-        self.best, self.best_f = None, np.inf
         self.iter = 0
         self.last_improvement = 0
         self.stalled = False
+        self.history: list = []  # best feasible (scaled) objective after each iteration
+
+
+class _Tracker(ca.Callback):
+    """IPOPT iteration callback: remembers the best feasible iterate, stops a solve that has
+    stalled, and (active set) one where a row outside the set rose above the active rows."""
+
+    def __init__(self, solver: "_Solver", n_sigma: int, ng: int):
+        ca.Callback.__init__(self)
+        self.nx = solver.problem.n_params + 1
+        self.ng = ng
+        self.n_sigma = n_sigma
+        self.solver = solver
+        self.state = _StartState(None)
+        self.check = None
+        self.grow = None
+        names = ca.nlpsol_out()
+        self._ix, self._ig = names.index("x"), names.index("g")
+        self._ilg, self._ilx = names.index("lam_g"), names.index("lam_x")
+        self.construct("best_iterate", {})
+
+    def begin(self, state: _StartState, idx, check):
+        self.state, self.idx, self.check = state, idx, check
+        self.grow = self.grow_x = self.grow_rows = None
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -344,19 +563,34 @@ class _Tracker(ca.Callback):
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
-        self.iter += 1
-        d = dict(zip(ca.nlpsol_out(), arg))
-        x = np.asarray(d["x"]).ravel()
-        g = np.asarray(d["g"]).ravel()
+        st = self.state
+        st.iter += 1
+        x = np.asarray(arg[self._ix]).ravel()
+        g = np.asarray(arg[self._ig]).ravel()
         rest = g[self.n_sigma:]
+        f_act = np.max(g[: self.n_sigma]) + x[-1]  # scaled sigma^2 max over the active rows
+        f = f_act
+        if self.check is not None:  # every row at this iterate
+            u = np.clip(x[:-1], 0, 1)
+            full = self.check.all_rows(u)
+            mx = float(np.max(full)) * self.check.scale
+            if mx > f_act * (1 + self.check.GROW_TOL) + 1e-300:
+                f = mx  # the full objective at this iterate
+            if mx > f_act * (1 + self.check.INTERRUPT_TOL) + 1e-300:
+                lvl = f_act / self.check.scale
+                self.grow = np.union1d(np.flatnonzero(full > lvl), self.check._peaks(full))
+                self.grow_x, self.grow_rows = x.copy(), full
+                self.grow_lam_g = np.asarray(arg[self._ilg]).ravel()
+                self.grow_lam_x = np.asarray(arg[self._ilx]).ravel()
         if rest.size == 0 or np.max(rest) <= 0.0:
-            f = np.max(g[: self.n_sigma]) + x[-1]  # scaled sigma^2 max
-            if f < self.best_f and np.all(x[:-1] >= 0) and np.all(x[:-1] <= 1):
-                if f < self.best_f * (1 - 1e-6):
-                    self.last_improvement = self.iter
-                self.best_f, self.best = f, x.copy()
-        if self.stall and self.best is not None and \
-                self.iter - self.last_improvement >= self.stall:
-            self.stalled = True
+            if f < st.best_f and np.all(x[:-1] >= 0) and np.all(x[:-1] <= 1):
+                if f < st.best_f * (1 - 1e-6):
+                    st.last_improvement = st.iter
+                st.best_f, st.best = f, x.copy()
+        st.history.append((st.best_f, float(f), float(np.max(rest)) if rest.size else 0.0))
+        if self.grow is not None:
+            return [1]  # stop: the active set grows and IPOPT goes on from here
+        if st.stall and st.best is not None and st.iter - st.last_improvement >= st.stall:
+            st.stalled = True
             return [1]  # ask IPOPT to stop: no progress at a feasible point
         return [0]
