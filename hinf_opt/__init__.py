@@ -2,22 +2,28 @@
 
 Plants with named signals -> generalised plant (augw) -> N controller loops -> closed loop ->
 sampled sigma-max objective + damping constraints -> IPOPT multistart or PBIL.
+
+The problem, solver and result layers load on first use (PEP 562: ``ho.Problem``,
+``ho.PBIL``, ...), so that ``hinf-opt cases`` and ``import hinf_opt`` stay light.
 """
 
-from . import analysis, cases, native, result, structures, terms
+import importlib
+
+from . import cases, structures, terms
 from .analysis import Channel, ClosedLoop, hinf_norm
 from .closed_loop import Loop
 from .errors import (HinfOptError, IllPosedLoopError, ModelError, SignalError,
                      UnstableClosedLoopError)
-from .problem import Problem, TuningProblem
 from .terms import ControllerStable, Damping, Hinf, NormBound, Stable
-from .result import Result, compare
 from .systems import GeneralizedPlant, Plant
 from .weights import augment
-from . import solvers  # noqa: E402  (solvers import problem/result)
-from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart, solve
 
 __version__ = "0.1.0"
+
+_LAZY = {"Problem": ".problem", "TuningProblem": ".problem", "Result": ".result",
+         "compare": ".result", "IpoptMultistart": ".solvers", "PBIL": ".solvers",
+         "CMAES": ".solvers", "DifferentialEvolution": ".solvers", "solve": ".solvers"}
+_MODULES = {"analysis", "native", "result", "solvers", "fused", "problem", "batch"}
 
 __all__ = ["analysis", "cases", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
            "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
@@ -25,3 +31,18 @@ __all__ = ["analysis", "cases", "native", "result", "structures", "solvers", "Ch
            "Damping", "Stable", "ControllerStable", "NormBound", "terms", "Result", "compare",
            "GeneralizedPlant", "Plant", "augment", "IpoptMultistart", "PBIL", "CMAES",
            "DifferentialEvolution", "solve"]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+    elif name in _MODULES:
+        value = importlib.import_module("." + name, __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

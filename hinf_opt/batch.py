@@ -17,6 +17,7 @@ worst mode's.  Norm constraints add ``max(0, value - gamma)``, the controllers
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import ThreadPoolExecutor
 
@@ -27,13 +28,33 @@ from . import fused, native
 from .closed_loop import NUMPY_OPS, lft
 from .modes import damping_of
 
-__all__ = ["BatchEvaluator", "threads"]
+__all__ = ["BatchEvaluator", "threads", "blas_threads_limited"]
 
 _POOL: dict = {}
 _THREAD_MAP_WORK = 25_000  # CasADi's thread map pays off from candidates x frequencies ~ this
 FUSED_MIN_BATCH = 8  # the first batch of this many candidates compiles the fused kernel
 _FUSED_THREAD_WORK = 200_000  # candidates x frequencies from which the fused kernel is split
 _EIG_CHUNK_MIN = 48  # eigenvalue stacks are split over threads from 2 x this many (measured)
+
+
+_BLAS: dict = {}
+
+
+def blas_threads_limited():
+    """A context in which BLAS/LAPACK (OpenBLAS) use one thread, around the package's LAPACK
+    work on matrices above the compiled kernel's size: OpenBLAS's threads contend with the
+    package's own worker threads (and, on a loaded machine, with everything else: measured
+    n = 100, 68x slower).  A minimal stand-in for ``native.blas_threads_limited``
+    (threadpoolctl; a no-op without it)."""
+    import contextlib
+
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - a declared dependency
+        return contextlib.nullcontext()
+    if "c" not in _BLAS:
+        _BLAS["c"] = ThreadpoolController()
+    return _BLAS["c"].limit(limits=1, user_api="blas")
 
 
 def threads() -> int:
@@ -190,14 +211,16 @@ class BatchEvaluator:
                 np.zeros((A.shape[0], 0), complex)
             return _mode_numbers(lam, specs)
 
-        if n == 1 or idx.size < 2 * _EIG_CHUNK_MIN:
-            res = chunk(ks)
-        else:  # the calling thread takes the first chunk itself: one hand-off fewer
-            cuts = np.array_split(np.arange(idx.size), n)
-            parts = [[k[c[0]:c[-1] + 1] for k in ks] for c in cuts]
-            futures = [_executor(n - 1).submit(chunk, p, True) for p in parts[1:]]
-            rs = [chunk(parts[0], True)] + [fu.result() for fu in futures]
-            res = tuple(np.concatenate([r[i] for r in rs]) for i in range(4))
+        big = blocks[0].shape[0] > native.MAX_N  # LAPACK (threaded BLAS) does these
+        with blas_threads_limited() if big else contextlib.nullcontext():
+            if n == 1 or idx.size < 2 * _EIG_CHUNK_MIN:
+                res = chunk(ks)
+            else:  # the calling thread takes the first chunk itself: one hand-off fewer
+                cuts = np.array_split(np.arange(idx.size), n)
+                parts = [[k[c[0]:c[-1] + 1] for k in ks] for c in cuts]
+                futures = [_executor(n - 1).submit(chunk, p, True) for p in parts[1:]]
+                rs = [chunk(parts[0], True)] + [fu.result() for fu in futures]
+                res = tuple(np.concatenate([r[i] for r in rs]) for i in range(4))
         md[idx], mr[idx], v[idx], ill[idx] = res
         return md, mr, v, ill
 

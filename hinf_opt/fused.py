@@ -446,6 +446,21 @@ int hinf_batch(long N, const double* U, double* OUT, double** LOOPS) {
   return 0;
 }
 
+/* the objective alone (N candidates -> N values): the fused sigma-max without the rest */
+int hinf_objective_batch(long N, const double* U, double* F) {
+  work wk;
+  double c[NC > 0 ? NC : 1], buf[CHUNK];
+  if (work_alloc(&wk)) return 1;
+  for (long j = 0; j < N; ++j) {
+    if (coef(&wk, U + j * NP, c)) { free(wk.mem); return 2; }
+    double f = -INFINITY;
+    for (int r = 0; r < NG; ++r) if (GOBJ[r]) f = fmax(f, GKIND[r] ? gmax(r, c, buf) : (GNW[r] > 0 ? 0. : -INFINITY));
+    F[j] = sqrt(f);
+  }
+  free(wk.mem);
+  return 0;
+}
+
 static int locate(long i, long* k) {
   for (int r = NG - 1; r >= 0; --r) if (GOBJ[r] && i >= GOFF[r]) { *k = i - GOFF[r]; return r; }
   return -1;
@@ -684,7 +699,8 @@ class FusedObjective:
         for name, args in (("hinf_set_data", [ctypes.c_int, _P]), ("hinf_sizes", [_P]),
                            ("hinf_batch", [_L, _P, _P, _P]), ("hinf_rows", [_P, _L, _P, _P]),
                            ("hinf_rows_jac", [_P, _L, _P, _P, _P]),
-                           ("hinf_value_grad", [_P, _P, _P])):
+                           ("hinf_value_grad", [_P, _P, _P]),
+                           ("hinf_objective_batch", [_L, _P, _P])):
             fn = getattr(lib, name)
             fn.restype = ctypes.c_int
             fn.argtypes = args
@@ -710,6 +726,14 @@ class FusedObjective:
                                                           for mi in self.loop_models])
         self._check(self._lib.hinf_batch(N, U.ctypes.data, out.ctypes.data, ptrs), "batch")
         return out, loops
+
+    def objective_batch(self, U: np.ndarray) -> np.ndarray:
+        """The objective alone for N candidates (the fused sigma-max, for benchmarks)."""
+        U = np.ascontiguousarray(U, dtype=float)
+        out = np.empty(U.shape[0])
+        self._check(self._lib.hinf_objective_batch(U.shape[0], U.ctypes.data, out.ctypes.data),
+                    "objective_batch")
+        return out
 
     def rows(self, u, idx=None) -> np.ndarray:
         u = np.ascontiguousarray(u, dtype=float).ravel()

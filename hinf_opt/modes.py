@@ -273,6 +273,42 @@ def mode_jacobian(lam, vl, vr, spec: ModeSpec, m: int | None = None):
     return vals, J
 
 
+def _eig_left_right(A: np.ndarray):
+    """``scipy.linalg.eig(A, left=True, right=True)`` (the same LAPACK dgeev and the same
+    complex eigenvectors) without its per-call checks, for the IPOPT callbacks."""
+    n = A.shape[0]
+    if n == 0 or A.dtype != np.float64 or not A.flags.c_contiguous and not A.flags.f_contiguous:
+        return scipy.linalg.eig(A, left=True, right=True)
+    if n not in _GEEV:  # scipy's own workspace query (the same blocking, the same bits)
+        import scipy.linalg.lapack as lapack
+        from scipy.linalg._decomp import _compute_lwork
+
+        geev, geev_lwork = lapack.get_lapack_funcs(("geev", "geev_lwork"), (A,))
+        _GEEV[n] = (geev, _compute_lwork(geev_lwork, n, compute_vl=1, compute_vr=1))
+    geev, lwork = _GEEV[n]
+    wr, wi, vl, vr, info = geev(A, lwork=lwork, compute_vl=1, compute_vr=1, overwrite_a=0)
+    if info != 0:
+        return scipy.linalg.eig(A, left=True, right=True)
+    lam = wr + 1j * wi
+    if np.all(wi == 0.0):
+        return lam, vl, vr
+    return lam, _complex_vectors(vl, wi), _complex_vectors(vr, wi)
+
+
+_GEEV: dict = {}
+
+
+def _complex_vectors(v: np.ndarray, wi: np.ndarray) -> np.ndarray:
+    """LAPACK's real eigenvector storage (a conjugate pair as the real and imaginary parts in
+    consecutive columns) as complex columns, as scipy's _make_complex_eigvecs."""
+    out = v.astype(complex)
+    j = np.flatnonzero(wi > 0)
+    if j.size:
+        out[:, j] = v[:, j] + 1j * v[:, j + 1]
+        out[:, j + 1] = np.conj(out[:, j])
+    return out
+
+
 class _EigCache:
     """The eigen-decomposition of the last few matrices (value and Jacobian calls of IPOPT
     come at the same point)."""
@@ -289,8 +325,7 @@ class _EigCache:
                 self.hits += 1
                 return v
         self.misses += 1
-        lam, vl, vr = scipy.linalg.eig(A, left=True, right=True)
-        v = (lam, vl, vr)
+        v = _eig_left_right(A)
         self.items.insert(0, (key, v))
         del self.items[self.size:]
         return v
@@ -394,6 +429,7 @@ class ModeRows(ca.Callback):
         self.m = n_mode_rows(self.n)
         self.fd_hessian = fd_hessian
         self.cache = _EigCache()
+        self._last = None
         self._jac = None
         self.construct(name, {"enable_fd": False})
 
@@ -417,11 +453,17 @@ class ModeRows(ca.Callback):
         return np.asarray(a).reshape(self.n, self.n, order="F")
 
     def eval(self, arg):
-        A = self._A(arg[0])
+        a = np.asarray(arg[0])
+        key = a.tobytes()
+        if self._last is not None and self._last[0] == key:  # g again at the same point
+            return [self._last[1]]
+        A = self._A(a)
         if not np.all(np.isfinite(A)):
             return [np.full(self.n_rows, np.inf)]
         lam, _, _ = self.cache.get(A)
-        return [np.concatenate([mode_values(lam, s, self.m) for s in self.specs])]
+        vals = np.concatenate([mode_values(lam, s, self.m) for s in self.specs])
+        self._last = (key, vals)
+        return [vals]
 
     def has_jacobian(self):
         return True

@@ -378,17 +378,31 @@ def parse_linear_combination(text: str) -> dict[str, float]:
     return out
 
 
-def _freqresp(A, B, C, D, omega, *, chunk: int = 256) -> np.ndarray:
+def _freqresp(A, B, C, D, omega, *, chunk: int | None = None) -> np.ndarray:
     """C (j w I - A)^-1 B + D for every w (shape (len(omega), p, m)), by batched LU solves in
-    chunks of ``chunk`` frequencies (memory O(chunk n^2), not O(len(omega) n^2)).
+    chunks of ``chunk`` frequencies (default: 256, fewer for large n so that a chunk's matrices
+    take at most about 64 MB; memory O(chunk n^2), not O(len(omega) n^2)).  BLAS runs on one
+    thread for n > 64 (OpenBLAS's threads only contend on these batched small solves).
 
     A pole of A on the imaginary axis at a grid frequency makes the response infinite there:
     `ModelError` naming the frequency (move that grid point or the pole)."""
     omega = np.asarray(omega, dtype=float).ravel()
     n = A.shape[0]
-    p, m = C.shape[0], B.shape[1]
     if n == 0:
         return np.broadcast_to(D.astype(complex), (omega.size,) + D.shape).copy()
+    if chunk is None:
+        chunk = int(max(1, min(256, 64e6 // (16 * n * n))))
+    if n > 64:
+        from .batch import blas_threads_limited
+
+        with blas_threads_limited():
+            return _freqresp_chunks(A, B, C, D, omega, chunk)
+    return _freqresp_chunks(A, B, C, D, omega, chunk)
+
+
+def _freqresp_chunks(A, B, C, D, omega, chunk):
+    n = A.shape[0]
+    p, m = C.shape[0], B.shape[1]
     out = np.empty((omega.size, p, m), dtype=complex)
     Bc = B.astype(complex)
     eye = np.eye(n)
@@ -401,7 +415,8 @@ def _freqresp(A, B, C, D, omega, *, chunk: int = 256) -> np.ndarray:
             bad = [float(wi) for wi in w if np.linalg.matrix_rank(1j * wi * eye - A) < n]
             raise ModelError(f"the system has a pole on the imaginary axis at a grid frequency "
                              f"({', '.join(f'{b:g}' for b in bad[:3])} rad/s): its frequency "
-                             "response is infinite there; remove that frequency from the grid")
+                             "response is infinite there; remove that frequency from the "
+                             "grid") from None
         out[k:k + chunk] = C[None] @ X + D[None]
     if not np.all(np.isfinite(out)):
         raise ModelError("the frequency response is not finite on the grid (a pole on or "

@@ -1,10 +1,27 @@
-"""Solvers: all take a TuningProblem and return the common Result."""
+"""Solvers: all take a TuningProblem and return the common Result.
 
-from .ipopt import IpoptMultistart
-from .others import CMAES, DifferentialEvolution
-from .pbil import PBIL
+The solver modules load on first use (PEP 562), so that importing a submodule such as
+``hinf_opt.solvers.pbil_core`` (the thesis' PBIL policies) does not load IPOPT's process pool.
+"""
+
+import importlib
 
 __all__ = ["IpoptMultistart", "PBIL", "CMAES", "DifferentialEvolution", "solve"]
+
+_WHERE = {"IpoptMultistart": ".ipopt", "CMAES": ".others", "DifferentialEvolution": ".others",
+          "PBIL": ".pbil"}
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        value = getattr(importlib.import_module(_WHERE[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
 
 
 def solve(problem, solver):

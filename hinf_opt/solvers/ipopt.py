@@ -322,7 +322,7 @@ class _Solver:
 
     WINDOW = 3        # rows either side of a local peak
     COVER = 16        # a coarse cover of about this many rows per row curve
-    BUCKET = 16       # active-set sizes are rounded up to multiples of this (few NLPs to build)
+    BUCKET = 8        # active-set sizes are rounded up to multiples of this (few NLPs to build)
     GROW_TOL = 1e-6   # a dropped row this much (relative) above the accepted level regrows
     INTERRUPT_TOL = 0.02  # during a solve: a dropped row this much above stops it and regrows
     MAX_SOLVES = 8    # the last one (if reached) sees every row
@@ -419,7 +419,7 @@ class _Solver:
         s2 = self.all_rows(u0)
         idx = self._pad(self._peaks(s2), s2) if self.use_active else np.arange(self.n_all)
         state = _StartState(self.opts.stall_iterations)
-        x_start, lam = u0, None
+        x_start = u0
         iters = evals = solves = 0
         raw, stats = "unknown", {}
         cands = []
