@@ -550,7 +550,7 @@ int hinf_value_grad(const double* u, double* f, double* grad) {
 
 _LOCK = threading.Lock()
 _STATUS = {"status": "not tried"}
-FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared"]
+FLAGS = ["-O1", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared"]
 
 
 def jit_enabled() -> bool:
@@ -601,7 +601,7 @@ def _compile(src: str) -> ctypes.CDLL:
 # the compiled objective of one problem
 # ---------------------------------------------------------------------------------------------
 
-LOOP_MATRIX_MAX = 64  # loop matrices up to this size are assembled in the compiled batch
+LOOP_MATRIX_MAX = 32  # loop matrices up to this size are assembled in the compiled batch
 _P = ctypes.c_void_p
 _L = ctypes.c_long
 
@@ -667,6 +667,8 @@ class FusedObjective:
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         src = "#include <math.h>\n#include <stdlib.h>\n" + src + "\n"
+        # CasADi's parts compile at -O1 (straight-line code), the kernels and drivers at -O3
+        src += '\n#pragma GCC optimize ("O3")\n'
         kv_cases, kg_cases = [], []
         for r, g in enumerate(groups):
             if g.kernel is None:

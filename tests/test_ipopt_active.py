@@ -1,0 +1,77 @@
+"""IPOPT on an active set of frequency rows (solvers/ipopt.py `_Solver`) and the mode rows as a
+callback of vec(A) (modes.ModeRows).
+
+Checks: the active set is a strict subset of the rows yet every returned design's objective is
+the full problem's (all rows, recomputed independently by `Problem.objective`); the accepted
+point has no row outside the final set above the set's maximum; ModeRows' values and chained
+Jacobian equal ModeBlock's (the callback it replaces in the NLP) to 1e-12, and its Jacobian
+matches central differences (h = 1e-7 on A, 1e-5 relative).
+"""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import hinf_opt as ho
+from hinf_opt.modes import ModeRows, ModeSpec
+from hinf_opt.solvers.ipopt import IpoptMultistart, _Solver
+
+
+@pytest.fixture(scope="module")
+def smib():
+    return ho.cases.load("smib").problem("thesis")
+
+
+def test_active_rows_give_the_full_problems_answer(smib):
+    ms = IpoptMultistart(starts=2, seed=1, processes=1)
+    s = _Solver(smib, ms)
+    assert s.use_active
+    for i, u0 in enumerate(ms.start_points(smib)):
+        o = s.run(u0, i)
+        assert o["active_rows"] < smib.n_sigma
+        theta = np.asarray(o["theta"])
+        assert o["objective"] == pytest.approx(smib.objective(theta), rel=1e-12)
+        assert o["feasible"] and o["objective"] < 1.2
+
+
+def test_peaks_and_padding(smib):
+    s = _Solver(smib, IpoptMultistart(starts=1, seed=0, processes=1))
+    s2 = s.all_rows(smib.to_unit(smib.x0))
+    idx = s._peaks(s2)
+    k = int(np.argmax(s2))
+    assert k in idx and np.all(np.diff(idx) > 0)
+    assert set(range(max(0, k - s.WINDOW), min(s2.size, k + s.WINDOW + 1))) <= set(idx)
+    padded = s._pad(idx, s2)
+    assert padded.size % s.BUCKET == 0 and set(idx) <= set(padded)
+
+
+def test_mode_rows_match_mode_block(smib):
+    m = smib.models[0]
+    specs = smib.mode_specs_nlp(m.name)
+    fun = smib.a_loop[m.name]
+    n = int(round(np.sqrt(fun.size1_out(0))))
+    rows = ModeRows("r", n, specs + [ModeSpec(0.1, 0.0, (1.0, 8.0), True)], fd_hessian=False)
+    block = smib.mode_block(m.name, specs + [ModeSpec(0.1, 0.0, (1.0, 8.0), True)],
+                            fd_hessian=False)
+    u = ca.MX.sym("u", smib.n_params)
+    f_rows = ca.Function("a", [u], [rows(fun(u)), ca.jacobian(rows(fun(u)), u)])
+    f_block = ca.Function("b", [u], [block(u), ca.jacobian(block(u), u)])
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        u0 = rng.uniform(size=smib.n_params)
+        v1, J1 = (np.asarray(x) for x in f_rows(u0))
+        v2, J2 = (np.asarray(x) for x in f_block(u0))
+        np.testing.assert_allclose(v1, v2, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(J1, J2, rtol=1e-12, atol=1e-12 * np.max(np.abs(J2)))
+        a0 = np.asarray(fun(u0)).ravel()
+        A = a0.reshape(n, n, order="F")
+        lam = np.linalg.eigvals(A)
+        if np.min(np.abs(lam[:, None] - lam[None, :]) + np.eye(n) * 1e9) < 1e-3:
+            continue  # nearly repeated modes: differences are not meaningful
+        a = ca.MX.sym("a", n * n)
+        J = np.asarray(ca.Function("j", [a], [ca.jacobian(rows(a), a)])(a0))
+        val = ca.Function("v", [a], [rows(a)])
+        h = 1e-7
+        fd = np.column_stack([(np.asarray(val(a0 + h * e)) - np.asarray(val(a0 - h * e))).ravel()
+                              / (2 * h) for e in np.eye(n * n)])
+        assert np.max(np.abs(J - fd)) <= 1e-5 * max(1.0, np.max(np.abs(J)))
