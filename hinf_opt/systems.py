@@ -381,8 +381,8 @@ def parse_linear_combination(text: str) -> dict[str, float]:
 def _freqresp(A, B, C, D, omega, *, chunk: int | None = None) -> np.ndarray:
     """C (j w I - A)^-1 B + D for every w (shape (len(omega), p, m)), by batched LU solves in
     chunks of ``chunk`` frequencies (default: 256, fewer for large n so that a chunk's matrices
-    take at most about 64 MB; memory O(chunk n^2), not O(len(omega) n^2)).  BLAS runs on one
-    thread for n > 64 (OpenBLAS's threads only contend on these batched small solves).
+    take at most about 64 MB; memory O(chunk n^2), not O(len(omega) n^2)).  Above 64 states
+    one Schur form and triangular solves (`_freqresp_schur`), BLAS on one thread.
 
     A pole of A on the imaginary axis at a grid frequency makes the response infinite there:
     `ModelError` naming the frequency (move that grid point or the pole)."""
@@ -392,12 +392,51 @@ def _freqresp(A, B, C, D, omega, *, chunk: int | None = None) -> np.ndarray:
         return np.broadcast_to(D.astype(complex), (omega.size,) + D.shape).copy()
     if chunk is None:
         chunk = int(max(1, min(256, 64e6 // (16 * n * n))))
-    if n > 64:
+    if n > SCHUR_MIN:
         from .batch import blas_threads_limited
 
         with blas_threads_limited():
-            return _freqresp_chunks(A, B, C, D, omega, chunk)
+            return _freqresp_schur(A, B, C, D, omega)
     return _freqresp_chunks(A, B, C, D, omega, chunk)
+
+
+SCHUR_MIN = 64  # above this many states the response goes through one Schur form
+
+
+def _freqresp_schur(A, B, C, D, omega, *, budget: float = 64e6) -> np.ndarray:
+    """Large n: the complex Schur form A = Z T Z^H once (O(n^3)), then per frequency a
+    triangular solve (jw I - T) X = Z^H B by back substitution vectorised over frequencies
+    (O(n^2) each, instead of an O(n^3) LU per frequency); memory in chunks of frequencies of at
+    most ``budget`` bytes.  Backward stable like the LU route; agrees with it to rounding times
+    the conditioning of jw I - A (tests/test_fused.py)."""
+    import scipy.linalg
+
+    n = A.shape[0]
+    p, m = C.shape[0], B.shape[1]
+    T, Z = scipy.linalg.schur(np.asarray(A, float), output="complex")
+    Bt = Z.conj().T @ B
+    Ct = C @ Z
+    diag = np.diag(T)
+    out = np.empty((omega.size, p, m), dtype=complex)
+    step = int(max(1, budget // (16 * n * max(m, 1) * 2)))
+    for k0 in range(0, omega.size, step):
+        w = omega[k0:k0 + step]
+        d = 1j * w[:, None] - diag[None, :]  # (F, n): the diagonal of jw I - T
+        if np.any(d == 0):
+            raise ModelError("the system has a pole on the imaginary axis at a grid frequency: "
+                             "its frequency response is infinite there; remove that frequency "
+                             "from the grid")
+        X = np.empty((w.size, n, m), dtype=complex)
+        for i in range(n - 1, -1, -1):  # (jw - T_ii) x_i = b_i + sum_{j > i} T_ij x_j
+            r = np.broadcast_to(Bt[i], (w.size, m)).copy()
+            if i < n - 1:
+                r += np.einsum("j,fjm->fm", T[i, i + 1:], X[:, i + 1:, :])
+            X[:, i, :] = r / d[:, i, None]
+        out[k0:k0 + step] = Ct[None] @ X + D[None]
+    if not np.all(np.isfinite(out)):
+        raise ModelError("the frequency response is not finite on the grid (a pole on or "
+                         "numerically at the imaginary axis)")
+    return out
 
 
 def _freqresp_chunks(A, B, C, D, omega, chunk):

@@ -326,6 +326,7 @@ class _Solver:
     GROW_TOL = 1e-6   # a dropped row this much (relative) above the accepted level regrows
     INTERRUPT_TOL = 0.02  # during a solve: a dropped row this much above stops it and regrows
     MAX_SOLVES = 8    # the last one (if reached) sees every row
+    RESET_STALL = False  # measured: resetting costs iterations for no better endings
     WARM = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
             "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-4}
 
@@ -471,7 +472,8 @@ class _Solver:
             if lam_g is not None and self.WARM:
                 warm = (lam_x, dict(zip(idx.tolist(), lam_g[:idx.size])), lam_g[idx.size:])
             idx = self._pad(np.union1d(idx, new), full)
-            state.last_improvement = state.iter  # the grown problem gets its own stall window
+            if self.RESET_STALL:  # the grown problem gets its own stall window
+                state.last_improvement = state.iter
         theta, ev, tracked = self._final(cands, state)
         status = STATUS.get(raw, raw)
         if status == "interrupted" and state.stalled:
