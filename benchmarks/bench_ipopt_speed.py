@@ -46,7 +46,7 @@ def main():
     ap.add_argument("--reps", type=int, default=2)
     a = ap.parse_args()
     print(load())
-    best = {"smib": 0.8892, "wscc_3m9b": 1.3616}
+    best = {"smib": 0.8892, "wscc_3m9b": 1.0525}  # best known (README), default variants
     env = {"HINF_OPT_THREADS": "1"}
     for case in a.cases.split(","):
         ratios = []
