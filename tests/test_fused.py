@@ -71,8 +71,12 @@ def test_thesis_cases_match_mx_rows(all_cases, name):
 
 
 def test_thesis_evaluations_unchanged(all_cases):
-    """Objective, min damping, violation and controller poles of whole candidates: compiled
-    route vs the MX route (HINF_OPT_JIT=0's), 1e-12 relative."""
+    """Objective and controller poles of whole candidates: compiled route vs the MX route
+    (HINF_OPT_JIT=0's), 1e-12 relative (bit for bit in fact).  Min damping, largest real part
+    and violation come from eigenvalues of loop matrices that the compiled route assembles in C
+    (no FMA) where numpy's matmul uses OpenBLAS (FMA): entries differ in the last bit, the
+    eigenvalues by about cond x 1e-16 (observed up to 1.5e-12 relative, 2e-13 absolute, on
+    the thesis cases): 1e-10 relative, 1e-13 absolute."""
     rng = np.random.default_rng(7)
     for name in ("smib", "wscc_3m9b", "eskom_2pss"):
         case = all_cases[name]
@@ -81,8 +85,10 @@ def test_thesis_evaluations_unchanged(all_cases):
         fused.disable(p2)
         U = rng.uniform(size=(40, p1.n_params))
         a, b = p1.evaluate_unit_batch(U), p2.evaluate_unit_batch(U)
-        for k in ("objective", "min_damping", "violation", "controller_max_real", "max_real"):
-            np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=1e-14, err_msg=k)
+        for k in ("objective", "controller_max_real"):
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-12, atol=0, err_msg=k)
+        for k in ("min_damping", "violation", "max_real"):
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-10, atol=1e-13, err_msg=k)
 
 
 def structures_problem(d22):
