@@ -485,7 +485,6 @@ class _Solver:
                 "iterations": iters, "evaluations": evals,
                 "seconds": time.perf_counter() - t0, "theta": theta.tolist(),
                 "best_iterate": tracked, "solves": solves, "active_rows": int(idx.size),
-                "_history": state.history,
                 "theta0": pr.from_unit(u0).tolist()}
 
     def _choose(self, cands, state):
@@ -517,7 +516,6 @@ class _StartState:
         self.iter = 0
         self.last_improvement = 0
         self.stalled = False
-        self.history: list = []  # best feasible (scaled) objective after each iteration
 
 
 class _Tracker(ca.Callback):
@@ -589,7 +587,6 @@ class _Tracker(ca.Callback):
                 if f < st.best_f * (1 - 1e-6):
                     st.last_improvement = st.iter
                 st.best_f, st.best = f, x.copy()
-        st.history.append((st.best_f, float(f), float(np.max(rest)) if rest.size else 0.0))
         if self.grow is not None:
             return [1]  # stop: the active set grows and IPOPT goes on from here
         if st.stall and st.best is not None and st.iter - st.last_improvement >= st.stall:
