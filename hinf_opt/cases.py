@@ -7,6 +7,7 @@ thesis controllers, eigenvalue tables and reference values.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,6 +75,16 @@ def model_path(name_or_path) -> Path:
                          "the path of a model file: a name ending in .json or containing a "
                          f"'{os.sep}', e.g. ./{name}.json)")
     return _models_dir() / f"{name}.json"
+
+
+def title(name_or_path) -> str:
+    """A case's title, read from its model file without building the case (no python-control:
+    what ``hinf-opt cases`` lists)."""
+    path = model_path(name_or_path)
+    try:
+        return str(json.loads(path.read_text()).get("title", ""))
+    except json.JSONDecodeError as exc:
+        raise ModelError(f"not valid JSON ({exc})", source=str(path)) from None
 
 
 def load(name_or_path) -> "Case":

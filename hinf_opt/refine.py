@@ -6,7 +6,7 @@ the report gives every objective term's exact H-infinity norm and its peak frequ
 (`reporting.term_norms`).  Refinement adds those peak frequencies, of the best design and of the
 next best distinct designs the solver kept, to the terms' grids (a peak at DC adds a few
 frequencies below the grid), and re-solves with IPOPT from those designs on the refined
-problem; it stops when the best design is certified (sampled = exact within the tolerance) or
+problem (with x0 and seeded samples added when the solver kept fewer than 4 distinct designs); it stops when the best design is certified (sampled = exact within the tolerance) or
 after ``rounds`` rounds.  Each round is kept in ``Result.extra["refinement"]``.
 
 Enable with ``refine=N`` (or True = 3 rounds) on any solver, ``Problem(..., refine=N)``, or
@@ -26,6 +26,7 @@ from .terms import Hinf
 __all__ = ["refinable", "refine_result", "refined_problem", "rounds_of"]
 
 DEFAULT_ROUNDS = 3
+MIN_STARTS = 4  # re-solve from at least this many points (designs first, then x0 and samples)
 
 
 def rounds_of(solver, problem) -> int:
@@ -95,6 +96,10 @@ def refine_result(solver, problem, result, rounds: int):
         prob = new
         base = IpoptMultistart(**_ipopt_options(solver))
         starts = np.array([prob.to_unit(th) for th in designs])
+        if len(designs) < MIN_STARTS:  # too few distinct designs: add x0 and seeded samples
+            more = IpoptMultistart(starts=MIN_STARTS - len(designs), include_x0=True,
+                                   seed=getattr(solver, "seed", 0)).start_points(prob)
+            starts = np.vstack([starts, more])
         try:
             r = base.solve_from(prob, starts)
         except KeyboardInterrupt:  # keep the finished solve; say the refinement was cut short
@@ -115,7 +120,7 @@ def refine_result(solver, problem, result, rounds: int):
                                                 problem.objective_terms)],
                     "objective": r.objective, "hinf_exact": r.hinf_exact,
                     "certified": r.certified, "evaluations": r.evaluations,
-                    "starts": len(designs)})
+                    "starts": int(starts.shape[0])})
         best = r
         if cut:
             best.extra["refinement_interrupted"] = True
@@ -140,8 +145,8 @@ def _designs(problem, result, n: int = 4, pool: int = 32):
     from .reporting import term_norms
 
     out = [np.asarray(result.theta, float)]
-    cands = [h for h in result.history if isinstance(h, dict) and "theta" in h and
-             h.get("feasible")]
+    rows = list(result.history) + list((result.extra or {}).get("polish", []) or [])
+    cands = [h for h in rows if isinstance(h, dict) and "theta" in h and h.get("feasible")]
     cands.sort(key=lambda h: h.get("objective", math.inf))
     scored = []
     for h in cands[:pool]:

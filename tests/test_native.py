@@ -363,6 +363,8 @@ def test_disabled_by_environment(tmp_path):
 NO_WRITES = textwrap.dedent("""
     import os, sys
     import numpy as np
+    import control  # noqa: F401  (python-control imports matplotlib, which writes its font
+    # cache on first import: that is matplotlib's, sent to MPLCONFIGDIR, before the hook)
     import hinf_opt as ho  # imports hinf_opt.native; the kernel is imported on first use
 
     def mapped():

@@ -267,8 +267,8 @@ class PBIL:
                          message_more=f"; polish stopped: {exc}")
         u_best = to_problem(np.asarray(core.best.x, float)[None])[0]
         extra_more = {"polish": [{k: h[k] for k in ("status", "objective", "min_damping",
-                                                    "feasible", "iterations")}
-                                 for h in pol.history],
+                                                    "feasible", "iterations", "theta")
+                                  if k in h} for h in pol.history],
                       "polish_evaluations": pol.evaluations}
         pe = problem.evaluate(pol.theta)
         be = problem.evaluate(problem.from_unit(u_best))
