@@ -300,12 +300,62 @@ def unmet_constraints(problem, theta, ev=None) -> list[str]:
     return msgs
 
 
+def active_set(problem, theta, *, rel: float = 1e-3) -> dict:
+    """Which constraints and bounds hold the design where it is: objective frequencies within
+    ``rel`` of the maximum (the peaks that tie), modes at their damping floor or stability
+    margin, controller pole conditions at zero, parameters at a bound."""
+    from .modes import damping_of
+
+    theta = problem.check_theta(theta)
+    u = problem.to_unit(theta)
+    out: dict = {"peaks": [], "damping": [], "stability": [], "controller": [], "bounds": []}
+    rows = problem.sigma_rows(theta)
+    rows = rows if isinstance(rows, list) else list(rows)
+    pairs = [(ti, m) for (ti, m, _r) in problem.symbolic.rows
+             if any(problem.terms[ti] is t for t in problem.objective_terms)]
+    top = max(float(np.max(r)) for r in rows)
+    for (ti, m), r in zip(pairs, rows):
+        t = problem.terms[ti]
+        hit = np.flatnonzero(r >= top * (1 - rel))
+        out["peaks"] += [{"term": t.name, "model": m, "frequency": float(t.grid[i]),
+                          "value": float(r[i])} for i in hit[:8]]
+    for mname in problem.model_names:
+        lam = problem.loop_eigenvalues(theta, mname)
+        d_terms, s_terms = problem._terms_on(mname)
+        z = damping_of(lam)
+        for c in d_terms:
+            sel = np.abs(z - c.zeta) <= 1e-3 * max(c.zeta, 1e-3)
+            if c.band is not None:
+                sel &= (np.abs(lam.imag) >= c.band[0]) & (np.abs(lam.imag) <= c.band[1])
+            out["damping"] += [{"model": mname, "eigenvalue": [float(x.real), float(x.imag)],
+                                "damping": float(zz), "floor": c.zeta}
+                               for x, zz in zip(lam[sel], z[sel]) if x.imag >= 0]
+        for c in s_terms:
+            sel = np.abs(lam.real + c.margin) <= 1e-6 * max(1.0, c.margin * 1e3)
+            out["stability"] += [{"model": mname, "eigenvalue": [float(x.real), float(x.imag)],
+                                  "margin": c.margin} for x in lam[sel] if x.imag >= 0]
+    g, labels = problem.controller_conditions_fn()
+    if g is not None:
+        vals = np.asarray(g(u)).ravel()
+        out["controller"] = [{"condition": lab, "value": float(v)}
+                             for lab, v in zip(labels, vals) if v >= -1e-6]
+    for name, ui in zip(problem.param_names, u):
+        if ui <= 1e-9 or ui >= 1 - 1e-9:
+            out["bounds"].append({"parameter": name, "at": "lower" if ui <= 1e-9 else "upper"})
+    return out
+
+
 def make_result(problem, theta, *, solver: str, status: str, message: str, evaluations: int,
                 wall_time_s: float, seed=None, settings=None, history=None, extra=None):
     from .result import Result
 
     theta = problem.check_theta(np.clip(theta, problem.lower, problem.upper))
     rep = report(problem, theta)
+    extra = dict(extra or {})
+    try:
+        extra.setdefault("active", active_set(problem, theta))
+    except Exception as exc:  # noqa: BLE001 - a diagnostic must not lose a result
+        extra.setdefault("active", {"error": f"{type(exc).__name__}: {exc}"})
     return Result(
         solver=solver, status=status, message=message, problem=problem.name,
         variant=problem.variant, names=list(problem.param_names), theta=theta.tolist(),
@@ -316,7 +366,7 @@ def make_result(problem, theta, *, solver: str, status: str, message: str, evalu
         violation=rep["violation"], unmet=rep["unmet"], evaluations=int(evaluations),
         wall_time_s=float(wall_time_s), seed=seed,
         settings={"problem": problem_settings(problem), "solver": settings or {}},
-        history=history or [], extra=extra or {}, certified=rep["certified"],
+        history=history or [], extra=extra, certified=rep["certified"],
         certification=rep["certification"], models=rep["models"],
         fixed_modes=rep["fixed_modes"])
 

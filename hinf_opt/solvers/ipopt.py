@@ -649,6 +649,8 @@ class _Solver:
                 state.last_improvement = state.iter
         theta, ev, tracked = self._final(cands, state)
         status = STATUS.get(raw, raw)
+        it = stats.get("iterations") or {}
+        kkt = {k: float(it[k][-1]) for k in ("inf_pr", "inf_du") if it.get(k)}
         if status == "interrupted" and state.stalled:
             status = "stalled"  # stopped by us: no progress in stall_iterations at a feasible point
         return {"start": index, "status": status, "ipopt_status": raw,
@@ -658,6 +660,7 @@ class _Solver:
                 "iterations": iters, "evaluations": evals,
                 "seconds": time.perf_counter() - t0, "theta": theta.tolist(),
                 "best_iterate": tracked, "solves": solves, "active_rows": int(idx.size),
+                "kkt": kkt,  # IPOPT's last primal / dual infeasibility (scaled NLP)
                 "theta0": pr.from_unit(u0).tolist()}
 
     def _choose(self, cands, state):
