@@ -1,0 +1,106 @@
+"""``hinf-opt bench``: the benchmark sweep and its report.
+
+The lead wires it into ``hinf_opt/cli.py`` with one line next to the other sub-parsers::
+
+    from .bench.cli import add_bench_parser; add_bench_parser(sub)
+
+(``sub`` being the ``add_subparsers()`` object); the parser sets ``func`` to `run`, which takes
+the parsed namespace and returns the exit code.  ``python -m hinf_opt.bench`` runs it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["add_bench_parser", "run", "main", "QUICK_BUDGETS", "FULL_PROBLEMS"]
+
+#: ``--quick``: three thesis cases, the small generated SOF instances, IPOPT and PBIL, 3 seeds
+#: (about 5 minutes on 2 shared cores)
+QUICK_BUDGETS = {"smib/thesis": 600, "wscc_3m9b/constrained": 600, "eskom_2pss/well_posed": 120,
+                 "sof/n4m2p1/s1": 300, "sof/n8m2p2/s2": 300}
+QUICK_SOLVERS = "ipopt,pbil"
+QUICK_SEEDS = 3
+
+#: the default (full) run: every thesis problem and generated family
+FULL_PROBLEMS = "thesis,sof,power"
+
+
+def add_bench_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``bench`` sub-command to an argparse ``subparsers`` object; return its parser."""
+    p = subparsers.add_parser(
+        "bench", help="benchmark the solvers over problems x seeds at equal budgets",
+        description="Run problems x solvers x seeds at equal evaluation budgets, appending each "
+                    "finished run to OUT/runs.jsonl (an interrupted sweep resumes), then write "
+                    "the report (OUT/report.md, OUT/report.html, OUT/figures/*.png).")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a smoke run: {', '.join(QUICK_BUDGETS)}; solvers {QUICK_SOLVERS}; "
+                        f"{QUICK_SEEDS} seeds (a few minutes)")
+    p.add_argument("--problems", default=None,
+                   help="comma-separated problem or family names (thesis, sof, power, "
+                        "compleib:<path or dir>, smib/thesis, sof/n12m2p3/s3, power/m4/s1, ...); "
+                        f"default {FULL_PROBLEMS}")
+    p.add_argument("--solvers", default=None,
+                   help="comma-separated: ipopt, pbil, pbil+ipopt, cmaes, de (default all)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default 20)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--budget", type=int, default=None,
+                   help="evaluations per run for every problem (default: each problem's own)")
+    p.add_argument("--budget-scale", type=float, default=1.0,
+                   help="multiply every problem's default budget")
+    p.add_argument("--out", default="bench-out", help="output directory (default bench-out)")
+    p.add_argument("--scheduler", default="local",
+                   help="'local' (processes on this machine) or a Dask scheduler address "
+                        "(tcp://host:8786; needs the extra hinf-opt[dask])")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: the machine's cores, at most 2)")
+    p.add_argument("--no-report", action="store_true", help="run only, write no report")
+    p.add_argument("--report-only", action="store_true",
+                   help="write the report from OUT/runs.jsonl without running anything")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run)
+    return p
+
+
+def _tasks(args):
+    from .runner import plan
+
+    if args.quick:
+        problems = args.problems or ",".join(QUICK_BUDGETS)
+        return plan(problems, args.solvers or QUICK_SOLVERS,
+                    args.seeds or QUICK_SEEDS, first_seed=args.first_seed,
+                    budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
+                    budget_scale=args.budget_scale)
+    return plan(args.problems or FULL_PROBLEMS, args.solvers, args.seeds or 20,
+                first_seed=args.first_seed, budget=args.budget, budget_scale=args.budget_scale)
+
+
+def run(args) -> int:
+    import os
+
+    from .runner import RunStore, sweep
+
+    os.environ.setdefault("HINF_OPT_THREADS", "1")
+    out = Path(args.out)
+    if args.report_only:
+        records = RunStore(out / "runs.jsonl").load(repair=False)
+    else:
+        tasks = _tasks(args)
+        workers = args.workers or min(os.cpu_count() or 1, 2)
+        records = sweep(tasks, out, scheduler=args.scheduler, workers=workers,
+                        progress=not args.quiet)
+    if not args.no_report:
+        from .report import write_report
+
+        paths = write_report(records, out, quick=args.quick)
+        print(f"report: {paths['markdown']} and {paths['html']}", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="hinf-opt")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_bench_parser(sub)
+    args = ap.parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
+    return args.func(args)

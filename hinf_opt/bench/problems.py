@@ -1,0 +1,286 @@
+"""Benchmark problems: named, seeded, rebuilt from their name in any worker process.
+
+Names (a family name selects the family's default instances):
+
+- ``<case>/<variant>``: a thesis case (`hinf_opt.cases`), e.g. ``smib/thesis``,
+  ``wscc_3m9b/constrained``; ``thesis`` selects `THESIS`, a bare case name its variants in
+  `THESIS`.
+- ``sof/n<states>m<inputs>p<outputs>/s<seed>``: `hinf_opt.families.random_sof` (open-loop
+  unstable static output feedback, minimise the sampled norm of every exogenous -> performance
+  channel subject to ``Stable(1e-3)``); ``sof`` selects `SOF`.
+- ``power/m<machines>/s<seed>``: `hinf_opt.families.power_system_problem` (one two-stage lead-lag
+  PSS per machine, light and heavy loading, ``Damping(0.15, band=(0.6, 16))`` and ``Stable(1e-4)``
+  both with ``exclude_fixed=True``); ``power`` selects `POWER`.
+- ``compleib:<path>``: a COMPleib-format .mat file (`hinf_opt.loaders.load_compleib`), static
+  output feedback with gains in [-gain_bound, gain_bound], the sampled norm of w -> z on a grid
+  covering the plant's poles, ``Stable(1e-3)``; ``compleib:<directory>`` selects every ``*.mat``
+  in it.
+
+Every problem has a default evaluation budget (`BenchProblem.budget`), the same for every
+solver on it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ModelError
+
+__all__ = ["BenchProblem", "THESIS", "SOF", "POWER", "FAMILIES", "resolve", "get", "build",
+           "references", "full_order_reference"]
+
+
+@dataclass(frozen=True)
+class BenchProblem:
+    """A benchmark problem: ``name`` (unique, rebuilds it), ``family``, default ``budget``
+    (objective evaluations per run), ``tier`` (0 cheap .. 2 expensive: the order a sweep runs
+    them in) and ``pbil`` (the thesis script's PBIL settings, where there are some)."""
+
+    name: str
+    family: str
+    budget: int
+    tier: int = 0
+    pbil: dict = field(default_factory=dict, compare=False, hash=False)
+
+    def build(self):
+        return build(self.name)
+
+
+#: thesis problems: (budget in objective evaluations per run for every solver, tier).  The
+#: thesis PBIL budgets are 3000 (3M9B), 6400 (Eskom), 9000 (ch. 3); ours are smaller where one
+#: IPOPT evaluation (with its Jacobian) costs 0.4-0.7 s on this machine (ch3_siso, Eskom).  The
+#: Eskom "thesis" variants are degenerate (every design scores W1(0) ~ 999.8: only feasibility
+#: counts), so they come last (tier 3).
+_THESIS_BUDGETS = {
+    "smib/thesis": (2000, 0), "smib/well_posed": (2000, 0),
+    "wscc_3m9b/constrained": (2000, 0), "wscc_3m9b/well_posed": (2000, 0),
+    "ch3_siso/thesis": (400, 2),
+    "eskom_2pss/well_posed": (300, 2), "eskom_pss_gov/well_posed": (300, 2),
+    "eskom_2pss/thesis": (300, 3), "eskom_pss_gov/thesis": (300, 3),
+}
+THESIS = list(_THESIS_BUDGETS)
+
+#: the default generated instances: {name: (budget, tier)}; the budgets follow the cost of one
+#: IPOPT evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines)
+_GENERATED = {
+    "sof/n4m2p1/s1": (500, 0), "sof/n8m2p2/s2": (800, 0), "sof/n12m2p3/s3": (1000, 1),
+    "sof/n20m3p2/s4": (1000, 1), "sof/n30m2p2/s5": (800, 1), "sof/n40m3p3/s6": (800, 1),
+    "sof/n60m4p4/s7": (600, 2),
+    "power/m2/s1": (1000, 1), "power/m4/s1": (1000, 1), "power/m8/s2": (300, 2),
+    "power/m16/s3": (200, 3),
+}
+SOF = [n for n in _GENERATED if n.startswith("sof/")]
+POWER = [n for n in _GENERATED if n.startswith("power/")]
+FAMILIES = {"thesis": THESIS, "sof": SOF, "power": POWER}
+
+_SOF_RE = re.compile(r"^sof/n(\d+)m(\d+)p(\d+)/s(\d+)$")
+_POWER_RE = re.compile(r"^power/m(\d+)/s(\d+)$")
+
+
+def _sof_budget(n: int, m: int, p: int) -> tuple[int, int]:
+    budget = 1000 if n <= 20 else (800 if n <= 40 else 600)
+    return budget, 0 if n <= 8 else (1 if n <= 40 else 2)
+
+
+def get(name: str) -> BenchProblem:
+    """The `BenchProblem` of one problem name (no family names here)."""
+    if name in _THESIS_BUDGETS:
+        budget, tier = _THESIS_BUDGETS[name]
+        from .. import cases
+        from ..thesis import thesis_pbil_settings
+
+        case, variant = name.split("/")
+        return BenchProblem(name, "thesis", budget, tier,
+                            thesis_pbil_settings(cases.load(case), variant))
+    if "/" in name and not name.startswith(("sof/", "power/", "compleib:")):
+        from .. import cases
+
+        case, variant = name.split("/", 1)
+        if case in cases.names():
+            c = cases.load(case)
+            if variant not in c.variants():
+                raise ModelError(f"problem '{name}': case '{case}' has no variant "
+                                 f"'{variant}'; variants: {', '.join(c.variants())}")
+            from ..thesis import thesis_pbil_settings
+
+            return BenchProblem(name, "thesis", 600, 2, thesis_pbil_settings(c, variant))
+    if name in _GENERATED:
+        budget, tier = _GENERATED[name]
+        return BenchProblem(name, name.split("/")[0], budget, tier)
+    m = _SOF_RE.match(name)
+    if m:
+        n, mi, pi, _ = (int(g) for g in m.groups())
+        budget, tier = _sof_budget(n, mi, pi)
+        return BenchProblem(name, "sof", budget, tier)
+    m = _POWER_RE.match(name)
+    if m:
+        machines = int(m.group(1))
+        budget = {2: 1000, 4: 1000, 8: 300}.get(machines, 200)
+        return BenchProblem(name, "power", budget, 1 if machines <= 4 else 2)
+    if name.startswith("compleib:"):
+        path = name[len("compleib:"):]
+        if not os.path.isfile(path):
+            raise ModelError(f"problem '{name}': no such file '{path}'")
+        return BenchProblem(name, "compleib", 1000, 1)
+    raise ModelError(f"unknown benchmark problem '{name}': expected a family ({', '.join(FAMILIES)}"
+                     f", compleib:<path or dir>), a thesis case/variant ({', '.join(THESIS)}), "
+                     "sof/n<states>m<inputs>p<outputs>/s<seed> or power/m<machines>/s<seed>")
+
+
+def resolve(names) -> list[BenchProblem]:
+    """Problem names and family names (a list or a comma-separated string) -> problems, in
+    order, each once."""
+    if isinstance(names, str):
+        names = [s.strip() for s in names.split(",") if s.strip()]
+    out: list[str] = []
+    for n in names:
+        if n in FAMILIES:
+            out.extend(FAMILIES[n])
+        elif n.startswith("compleib:") and os.path.isdir(n[len("compleib:"):]):
+            d = n[len("compleib:"):]
+            files = sorted(f for f in os.listdir(d) if f.lower().endswith(".mat"))
+            if not files:
+                raise ModelError(f"problem '{n}': no .mat files in '{d}'")
+            out.extend(f"compleib:{os.path.join(d, f)}" for f in files)
+        elif "/" not in n and not n.startswith("compleib:") and \
+                any(t.split("/")[0] == n for t in THESIS):
+            out.extend(t for t in THESIS if t.split("/")[0] == n)
+        else:
+            out.append(n)
+    seen, probs = set(), []
+    for n in out:
+        if n not in seen:
+            seen.add(n)
+            probs.append(get(n))
+    return probs
+
+
+# ------------------------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=8)
+def build(name: str):
+    """The `hinf_opt.Problem` of a benchmark problem name (cached per process)."""
+    import hinf_opt as ho
+
+    get(name)  # validates
+    m = _SOF_RE.match(name)
+    if m:
+        from ..families import random_sof
+
+        n, mi, pi, seed = (int(g) for g in m.groups())
+        sof = random_sof(seed, n, mi, pi)
+        gp = sof.plant
+        return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
+                                                            grid=sof.grid),
+                          constraints=[ho.Stable(1e-3)], name=name)
+    m = _POWER_RE.match(name)
+    if m:
+        from ..families import power_system_problem
+
+        machines, seed = int(m.group(1)), int(m.group(2))
+        d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
+                                 grid_points=200)
+        ch, dm = d["channel"], d["damping"]
+        return ho.Problem(d["plants"], d["loops"],
+                          objective=ho.Hinf(ch["inputs"], ch["outputs"], grid=d["grid"]),
+                          constraints=[ho.Damping(dm["zeta_min"], band=dm["band"],
+                                                  exclude_fixed=True),
+                                       ho.Stable(1e-4, exclude_fixed=True)], name=name)
+    if name.startswith("compleib:"):
+        return compleib_problem(name[len("compleib:"):], name=name)
+    case, variant = name.split("/", 1)
+    prob = ho.cases.load(case).problem(variant)
+    return prob
+
+
+def compleib_problem(path, *, name=None, gain_bound: float = 10.0, margin: float = 1e-3):
+    """Static output feedback on a COMPleib-format file: gains in [-gain_bound, gain_bound],
+    minimise the sampled norm of w -> z on 300 log-spaced frequencies from a tenth of the
+    slowest plant pole (at least 1e-3 rad/s) to ten times the fastest (at least 10 rad/s),
+    subject to ``Stable(margin)``."""
+    import hinf_opt as ho
+    from ..loaders import load_compleib
+    from ..structures import StaticGain
+
+    gp = load_compleib(path)
+    lam = np.abs(np.linalg.eigvals(gp.A))
+    lam = lam[lam > 1e-9]
+    lo = max(1e-3, 0.1 * float(lam.min())) if lam.size else 1e-2
+    hi = max(10.0, 10.0 * float(lam.max())) if lam.size else 1e2
+    grid = np.logspace(math.log10(lo), math.log10(hi), 300)
+    loop = ho.Loop(tuple(gp.measurements), tuple(gp.controls), name="K",
+                   structure=StaticGain(len(gp.controls), len(gp.measurements),
+                                        D=(-gain_bound, gain_bound)))
+    return ho.Problem(gp, [loop], objective=ho.Hinf(gp.exogenous, gp.performance, grid=grid),
+                      constraints=[ho.Stable(margin)], name=name or str(path))
+
+
+# ------------------------------------------------------------------------------------------------
+def references(name: str) -> list[dict]:
+    """Reference values to draw beside the benchmark's results: for a thesis case, each of the
+    case's thesis controllers (``case.analyse(controller, variant)["objective"]`` on the
+    variant's grid, with its minimum damping and whether it meets the variant's damping floor),
+    and the verified full-order bound where `full_order_reference` has one."""
+    out = []
+    if get(name).family == "thesis":
+        from .. import cases
+
+        case_name, variant = name.split("/", 1)
+        case = cases.load(case_name)
+        floor = case.problem_spec(variant).get("min_damping")
+        for ctrl in case.controllers:
+            try:
+                a = case.analyse(ctrl, variant)
+            except Exception as exc:  # a thesis design the variant cannot analyse
+                out.append({"kind": "thesis", "name": ctrl, "error": str(exc)})
+                continue
+            md = float(a["min_damping"])
+            out.append({"kind": "thesis", "name": ctrl, "objective": float(a["objective"]),
+                        "hinf_exact": float(a.get("hinf_exact", math.inf)),
+                        "min_damping": md,
+                        "meets_floor": None if floor is None else bool(md >= floor - 1e-9)})
+    bound = full_order_reference(name)
+    if bound is not None:
+        out.append({"kind": "full_order_bound", "name": "full-order H-inf (verified)",
+                    "objective": bound})
+    return out
+
+
+def full_order_reference(name: str) -> float | None:
+    """HOOK: the verified full-order H-infinity level (a lower bound for any fixed-structure
+    controller on the objective channel), from ``hinf_opt.reference.full_order_bound`` when that
+    module exists (it is being written on another branch); None when it is absent or cannot
+    bound this problem (several operating points, damping floors it does not see, ...)."""
+    try:
+        from ..reference import full_order_bound
+    except ImportError:
+        return None
+    bp = get(name)
+    try:
+        if bp.family == "thesis":
+            from .. import cases
+
+            case_name, variant = name.split("/", 1)
+            case = cases.load(case_name)
+            r = full_order_bound(case, channels=case.channels(variant))
+        elif bp.family in ("sof", "compleib"):
+            from ..analysis import Channel
+
+            prob = build(name)
+            gp = prob.models[0].plant if hasattr(prob.models[0], "plant") else None
+            if gp is None:
+                return None
+            r = full_order_bound(gp, channels=[Channel(tuple(gp.exogenous),
+                                                       tuple(gp.performance))],
+                                 loops=list(prob.loops))
+        else:
+            return None
+        v = float(r["verified"])
+        return v if math.isfinite(v) else None
+    except Exception:  # the bound is optional: any failure means "no bound"
+        return None
