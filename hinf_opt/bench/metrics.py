@@ -1,0 +1,188 @@
+"""COCO/BBOB-style metrics over the sweep's records.
+
+- best known value ``f*`` of a problem: the lowest objective of the runs (any solver, any seed)
+  whose design is *certified* (feasible, and the sampled objective agrees with the exact norm of
+  every term); when no run on that problem is certified, the lowest feasible objective, and the
+  source says "feasible (uncertified)".
+- target at precision ``eps``: ``f* + eps |f*|`` (``f* (1 + eps)`` for positive ``f*``).
+- a run reaches a target at the first point of its trace (evaluations, best feasible objective
+  so far) with objective <= target and evaluations <= its budget.
+- success rate: runs that reach the target / runs.
+- ERT (expected running time, COCO's aRT): (evaluations of every run up to its success, or all
+  its evaluations within the budget when it fails) / successes; infinite with no success.
+- runtime ECDF: over runs x targets (precisions `ECDF_PRECISIONS`), the fraction of pairs reached
+  within x evaluations.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+
+__all__ = ["ECDF_PRECISIONS", "group", "best_known", "target", "hit_evaluations",
+           "success_ert", "ecdf", "summary_rows", "family_rows", "used_evaluations"]
+
+ECDF_PRECISIONS = (1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
+
+
+def group(records) -> dict:
+    """``{problem: {solver: [records sorted by seed]}}`` (insertion order of problems)."""
+    g: dict = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        g[r["problem"]][r["solver"]].append(r)
+    for p in g.values():
+        for s in p:
+            p[s].sort(key=lambda r: r["seed"])
+    return g
+
+
+def _obj(r) -> float:
+    o = r.get("objective")
+    return math.inf if o is None else float(o)
+
+
+def best_known(runs) -> tuple[float, str]:
+    """(f*, source) over a problem's runs (see the module docstring)."""
+    cert = [_obj(r) for r in runs if r.get("certified") and r.get("feasible")]
+    if cert:
+        return min(cert), "certified"
+    feas = [_obj(r) for r in runs if r.get("feasible")]
+    if feas:
+        return min(feas), "feasible (uncertified)"
+    return math.inf, "none feasible"
+
+
+def target(fstar: float, eps: float) -> float:
+    if not math.isfinite(fstar):
+        return math.nan
+    return fstar + eps * abs(fstar)
+
+
+def used_evaluations(r) -> int:
+    return int(min(int(r.get("evaluations") or 0), int(r.get("budget") or 0) or 10**18))
+
+
+def hit_evaluations(r, tgt: float) -> float:
+    """Evaluations at which run ``r`` first reaches ``tgt`` (inf if never within its budget)."""
+    if not math.isfinite(tgt):
+        return math.inf
+    b = int(r.get("budget") or 10**18)
+    for ev, f in r.get("trace") or []:
+        if f is not None and ev <= b and f <= tgt:
+            return float(ev)
+    return math.inf
+
+
+def success_ert(runs, tgt: float) -> tuple[float, float, int]:
+    """(success rate, ERT, successes) of ``runs`` at target ``tgt``."""
+    if not runs:
+        return math.nan, math.nan, 0
+    hits = [hit_evaluations(r, tgt) for r in runs]
+    succ = sum(math.isfinite(h) for h in hits)
+    spent = sum(h if math.isfinite(h) else used_evaluations(r) for h, r in zip(hits, runs))
+    return succ / len(runs), (spent / succ if succ else math.inf), succ
+
+
+def ecdf(runs, targets, x, *, scale=None) -> np.ndarray:
+    """Fraction of (run, target) pairs reached within ``x`` evaluations (``x`` an array; with
+    ``scale`` (one number per run) the x axis is evaluations / scale)."""
+    x = np.asarray(x, float)
+    hits = []
+    for i, r in enumerate(runs):
+        s = 1.0 if scale is None else float(scale[i])
+        for t in targets:
+            hits.append(hit_evaluations(r, t) / s)
+    if not hits:
+        return np.full(x.shape, np.nan)
+    hits = np.sort(np.asarray(hits))
+    return np.searchsorted(hits, x, side="right") / hits.size
+
+
+def _in_order(by_solver):
+    from .solvers import SOLVERS
+
+    rank = {s: i for i, s in enumerate(SOLVERS)}
+    return sorted(by_solver.items(), key=lambda kv: (rank.get(kv[0], 99), kv[0]))
+
+
+def _quantiles(vals):
+    v = np.sort(np.asarray(vals, float))
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    return float(v[0]), float(np.median(v)), float(v[-1])
+
+
+def summary_rows(records, precisions=(0.01, 0.05)) -> list[dict]:
+    """One row per (problem, solver): runs, feasible rate, certified rate, best / median /
+    worst objective (an infeasible run counts as +inf), success rate and ERT at each precision,
+    median evaluations and wall time, f* and its source."""
+    rows = []
+    for prob, by_solver in group(records).items():
+        allruns = [r for rs in by_solver.values() for r in rs]
+        fstar, src = best_known(allruns)
+        for solver, runs in _in_order(by_solver):
+            objs = [_obj(r) if r.get("feasible") else math.inf for r in runs]
+            best, med, worst = _quantiles(objs)
+            row = {"problem": prob, "family": runs[0].get("family", prob.split("/")[0]),
+                   "solver": solver, "runs": len(runs),
+                   "seeds": sorted({r["seed"] for r in runs}),
+                   "budget": int(np.median([r.get("budget") or 0 for r in runs])),
+                   "n_params": runs[0].get("n_params"),
+                   "feasible_rate": float(np.mean([bool(r.get("feasible")) for r in runs])),
+                   "certified_rate": float(np.mean([bool(r.get("certified")) for r in runs])),
+                   "best": best, "median": med, "worst": worst,
+                   "fstar": fstar, "fstar_source": src,
+                   "median_evaluations": float(np.median([used_evaluations(r) for r in runs])),
+                   "median_wall_s": float(np.median([r.get("wall_time_s") or 0 for r in runs])),
+                   "total_wall_s": float(np.sum([r.get("wall_time_s") or 0 for r in runs])),
+                   "errors": sum(r.get("status") == "error" for r in runs)}
+            for eps in precisions:
+                sr, ert, _ = success_ert(runs, target(fstar, eps))
+                row[f"success_{eps:g}"] = sr
+                row[f"ert_{eps:g}"] = ert
+            rows.append(row)
+    return rows
+
+
+def family_rows(records, eps=0.01) -> list[dict]:
+    """Per (family, solver): problems, runs, pooled success rate at precision ``eps`` (each
+    problem's own f*), pooled ERT (all evaluations spent / all successes, in evaluations), ERT
+    as a fraction of the budget (each run's evaluations divided by its budget, pooled the same
+    way), and problems solved at least once."""
+    g = group(records)
+    fam: dict = defaultdict(lambda: defaultdict(list))
+    for prob, by_solver in g.items():
+        allruns = [r for rs in by_solver.values() for r in rs]
+        tgt = target(best_known(allruns)[0], eps)
+        for solver, runs in _in_order(by_solver):
+            f = runs[0].get("family", prob.split("/")[0])
+            fam[f][solver].append((prob, runs, tgt))
+    rows = []
+    for f, by_solver in fam.items():
+        for solver, items in by_solver.items():
+            n = succ = 0
+            spent = spent_frac = 0.0
+            solved = 0
+            for _, runs, tgt in items:
+                s_here = 0
+                for r in runs:
+                    h = hit_evaluations(r, tgt)
+                    n += 1
+                    b = float(r.get("budget") or 1)
+                    if math.isfinite(h):
+                        succ += 1
+                        s_here += 1
+                        spent += h
+                        spent_frac += h / b
+                    else:
+                        spent += used_evaluations(r)
+                        spent_frac += used_evaluations(r) / b
+                solved += s_here > 0
+            rows.append({"family": f, "solver": solver, "problems": len(items), "runs": n,
+                         "success": succ / n if n else math.nan,
+                         "ert": spent / succ if succ else math.inf,
+                         "ert_budget_fraction": spent_frac / succ if succ else math.inf,
+                         "solved_problems": solved})
+    return rows

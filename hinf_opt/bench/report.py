@@ -1,0 +1,492 @@
+"""The benchmark report: Markdown + self-contained HTML (figures inlined) + PNG figures.
+
+``write_report(records, out)`` writes ``out/report.md``, ``out/report.html``,
+``out/figures/*.png`` and ``out/summary.json`` (the tables as data).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics as M
+from .solvers import SOLVERS
+
+__all__ = ["write_report", "COLORS", "LABELS"]
+
+COLORS = {"ipopt": "#1f77b4", "pbil": "#d62728", "pbil+ipopt": "#9467bd", "cmaes": "#2ca02c",
+          "de": "#ff7f0e"}
+LABELS = {"ipopt": "IPOPT multistart (SQP)", "pbil": "PBIL", "pbil+ipopt": "PBIL + IPOPT polish",
+          "cmaes": "CMA-ES (IPOP)", "de": "Differential evolution"}
+FAMILY_TITLES = {"thesis": "Thesis cases", "sof": "Random static output feedback (random_sof)",
+                 "power": "Multi-machine power systems (power_system_problem)",
+                 "compleib": "COMPleib files"}
+
+
+# ------------------------------------------------------------------------------------------------
+def _fmt(v, digits=4):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    v = float(v)
+    if math.isnan(v):
+        return "-"
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    if v != 0 and (abs(v) >= 1e5 or abs(v) < 1e-3):
+        return f"{v:.{digits - 1}e}"
+    return f"{v:.{digits}g}"
+
+
+def _pct(v):
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.0f} %"
+
+
+class _Doc:
+    """Blocks rendered to Markdown and to HTML."""
+
+    def __init__(self):
+        self.blocks: list[tuple] = []
+
+    def h(self, level, text):
+        self.blocks.append(("h", level, text))
+
+    def p(self, text):
+        self.blocks.append(("p", text))
+
+    def table(self, header, rows):
+        self.blocks.append(("table", header, rows))
+
+    def img(self, path, caption):
+        self.blocks.append(("img", path, caption))
+
+    def markdown(self) -> str:
+        out = []
+        for b in self.blocks:
+            if b[0] == "h":
+                out.append("#" * b[1] + " " + b[2])
+            elif b[0] == "p":
+                out.append(b[1])
+            elif b[0] == "table":
+                out.append("| " + " | ".join(b[1]) + " |")
+                out.append("|" + "|".join("---" for _ in b[1]) + "|")
+                out.extend("| " + " | ".join(str(c) for c in r) + " |" for r in b[2])
+            elif b[0] == "img":
+                out.append(f"![{b[2]}]({b[1]})\n\n*{b[2]}*")
+            out.append("")
+        return "\n".join(out)
+
+    def html(self, root: Path, title: str) -> str:
+        def inline(t):  # `code` and **bold** only
+            t = html.escape(t)
+            parts = t.split("`")
+            t = "".join(f"<code>{s}</code>" if i % 2 else s for i, s in enumerate(parts))
+            parts = t.split("**")
+            return "".join(f"<b>{s}</b>" if i % 2 else s for i, s in enumerate(parts))
+
+        body = []
+        for b in self.blocks:
+            if b[0] == "h":
+                body.append(f"<h{b[1]}>{inline(b[2])}</h{b[1]}>")
+            elif b[0] == "p":
+                paras = b[1].split("\n")
+                if all(s.startswith("- ") for s in paras if s.strip()):
+                    body.append("<ul>" + "".join(f"<li>{inline(s[2:])}</li>" for s in paras
+                                                 if s.strip()) + "</ul>")
+                else:
+                    body.append(f"<p>{inline(' '.join(paras))}</p>")
+            elif b[0] == "table":
+                head = "".join(f"<th>{inline(c)}</th>" for c in b[1])
+                rows = "".join("<tr>" + "".join(f"<td>{inline(str(c))}</td>" for c in r) +
+                               "</tr>" for r in b[2])
+                body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody>"
+                            "</table>")
+            elif b[0] == "img":
+                data = base64.b64encode((root / b[1]).read_bytes()).decode()
+                body.append(f'<figure><img src="data:image/png;base64,{data}" '
+                            f'alt="{html.escape(b[2])}"><figcaption>{inline(b[2])}'
+                            "</figcaption></figure>")
+        css = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;"
+               "line-height:1.4}table{border-collapse:collapse;margin:1em 0;font-size:90%}"
+               "td,th{border:1px solid #bbb;padding:3px 7px;text-align:right}"
+               "th{background:#eee}td:first-child,td:nth-child(2){text-align:left}"
+               "img{max-width:100%}figure{margin:1.5em 0}figcaption{font-style:italic;"
+               "font-size:90%}code{background:#f4f4f4;padding:0 2px}")
+        return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}"
+                f"</title><style>{css}</style></head><body>{''.join(body)}</body></html>\n")
+
+
+# ------------------------------------------------------------------------------------------------
+def _solvers_in(records):
+    have = {r["solver"] for r in records}
+    return [s for s in SOLVERS if s in have] + sorted(have - set(SOLVERS))
+
+
+def _families(records):
+    fam = defaultdict(list)
+    for r in records:
+        fam[r.get("family", r["problem"].split("/")[0])].append(r)
+    order = ["thesis", "sof", "power", "compleib"]
+    return {f: fam[f] for f in sorted(fam, key=lambda f: (order.index(f) if f in order else 9,
+                                                         f))}
+
+
+def _grid(n):
+    cols = min(n, 3)
+    rows = int(math.ceil(n / cols))
+    return rows, cols
+
+
+def _plain_log_ticks(ax, ratio):
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    fmt = FuncFormatter(lambda v, _: f"{v:g}")
+    ax.yaxis.set_major_formatter(fmt)
+    ax.yaxis.set_minor_formatter(fmt if ratio < 12 else NullFormatter())
+
+
+def _title(fig, text, legend=False):
+    """A wrapped title above the axes (and room for a legend row below them)."""
+    import textwrap
+
+    w, h = fig.get_size_inches()
+    lines = textwrap.wrap(text, width=max(40, int(w * 16)))
+    fig.suptitle("\n".join(lines), fontsize=9)
+    top = 1 - (0.1 + 0.16 * len(lines)) / h
+    bottom = (0.6 if w < 6 else 0.3) / h if legend else 0
+    fig.tight_layout(rect=(0, bottom, 1, top))
+
+
+def _fig_objectives(plt, fam, recs, refs, path, solvers):
+    g = M.group(recs)
+    probs = list(g)
+    rows, cols = _grid(len(probs))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), squeeze=False)
+    for ax, prob in zip(axes.flat, probs):
+        allruns = [r for rs in g[prob].values() for r in rs]
+        fstar, src = M.best_known(allruns)
+        rel = math.isfinite(fstar) and fstar > 0
+        top = 1.0
+        for i, s in enumerate(solvers):
+            runs = g[prob].get(s, [])
+            vals = np.array([M._obj(r) for r in runs if r.get("feasible")], float)
+            vals = vals[np.isfinite(vals)]
+            y = vals / fstar if rel else vals
+            rng = np.random.default_rng(i)
+            if y.size:
+                ax.scatter(i + rng.uniform(-0.18, 0.18, y.size), y, s=14, alpha=0.75,
+                           color=COLORS.get(s, "k"), zorder=3)
+                ax.plot([i - 0.3, i + 0.3], [np.median(y)] * 2, color="k", lw=1.5, zorder=4)
+                top = max(top, float(np.quantile(y, 0.9)))
+            n_inf = sum(not r.get("feasible") for r in runs)
+            if runs:
+                ax.text(i, 0.0, f"{len(runs) - n_inf}/{len(runs)}", transform=ax.get_xaxis_transform(),
+                        ha="center", va="bottom", fontsize=7, color="0.3")
+        if rel:
+            ax.set_yscale("log")
+            for eps, ls in ((0.01, ":"), (0.05, "--")):
+                ax.axhline(1 + eps, color="0.5", ls=ls, lw=0.8, zorder=1)
+        for ref in refs.get(prob, []):
+            v = ref.get("objective")
+            if v is None or not math.isfinite(v):
+                continue
+            yv = v / fstar if rel else v
+            if ref["kind"] == "full_order_bound":
+                ax.axhline(yv, color="k", lw=1.2, zorder=2)
+                ax.text(len(solvers) - 0.5, yv, "full-order bound", fontsize=7, ha="right",
+                        va="top")
+                continue
+            ok = ref.get("meets_floor")
+            ax.axhline(yv, color="0.2", ls="-.", lw=0.9, zorder=2)
+            ax.text(-0.45, yv, f"thesis {ref['name']}" + ("" if ok in (None, True) else
+                                                         " (below floor)"),
+                    fontsize=7, ha="left", va="bottom", color="0.2")
+            if yv > top and yv < 20 * top:
+                top = yv
+        if rel:
+            hi = max(1.12, top * 1.15)
+            ax.set_ylim(0.98, hi)
+            _plain_log_ticks(ax, hi / 0.98)
+        ax.set_xticks(range(len(solvers)))
+        ax.set_xticklabels(solvers, fontsize=8)
+        ax.set_xlim(-0.5, len(solvers) - 0.5)
+        budget = int(np.median([r.get("budget") or 0 for r in allruns]))
+        ax.set_title(f"{prob}  (budget {budget})", fontsize=9)
+        ax.set_ylabel("objective / f*" if rel else "objective", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, axis="y", which="both", alpha=0.25)
+    for ax in list(axes.flat)[len(probs):]:
+        ax.axis("off")
+    _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: final objective per run relative to the best "
+           "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
+           + ("dash-dot: thesis designs; " if fam == "thesis" else "")
+           + "n/N at the bottom: feasible runs; infeasible runs are not drawn)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_ecdf(plt, fam, recs, path, solvers):
+    g = M.group(recs)
+    probs = list(g)
+    rows, cols = _grid(len(probs))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
+    for ax, prob in zip(axes.flat, probs):
+        allruns = [r for rs in g[prob].values() for r in rs]
+        fstar, _ = M.best_known(allruns)
+        tg = [M.target(fstar, e) for e in M.ECDF_PRECISIONS]
+        budget = max(int(r.get("budget") or 1) for r in allruns)
+        x = np.logspace(0, math.log10(budget), 200)
+        for s in solvers:
+            runs = g[prob].get(s, [])
+            if runs:
+                ax.step(x, M.ecdf(runs, tg, x), where="post", color=COLORS.get(s, "k"),
+                        label=s, lw=1.4)
+        ax.axvline(budget, color="0.5", ls=":", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(prob, fontsize=9)
+        ax.set_xlabel("evaluations", fontsize=8)
+        ax.set_ylabel("fraction of (run, target)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, which="both", alpha=0.25)
+    for ax in list(axes.flat)[len(probs):]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, [LABELS.get(s, s) for s in labels], loc="lower center",
+               ncol=min(len(labels), 2 if cols == 1 else (3 if cols == 2 else 5)), fontsize=8)
+    _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDFs, targets f* (1 + eps) for eps in "
+           f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)} (dotted: budget)", legend=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_family_ecdf(plt, fams, path, solvers):
+    n = len(fams)
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False)
+    x = np.logspace(-3, 0, 200)
+    for ax, (fam, recs) in zip(axes.flat, fams.items()):
+        g = M.group(recs)
+        for s in solvers:
+            curve = np.zeros_like(x)
+            pairs = 0
+            for by in g.values():
+                runs = by.get(s, [])
+                if not runs:
+                    continue
+                allruns = [r for rs in by.values() for r in rs]
+                fstar, _ = M.best_known(allruns)
+                tg = [M.target(fstar, e) for e in M.ECDF_PRECISIONS]
+                k = len(runs) * len(tg)
+                curve += k * M.ecdf(runs, tg, x, scale=[r.get("budget") or 1 for r in runs])
+                pairs += k
+            if pairs:
+                ax.step(x, curve / pairs, where="post", color=COLORS.get(s, "k"),
+                        label=LABELS.get(s, s), lw=1.5)
+        ax.set_xscale("log")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(f"{FAMILY_TITLES.get(fam, fam)}\n({len(g)} problems)", fontsize=9)
+        ax.set_xlabel("evaluations / budget", fontsize=8)
+        ax.set_ylabel("fraction of (problem, run, target)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, which="both", alpha=0.25)
+    axes.flat[0].legend(fontsize=7, loc="upper left")
+    _title(fig, "Runtime ECDFs aggregated over each family (targets f* (1 + eps), eps = "
+           f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)})")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_wall(plt, rows, path, solvers):
+    probs = list(dict.fromkeys(r["problem"] for r in rows))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(probs) + 2), 4.2))
+    w = 0.8 / max(1, len(solvers))
+    for i, s in enumerate(solvers):
+        v = [next((r["median_wall_s"] for r in rows if r["problem"] == p and r["solver"] == s),
+                  np.nan) for p in probs]
+        ax.bar(np.arange(len(probs)) + (i - (len(solvers) - 1) / 2) * w, v, w,
+               color=COLORS.get(s, "k"), label=LABELS.get(s, s))
+    ax.set_yscale("log")
+    ax.set_xticks(range(len(probs)))
+    ax.set_xticklabels(probs, rotation=55, ha="right", fontsize=7)
+    ax.set_ylabel("median wall time per run (s)", fontsize=8)
+    ax.set_title("Wall time per run at equal evaluation budgets (one core per run, shared "
+                 "machine)", fontsize=9)
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(True, axis="y", which="both", alpha=0.25)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------
+def write_report(records, out, *, references=None, planned: int | None = None,
+                 quick: bool = False, notes: list[str] | None = None,
+                 title="Benchmark: IPOPT multistart (SQP) vs PBIL, CMA-ES, DE and PBIL + IPOPT"
+                 ) -> dict:
+    """Write the report of ``records`` under ``out``; return the paths.  ``references``
+    (``{problem: [reference dicts]}``) defaults to `problems.references` of every thesis
+    problem; ``planned`` is the number of runs the sweep was to make (to say what is left)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import problems as P
+
+    out = Path(out)
+    figs = out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    records = [r for r in records if r.get("status") != "error"] + \
+        [r for r in records if r.get("status") == "error"]
+    solvers = _solvers_in(records)
+    fams = _families(records)
+    rows = M.summary_rows(records)
+    frows = M.family_rows(records, 0.01)
+    frows5 = {(r["family"], r["solver"]): r for r in M.family_rows(records, 0.05)}
+    if references is None:
+        references = {}
+        for prob in dict.fromkeys(r["problem"] for r in records):
+            try:
+                references[prob] = P.references(prob)
+            except Exception as exc:  # a reference that cannot be computed is reported
+                references[prob] = [{"kind": "error", "name": str(exc)}]
+
+    doc = _Doc()
+    doc.h(1, title)
+    n_probs = len({r["problem"] for r in records})
+    seeds = sorted({r["seed"] for r in records})
+    doc.p(f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC from "
+          f"{len(records)} runs: {n_probs} problems, solvers {', '.join(solvers)}, seeds "
+          f"{_seed_text(seeds)}." + (f" The sweep planned {planned} runs; "
+                                     f"{planned - len(records)} are not done yet (the sweep "
+                                     "resumes where it stopped)." if planned else "")
+          + (" This is a `--quick` smoke run: budgets and seeds are far too small for "
+             "conclusions." if quick else ""))
+    doc.h(2, "How to read it")
+    doc.p("- Every solver gets the same budget of objective evaluations on a problem. One "
+          "evaluation = the sampled objective and the constraints at one point: one row of a "
+          "population (PBIL, CMA-ES, DE), one call of IPOPT's constraint function or of its "
+          "Jacobian (the epigraph objective and its gradient are free). A Jacobian thus counts "
+          "as one evaluation: at equal evaluations IPOPT gets its derivatives for nothing, and "
+          "the wall time shows what they cost.\n"
+          "- `ipopt`: seeded Sobol starts (not the problem's x0) one after another until the "
+          "budget is spent (each start's max_iter a third of what is left; a start that would "
+          "overshoot is dropped). `pbil`: the thesis PBIL (the case's settings where the thesis "
+          "gives them, else population 30, 22 bits), generations = budget / population. "
+          "`pbil+ipopt`: `PBIL.hybrid` (log-uniform search of positive parameters) with 60 % of "
+          "the budget, then the IPOPT polish of its best 3 candidates with the rest. `cmaes` "
+          "(IPOP restarts, seeded random start) and `de` (scipy): `evaluations=budget`.\n"
+          "- f* (best known) = the lowest objective over all solvers and seeds among runs whose "
+          "design is **certified** (feasible, and the sampled objective agrees with the exact "
+          "H-infinity norm); where no run is certified, the lowest feasible objective (the "
+          "tables say which). Targets: f* (1 + 1 %) and f* (1 + 5 %).\n"
+          "- success = the run's best feasible objective reaches the target within the budget; "
+          "ERT (COCO's aRT) = evaluations spent by all runs until success (or their whole "
+          "budget when they fail) / successes; inf when no run succeeds.\n"
+          "- best / median / worst: the final objective over seeds, an infeasible run counting "
+          "as inf.")
+    for n in notes or []:
+        doc.p(n)
+
+    doc.h(2, "Headline: success rate and ERT at the 1 % target, per family and solver")
+    doc.table(["family", "solver", "problems", "runs", "success 1 %", "ERT 1 % (evals)",
+               "ERT 1 % / budget", "solved problems", "success 5 %"],
+              [[r["family"], r["solver"], r["problems"], r["runs"], _pct(r["success"]),
+                _fmt(r["ert"], 3), _fmt(r["ert_budget_fraction"], 2),
+                f"{r['solved_problems']}/{r['problems']}",
+                _pct(frows5[(r["family"], r["solver"])]["success"])]
+               for r in sorted(frows, key=lambda r: (list(fams).index(r["family"])
+                                                     if r["family"] in fams else 9,
+                                                     solvers.index(r["solver"])))])
+    doc.p("Pooled over the family's problems (each problem's own f* and budget): success = all "
+          "successful runs / all runs; ERT = all evaluations spent / all successes; ERT / budget "
+          "pools each run's evaluations divided by its problem's budget.")
+    _fig_family_ecdf(plt, fams, figs / "ecdf_families.png", solvers)
+    doc.img("figures/ecdf_families.png", "Runtime ECDFs aggregated over each family: the "
+            "fraction of (problem, run, target) triples reached against the fraction of the "
+            "budget spent (log scale); higher and further left is better.")
+
+    for fam, recs in fams.items():
+        doc.h(2, FAMILY_TITLES.get(fam, fam))
+        frows_p = [r for r in rows if r["family"] == fam]
+        table = []
+        for r in frows_p:
+            table.append([r["problem"], r["solver"], r["runs"], _pct(r["feasible_rate"]),
+                          _pct(r["certified_rate"]), _fmt(r["best"]), _fmt(r["median"]),
+                          _fmt(r["worst"]), _pct(r["success_0.01"]), _fmt(r["ert_0.01"], 3),
+                          _pct(r["success_0.05"]), _fmt(r["ert_0.05"], 3),
+                          _fmt(r["median_wall_s"], 3)])
+        doc.table(["problem", "solver", "runs", "feasible", "certified", "best", "median",
+                   "worst", "success 1 %", "ERT 1 %", "success 5 %", "ERT 5 %",
+                   "wall s (median)"], table)
+        probs = list(dict.fromkeys(r["problem"] for r in frows_p))
+        info = []
+        for prob in probs:
+            r0 = next(r for r in frows_p if r["problem"] == prob)
+            refs = references.get(prob, [])
+            ref_txt = "; ".join(
+                f"{x['name']}: {_fmt(x.get('objective'))}"
+                + (f" (min damping {_fmt(x['min_damping'], 3)}"
+                   + (", below the floor" if x.get("meets_floor") is False else "") + ")"
+                   if x.get("min_damping") is not None else "")
+                for x in refs if x.get("objective") is not None) or "-"
+            info.append([prob, r0["n_params"], r0["budget"], _fmt(r0["fstar"], 6),
+                         r0["fstar_source"], ref_txt])
+        doc.table(["problem", "parameters", "budget", "f*", "f* from", "reference designs "
+                   "(objective on the variant's grid)"], info)
+        ftag = fam.replace("/", "_")
+        _fig_objectives(plt, fam, recs, references, figs / f"objectives_{ftag}.png", solvers)
+        doc.img(f"figures/objectives_{ftag}.png",
+                f"{FAMILY_TITLES.get(fam, fam)}: final objective of every run relative to f*.")
+        _fig_ecdf(plt, fam, recs, figs / f"ecdf_{ftag}.png", solvers)
+        doc.img(f"figures/ecdf_{ftag}.png",
+                f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDF per problem (fraction of (run, "
+                "target) pairs reached against evaluations, log scale).")
+
+    doc.h(2, "Wall time")
+    _fig_wall(plt, rows, figs / "wall_time.png", solvers)
+    doc.img("figures/wall_time.png", "Median wall time per run at equal evaluation budgets.")
+    errs = [r for r in records if r.get("status") == "error"]
+    if errs:
+        doc.h(2, "Runs that failed")
+        doc.table(["problem", "solver", "seed", "error"],
+                  [[r["problem"], r["solver"], r["seed"], r.get("error", "")[:200]]
+                   for r in errs])
+
+    md = doc.markdown()
+    (out / "report.md").write_text(md)
+    (out / "report.html").write_text(doc.html(out, title))
+    (out / "summary.json").write_text(json.dumps(
+        {"problems": _clean(rows),
+         "families": _clean(frows), "references": _clean(references)}, indent=1))
+    return {"markdown": out / "report.md", "html": out / "report.html",
+            "figures": sorted(str(p) for p in figs.glob("*.png")), "rows": rows,
+            "family_rows": frows}
+
+
+def _clean(o):
+    if isinstance(o, float):
+        return o if math.isfinite(o) else (None if math.isnan(o) else str(o))
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    return o
+
+
+def _seed_text(seeds):
+    if not seeds:
+        return "none"
+    if seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}..{seeds[-1]} ({len(seeds)})"
+    return ", ".join(map(str, seeds))

@@ -1,0 +1,250 @@
+"""The benchmark suite (hinf_opt.bench): resumable sweeps, Dask = local, metrics by hand,
+problem names and the COMPleib source, the parser, the report."""
+
+import argparse
+import json
+import math
+
+import numpy as np
+import pytest
+
+import hinf_opt as ho
+from hinf_opt.bench import metrics as M
+from hinf_opt.bench import problems as P
+from hinf_opt.bench.runner import TABLE_FIELDS, RunStore, plan, sweep, task_key
+
+SMALL = ["smib/thesis", "sof/n4m2p1/s1"]
+
+
+def table(records):
+    """The comparable part of the records (no timings), keyed and sorted."""
+    return sorted((task_key(r), json.dumps({k: r.get(k) for k in TABLE_FIELDS}, sort_keys=True))
+                  for r in records)
+
+
+@pytest.fixture(scope="module")
+def small_tasks():
+    return plan(SMALL, "ipopt,pbil", 3, budget=40)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, small_tasks):
+    out = tmp_path_factory.mktemp("full")
+    recs = sweep(small_tasks, out, progress=False)
+    return out, recs
+
+
+def test_plan_orders_tiers_then_seeds():
+    tasks = plan(["smib/thesis", "ch3_siso/thesis", "sof/n4m2p1/s1"], "ipopt,pbil", 2)
+    tiers = [t["tier"] for t in tasks]
+    assert tiers == sorted(tiers)
+    cheap = [(t["seed"], t["problem"]) for t in tasks if t["tier"] == 0]
+    assert [s for s, _ in cheap] == sorted(s for s, _ in cheap)  # seed by seed within a tier
+    assert {t["budget"] for t in tasks if t["problem"] == "smib/thesis"} == \
+        {P.get("smib/thesis").budget}
+    with pytest.raises(ValueError, match="unknown solver"):
+        plan(SMALL, "ipopt,sqp", 1)
+
+
+def test_resumed_sweep_equals_uninterrupted(tmp_path, small_tasks, uninterrupted):
+    full_dir, full = uninterrupted
+    assert len(full) == len(small_tasks) == 12
+    for r in full:  # the record fields the report needs
+        for k in ("problem", "solver", "seed", "objective", "feasible", "evaluations",
+                  "wall_time_s", "certified", "hinf_exact", "trace"):
+            assert k in r
+        assert r["evaluations"] <= r["budget"] == 40
+        ev = [e for e, _ in r["trace"]]
+        fs = [f for _, f in r["trace"]]
+        assert ev == sorted(ev) and fs == sorted(fs, reverse=True)
+        if r["feasible"]:  # the run's design is its trace's best
+            assert fs and min(fs) <= r["objective"] * (1 + 1e-9)
+    # an interrupted sweep: 5 complete lines, then half of the 6th (a write cut short)
+    lines = (full_dir / "runs.jsonl").read_bytes().split(b"\n")
+    cut = tmp_path / "runs.jsonl"
+    cut.write_bytes(b"\n".join(lines[:5]) + b"\n" + lines[5][: len(lines[5]) // 2])
+    assert len(RunStore(cut).load(repair=False)) == 5
+    resumed = sweep(small_tasks, tmp_path, progress=False)
+    stored = RunStore(cut).load()
+    assert len(stored) == 12  # the partial line dropped, nothing repeated, nothing lost
+    assert len({task_key(r) for r in stored}) == 12
+    assert table(resumed) == table(full)
+    assert table(stored) == table(full)
+    # a finished sweep runs nothing more
+    again = sweep(small_tasks, tmp_path, progress=False)
+    assert len(RunStore(cut).load()) == 12 and table(again) == table(full)
+
+
+def test_store_rejects_a_corrupt_middle_line(tmp_path):
+    st = RunStore(tmp_path / "runs.jsonl")
+    st.append({"problem": "a", "solver": "pbil", "seed": 0, "budget": 1, "x": math.inf})
+    st.append({"problem": "a", "solver": "pbil", "seed": 1, "budget": 1})
+    got = st.load()
+    assert [r["seed"] for r in got] == [0, 1] and got[0]["x"] is None  # strict JSON, no inf
+    raw = st.path.read_bytes()
+    st.path.write_bytes(b"{not json\n" + raw)
+    with pytest.raises(ValueError, match="line 1 is not JSON"):
+        st.load()
+
+
+@pytest.mark.slow
+def test_dask_runner_equals_local(tmp_path, small_tasks, uninterrupted):
+    distributed = pytest.importorskip("distributed")
+    _, full = uninterrupted
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        recs = sweep(small_tasks, tmp_path, scheduler=client, progress=False)
+    assert table(recs) == table(full)
+    assert table(RunStore(tmp_path / "runs.jsonl").load()) == table(full)
+
+
+# ----------------------------------------------------------------------------------------------
+def _rec(solver, seed, trace, evals, budget=100, feasible=True, certified=True, obj=None):
+    return {"problem": "p", "family": "f", "solver": solver, "seed": seed, "budget": budget,
+            "evaluations": evals, "trace": trace, "feasible": feasible, "certified": certified,
+            "objective": obj if obj is not None else (trace[-1][1] if trace else None),
+            "wall_time_s": 1.0, "n_params": 2}
+
+
+def test_metrics_by_hand():
+    recs = [_rec("a", 0, [[10, 2.0], [40, 1.0]], 100),      # f* = 1.0 (certified)
+            _rec("a", 1, [[5, 1.5], [90, 1.04]], 100),      # 5 % at 90, not 1 %
+            _rec("a", 2, [], 100, feasible=False),          # never feasible
+            _rec("b", 0, [[50, 0.9]], 60, certified=False),  # lower but uncertified
+            _rec("b", 1, [[120, 1.005]], 150, budget=100)]   # reached only past its budget
+    fstar, src = M.best_known(recs)
+    assert (fstar, src) == (1.0, "certified")
+    a = [r for r in recs if r["solver"] == "a"]
+    b = [r for r in recs if r["solver"] == "b"]
+    # 1 %: only a/0 at 40; ERT = (40 + 100 + 100) / 1
+    assert M.success_ert(a, 1.01) == (pytest.approx(1 / 3), 240.0, 1)
+    # 5 %: a/0 at 40, a/1 at 90; ERT = (40 + 90 + 100) / 2
+    assert M.success_ert(a, 1.05) == (pytest.approx(2 / 3), 115.0, 2)
+    # b: run 0 hits at 50 (its sampled 0.9 is below the certified f*); run 1 never within
+    # budget (counts min(150, 100) = 100 evaluations)
+    assert M.success_ert(b, 1.01) == (0.5, 150.0, 1)
+    assert M.success_ert(a, 0.5)[1] == math.inf
+    # ECDF over 2 targets: pairs reached by 50 evaluations: a/0 at 1.01 (40) and 1.05 (40)
+    x = np.array([0, 39, 40, 90, 1000])
+    np.testing.assert_allclose(M.ecdf(a, [1.01, 1.05], x), [0, 0, 2 / 6, 3 / 6, 3 / 6])
+    # uncertified fallback
+    assert M.best_known([_rec("a", 0, [[3, 2.0]], 3, certified=False)]) == \
+        (2.0, "feasible (uncertified)")
+    rows = {r["solver"]: r for r in M.summary_rows(recs)}
+    assert rows["a"]["best"] == 1.0 and rows["a"]["worst"] == math.inf
+    assert rows["a"]["median"] == pytest.approx(1.04)
+    assert rows["a"]["feasible_rate"] == pytest.approx(2 / 3)
+    fam = {r["solver"]: r for r in M.family_rows(recs, 0.01)}
+    assert fam["a"]["success"] == pytest.approx(1 / 3) and fam["a"]["ert"] == 240.0
+    assert fam["a"]["ert_budget_fraction"] == pytest.approx(2.4)
+
+
+# ----------------------------------------------------------------------------------------------
+def test_problem_names_and_families():
+    assert [p.name for p in P.resolve("thesis")] == P.THESIS
+    assert [p.name for p in P.resolve("smib")] == ["smib/thesis", "smib/well_posed"]
+    assert [p.name for p in P.resolve("sof,sof/n4m2p1/s1")] == P.SOF  # each once
+    bp = P.get("sof/n9m2p3/s11")
+    assert bp.family == "sof" and bp.budget > 0
+    prob = P.build("sof/n9m2p3/s11")
+    assert prob.n_params == 6 and prob.name == "sof/n9m2p3/s11"
+    assert P.get("power/m3/s2").family == "power"
+    with pytest.raises(ho.ModelError, match="sof/n<states>"):
+        P.get("sof/12")
+    with pytest.raises(ho.ModelError, match="has no variant 'nope'"):
+        P.get("smib/nope")
+
+
+def test_thesis_references():
+    refs = P.references("wscc_3m9b/constrained")
+    case = ho.cases.load("wscc_3m9b")
+    names = [r["name"] for r in refs if r["kind"] == "thesis"]
+    assert names == list(case.controllers)
+    for r in refs:
+        if r["kind"] == "thesis":
+            assert r["objective"] == pytest.approx(
+                case.analyse(r["name"], "constrained")["objective"], rel=1e-12)
+
+
+def test_compleib_source(tmp_path):
+    scipy_io = pytest.importorskip("scipy.io")
+    from hinf_opt.families import random_sof
+
+    sof = random_sof(5, 6, 2, 2)
+    g = sof.plant
+    nx, nw, nu = g.n_states, len(g.exogenous), len(g.controls)
+    nz, ny = len(g.performance), len(g.measurements)
+    A, B, C, D = g.A, g.B, g.C, g.D
+    d = {"A": A, "B1": B[:, :nw], "B": B[:, nw:], "C1": C[:nz], "C": C[nz:],
+         "D11": D[:nz, :nw], "D12": D[:nz, nw:], "D21": D[nz:, :nw]}
+    (tmp_path / "lib").mkdir()
+    scipy_io.savemat(tmp_path / "lib" / "SOF5.mat", d)
+    name = f"compleib:{tmp_path / 'lib' / 'SOF5.mat'}"
+    assert [p.name for p in P.resolve(f"compleib:{tmp_path / 'lib'}")] == [name]
+    prob = P.build(name)
+    assert prob.n_params == nu * ny
+    # the sampled objective at the known stabilising gain K0 against numpy: the closed loop
+    # u = K0 y, T_zw(jw) = C1c (jw - Acl)^-1 B1c + D11c
+    K = sof.known_gain
+    theta = K.ravel()  # StaticGain: row-major
+    B1, B2, C1, C2 = d["B1"], d["B"], d["C1"], d["C"]
+    D12, D21 = d["D12"], d["D21"]
+    Acl, B1c = A + B2 @ K @ C2, B1 + B2 @ K @ D21
+    C1c, D11c = C1 + D12 @ K @ C2, d["D11"] + D12 @ K @ D21
+    lam = np.abs(np.linalg.eigvals(A))
+    grid = np.logspace(math.log10(max(1e-3, 0.1 * lam.min())),
+                       math.log10(max(10.0, 10 * lam.max())), 300)
+    want = max(np.linalg.svd(C1c @ np.linalg.solve(1j * w * np.eye(nx) - Acl, B1c) + D11c,
+                             compute_uv=False)[0] for w in grid)
+    ev = prob.evaluate(theta)
+    assert ev.feasible
+    np.testing.assert_allclose(ev.objective, want, rtol=1e-8)
+
+
+# ----------------------------------------------------------------------------------------------
+def _parser():
+    from hinf_opt.bench.cli import add_bench_parser
+
+    ap = argparse.ArgumentParser(prog="hinf-opt")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_bench_parser(sub)
+    return ap
+
+
+def test_bench_parser_and_quick_plan():
+    from hinf_opt.bench.cli import _tasks, run
+
+    a = _parser().parse_args(["bench", "--quick", "--out", "x", "--scheduler", "tcp://h:1"])
+    assert a.func is run and a.quick and a.out == "x" and a.scheduler == "tcp://h:1"
+    tasks = _tasks(a)
+    thesis_cases = {t["problem"].split("/")[0] for t in tasks if t["family"] == "thesis"}
+    assert len(thesis_cases) >= 3
+    assert {t["family"] for t in tasks} >= {"thesis", "sof"}
+    assert {t["solver"] for t in tasks} == {"ipopt", "pbil"}
+    a = _parser().parse_args(["bench", "--problems", "smib,sof/n9m2p3/s1", "--solvers",
+                              "pbil,de", "--seeds", "4", "--budget", "77"])
+    tasks = _tasks(a)
+    assert len(tasks) == 3 * 2 * 4 and {t["budget"] for t in tasks} == {77}
+    assert a.scheduler == "local"
+    with pytest.raises(SystemExit):
+        _parser().parse_args(["bench", "--seeds", "many"])
+
+
+@pytest.mark.slow
+def test_report_files(tmp_path, uninterrupted):
+    from hinf_opt.bench.report import write_report
+
+    _, recs = uninterrupted
+    paths = write_report(recs, tmp_path, planned=20)
+    md = paths["markdown"].read_text()
+    assert "## Headline: success rate and ERT at the 1 % target" in md
+    assert "| thesis | ipopt |" in md and "| sof | pbil |" in md
+    assert "8 are not done yet" in md
+    html = paths["html"].read_text()
+    assert html.count("data:image/png;base64,") == md.count("![")  # self-contained
+    for f in ("ecdf_families", "objectives_thesis", "ecdf_sof", "wall_time"):
+        assert (tmp_path / "figures" / f"{f}.png").stat().st_size > 5000
+    rows = json.loads((tmp_path / "summary.json").read_text())["problems"]
+    assert {(r["problem"], r["solver"]) for r in rows} == \
+        {(p, s) for p in SMALL for s in ("ipopt", "pbil")}
