@@ -25,6 +25,19 @@ QUICK_SEEDS = 3
 
 #: the default (full) run: every thesis problem and generated family
 FULL_PROBLEMS = "thesis,sof,power"
+FULL_RUN_NOTES = (
+    "Design of the default run (`hinf-opt bench`): 9 thesis problems, 7 `random_sof` and 4 "
+    "`power_system_problem` instances, 5 solvers, 20 seeds (2000 runs), 2 local worker "
+    "processes on a 2-core machine shared with other jobs. Budgets follow the cost of one IPOPT "
+    "evaluation with its Jacobian, measured on this machine: about 4 ms on SMIB/3M9B (budget "
+    "2000 per run), 5-20 ms on SOF up to 40 states (800-1000), 0.09 s at 60 states (600), "
+    "0.03 s for 4 machines (1000), 0.7 s for 8 machines (300), 0.4-0.7 s on ch3_siso and the "
+    "Eskom cases (300-400). The cheap problems (tiers 0 and 1: SMIB, 3M9B, SOF up to 40 states, "
+    "2 and 4 machines) run first with every seed, about 2 hours; the expensive ones (tier 2: "
+    "ch3_siso, the Eskom well-posed variants, SOF 60 states, 8 machines) follow seed by seed, "
+    "and the degenerate Eskom thesis variants and 16 machines (tier 3) last. The sweep resumes "
+    "where it stopped (`hinf-opt bench --out DIR` again); the tables show how many seeds each "
+    "problem has.")
 
 
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
@@ -82,18 +95,23 @@ def run(args) -> int:
     from .runner import RunStore, sweep
 
     os.environ.setdefault("HINF_OPT_THREADS", "1")
+    from .runner import task_key
+
     out = Path(args.out)
+    tasks = _tasks(args)
     if args.report_only:
-        records = RunStore(out / "runs.jsonl").load(repair=False)
+        keys = {task_key(t) for t in tasks}
+        records = [r for r in RunStore(out / "runs.jsonl").load(repair=False)
+                   if task_key(r) in keys]
     else:
-        tasks = _tasks(args)
         workers = args.workers or min(os.cpu_count() or 1, 2)
         records = sweep(tasks, out, scheduler=args.scheduler, workers=workers,
                         progress=not args.quiet)
     if not args.no_report:
         from .report import write_report
 
-        paths = write_report(records, out, quick=args.quick)
+        paths = write_report(records, out, quick=args.quick, planned=len(tasks),
+                             notes=None if args.quick else [FULL_RUN_NOTES])
         print(f"report: {paths['markdown']} and {paths['html']}", file=sys.stderr)
     return 0
 

@@ -271,13 +271,18 @@ def full_order_reference(name: str) -> float | None:
         elif bp.family in ("sof", "compleib"):
             from ..analysis import Channel
 
-            prob = build(name)
-            gp = prob.models[0].plant if hasattr(prob.models[0], "plant") else None
-            if gp is None:
-                return None
+            if bp.family == "sof":
+                from ..families import random_sof
+
+                n, mi, pi, seed = (int(g) for g in _SOF_RE.match(name).groups())
+                gp = random_sof(seed, n, mi, pi).plant
+            else:
+                from ..loaders import load_compleib
+
+                gp = load_compleib(name[len("compleib:"):])
             r = full_order_bound(gp, channels=[Channel(tuple(gp.exogenous),
                                                        tuple(gp.performance))],
-                                 loops=list(prob.loops))
+                                 loops=list(build(name).loops))
         else:
             return None
         v = float(r["verified"])
