@@ -18,7 +18,7 @@ __all__ = ["add_bench_parser", "run", "main", "QUICK_BUDGETS", "FULL_PROBLEMS"]
 
 #: ``--quick``: three thesis cases, the small generated SOF instances, IPOPT and PBIL, 3 seeds
 #: (about 5 minutes on 2 shared cores)
-QUICK_BUDGETS = {"smib/thesis": 600, "wscc_3m9b/constrained": 600, "eskom_2pss/well_posed": 120,
+QUICK_BUDGETS = {"smib/thesis": 400, "wscc_3m9b/constrained": 400, "eskom_2pss/well_posed": 60,
                  "sof/n4m2p1/s1": 300, "sof/n8m2p2/s2": 300}
 QUICK_SOLVERS = "ipopt,pbil"
 QUICK_SEEDS = 3

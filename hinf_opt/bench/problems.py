@@ -225,7 +225,8 @@ def references(name: str) -> list[dict]:
     """Reference values to draw beside the benchmark's results: for a thesis case, each of the
     case's thesis controllers (``case.analyse(controller, variant)["objective"]`` on the
     variant's grid, with its minimum damping and whether it meets the variant's damping floor),
-    and the verified full-order bound where `full_order_reference` has one."""
+    and the verified full-order bound where `full_order_reference` has one.  ``meets_floor``
+    allows 5e-4 below the floor: the thesis prints its floors and dampings to 3-4 digits."""
     out = []
     if get(name).family == "thesis":
         from .. import cases
@@ -243,7 +244,7 @@ def references(name: str) -> list[dict]:
             out.append({"kind": "thesis", "name": ctrl, "objective": float(a["objective"]),
                         "hinf_exact": float(a.get("hinf_exact", math.inf)),
                         "min_damping": md,
-                        "meets_floor": None if floor is None else bool(md >= floor - 1e-9)})
+                        "meets_floor": None if floor is None else bool(md >= floor - 5e-4)})
     bound = full_order_reference(name)
     if bound is not None:
         out.append({"kind": "full_order_bound", "name": "full-order H-inf (verified)",

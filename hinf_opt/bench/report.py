@@ -160,9 +160,9 @@ def _title(fig, text, legend=False):
     import textwrap
 
     w, h = fig.get_size_inches()
-    lines = textwrap.wrap(text, width=max(40, int(w * 16)))
+    lines = textwrap.wrap(text, width=max(40, int(w * 11.5)))
     fig.suptitle("\n".join(lines), fontsize=9)
-    top = 1 - (0.1 + 0.16 * len(lines)) / h
+    top = 1 - (0.04 + 0.16 * len(lines)) / h
     bottom = (0.6 if w < 6 else 0.3) / h if legend else 0
     fig.tight_layout(rect=(0, bottom, 1, top))
 
@@ -188,19 +188,19 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
                            color=COLORS.get(s, "k"), zorder=3)
                 ax.plot([i - 0.3, i + 0.3], [np.median(y)] * 2, color="k", lw=1.5, zorder=4)
                 top = max(top, float(np.quantile(y, 0.9)))
-            n_inf = sum(not r.get("feasible") for r in runs)
-            if runs:
-                ax.text(i, 0.0, f"{len(runs) - n_inf}/{len(runs)}", transform=ax.get_xaxis_transform(),
-                        ha="center", va="bottom", fontsize=7, color="0.3")
         if rel:
             ax.set_yscale("log")
             for eps, ls in ((0.01, ":"), (0.05, "--")):
                 ax.axhline(1 + eps, color="0.5", ls=ls, lw=0.8, zorder=1)
+        hidden = 0
         for ref in refs.get(prob, []):
             v = ref.get("objective")
             if v is None or not math.isfinite(v):
                 continue
             yv = v / fstar if rel else v
+            if rel and yv > max(8.0, 3 * top):
+                hidden += 1  # far above every run: in the table, not on the axis
+                continue
             if ref["kind"] == "full_order_bound":
                 ax.axhline(yv, color="k", lw=1.2, zorder=2)
                 ax.text(len(solvers) - 0.5, yv, "full-order bound", fontsize=7, ha="right",
@@ -211,14 +211,18 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
             ax.text(-0.45, yv, f"thesis {ref['name']}" + ("" if ok in (None, True) else
                                                          " (below floor)"),
                     fontsize=7, ha="left", va="bottom", color="0.2")
-            if yv > top and yv < 20 * top:
-                top = yv
+            top = max(top, yv)
+        if hidden:
+            ax.text(0.99, 0.99, f"{hidden} thesis design(s) above the axis", fontsize=7,
+                    ha="right", va="top", transform=ax.transAxes, color="0.3")
         if rel:
             hi = max(1.12, top * 1.15)
             ax.set_ylim(0.98, hi)
             _plain_log_ticks(ax, hi / 0.98)
         ax.set_xticks(range(len(solvers)))
-        ax.set_xticklabels(solvers, fontsize=8)
+        feas = [f"{sum(bool(r.get('feasible')) for r in g[prob].get(s, []))}/"
+                f"{len(g[prob].get(s, []))}" for s in solvers]
+        ax.set_xticklabels([f"{s}\n{n}" for s, n in zip(solvers, feas)], fontsize=7)
         ax.set_xlim(-0.5, len(solvers) - 0.5)
         budget = int(np.median([r.get("budget") or 0 for r in allruns]))
         ax.set_title(f"{prob}  (budget {budget})", fontsize=9)
@@ -230,7 +234,7 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
     _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: final objective per run relative to the best "
            "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
            + ("dash-dot: thesis designs; " if fam == "thesis" else "")
-           + "n/N at the bottom: feasible runs; infeasible runs are not drawn)")
+           + "n/N under each solver: feasible runs / runs; infeasible runs are not drawn)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
