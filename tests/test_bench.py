@@ -248,3 +248,32 @@ def test_report_files(tmp_path, uninterrupted):
     rows = json.loads((tmp_path / "summary.json").read_text())["problems"]
     assert {(r["problem"], r["solver"]) for r in rows} == \
         {(p, s) for p in SMALL for s in ("ipopt", "pbil")}
+
+
+# ----------------------------------------------------------------------------------------------
+def test_nondominated_by_hand():
+    from hinf_opt.bench.pareto import nondominated
+
+    pts = [{"objective": 1.0, "min_damping": 0.2, "feasible": True},
+           {"objective": 1.2, "min_damping": 0.3, "feasible": True},
+           {"objective": 1.3, "min_damping": 0.25, "feasible": True},   # dominated by 1.2/0.3
+           {"objective": 0.5, "min_damping": 0.4, "feasible": False},   # infeasible
+           {"objective": 2.0, "min_damping": 0.35, "feasible": True}]
+    front = nondominated(pts)
+    assert [(p["objective"], p["min_damping"]) for p in front] == \
+        [(1.0, 0.2), (1.2, 0.3), (2.0, 0.35)]
+
+
+@pytest.mark.slow
+def test_damping_front_smib():
+    from hinf_opt.bench.pareto import damping_front
+
+    res = damping_front("smib", "thesis", [0.25, 0.3, 0.35], starts=2, seed=0, max_iter=200)
+    pts = res["points"]
+    assert [p["floor"] for p in pts] == [0.25, 0.3, 0.35]
+    for p in pts:  # every floor met, within IPOPT's constraint tolerance
+        assert p["feasible"] and p["min_damping"] >= p["floor"] - 1e-6
+    # more damping costs norm on SMIB (both passes kept the better design per floor)
+    objs = [p["objective"] for p in pts]
+    assert objs[0] <= objs[2]
+    assert [t["name"] for t in res["thesis"]] == list(ho.cases.load("smib").controllers)
