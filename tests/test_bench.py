@@ -44,6 +44,11 @@ def test_plan_orders_tiers_then_seeds():
         {P.get("smib/thesis").budget}
     with pytest.raises(ValueError, match="unknown solver"):
         plan(SMALL, "ipopt,sqp", 1)
+    # a schedule puts stages first: tier 2 seed 0 before tier 0 seed 1; same tasks
+    sched = plan(["smib/thesis", "ch3_siso/thesis"], "pbil", 2, schedule="0:0-0,2:0-0")
+    assert [(t["tier"], t["seed"]) for t in sched] == [(0, 0), (2, 0), (0, 1), (2, 1)]
+    with pytest.raises(ValueError, match="TIER:FIRST-LAST"):
+        plan(SMALL, "pbil", 1, schedule="zero")
 
 
 def test_resumed_sweep_equals_uninterrupted(tmp_path, small_tasks, uninterrupted):

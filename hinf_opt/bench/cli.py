@@ -25,6 +25,9 @@ QUICK_SEEDS = 3
 
 #: the default (full) run: every thesis problem and generated family
 FULL_PROBLEMS = "thesis,sof,power"
+#: run order of the full run: the cheap tier with every seed, then tier 1 with 10 seeds and tier
+#: 2 with 3, then the remaining seeds, tier 3 last
+FULL_SCHEDULE = "0:0-19,1:0-9,2:0-2,1:10-19,2:3-19"
 FULL_RUN_NOTES = (
     "Design of the default run (`hinf-opt bench`): 9 thesis problems, 7 `random_sof` and 4 "
     "`power_system_problem` instances, 5 solvers, 20 seeds (2000 runs), 2 local worker "
@@ -33,9 +36,11 @@ FULL_RUN_NOTES = (
     "2000 per run), 5-20 ms on SOF up to 40 states (800-1000), 0.09 s at 60 states (600), "
     "0.03 s for 4 machines (1000), 0.7 s for 8 machines (300), 0.4-0.7 s on ch3_siso and the "
     "Eskom cases (300-400). The cheap problems (tiers 0 and 1: SMIB, 3M9B, SOF up to 40 states, "
-    "2 and 4 machines) run first with every seed, about 2 hours; the expensive ones (tier 2: "
-    "ch3_siso, the Eskom well-posed variants, SOF 60 states, 8 machines) follow seed by seed, "
-    "and the degenerate Eskom thesis variants and 16 machines (tier 3) last. The sweep resumes "
+    "2 and 4 machines) come first, the expensive ones (tier 2: ch3_siso, the Eskom well-posed "
+    "variants, SOF 60 states, 8 machines) next, the degenerate Eskom thesis variants and 16 "
+    "machines (tier 3) last, in the order `--schedule " + FULL_SCHEDULE + "` (tier 0 with "
+    "every seed, tier 1 with seeds 0-9, tier 2 with seeds 0-2, then the remaining seeds), so "
+    "that a sweep stopped early has the same seeds for every problem of a tier. The sweep resumes "
     "where it stopped (`hinf-opt bench --out DIR` again); the tables show how many seeds each "
     "problem has.")
 
@@ -62,6 +67,9 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                    help="evaluations per run for every problem (default: each problem's own)")
     p.add_argument("--budget-scale", type=float, default=1.0,
                    help="multiply every problem's default budget")
+    p.add_argument("--schedule", default=None,
+                   help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
+                        f"default for the full run: {FULL_SCHEDULE}")
     p.add_argument("--out", default="bench-out", help="output directory (default bench-out)")
     p.add_argument("--scheduler", default="local",
                    help="'local' (processes on this machine) or a Dask scheduler address "
@@ -86,7 +94,8 @@ def _tasks(args):
                     budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
                     budget_scale=args.budget_scale)
     return plan(args.problems or FULL_PROBLEMS, args.solvers, args.seeds or 20,
-                first_seed=args.first_seed, budget=args.budget, budget_scale=args.budget_scale)
+                first_seed=args.first_seed, budget=args.budget, budget_scale=args.budget_scale,
+                schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE)
 
 
 def run(args) -> int:

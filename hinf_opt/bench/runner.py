@@ -37,12 +37,34 @@ def task_key(t: dict) -> tuple:
     return (t["problem"], t["solver"], int(t["seed"]), int(t["budget"]))
 
 
+def parse_schedule(text: str | None) -> list[tuple[int, int, int]]:
+    """``"0:0-19,1:0-9,2:0-2"`` -> [(tier, first seed, last seed), ...] (see `plan`)."""
+    if not text:
+        return []
+    out = []
+    for part in text.split(","):
+        try:
+            tier, seeds = part.split(":")
+            a, _, b = seeds.partition("-")
+            out.append((int(tier), int(a), int(b or a)))
+        except ValueError:
+            raise ValueError(f"schedule: expected TIER:FIRST-LAST[,...] (e.g. 0:0-19,1:0-9), "
+                             f"got '{part}'") from None
+    return out
+
+
 def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale: float = 1.0,
-         budget: int | None = None, budgets: dict | None = None) -> list[dict]:
+         budget: int | None = None, budgets: dict | None = None,
+         schedule: str | None = None) -> list[dict]:
     """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "tier"}`` in run
     order.  ``problems``: names or family names (see `problems.resolve`); ``solvers``: names in
     `SOLVERS` (default all); ``budgets`` (``{problem: evaluations}``) or ``budget`` override
-    the problems' budgets, ``budget_scale`` multiplies the default ones."""
+    the problems' budgets, ``budget_scale`` multiplies the default ones.
+
+    Order: tier by tier, within a tier seed by seed.  ``schedule`` ("TIER:FIRST-LAST,...")
+    puts the named (tier, seed range) stages first, in the order given (the rest follows in
+    the default order): e.g. "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then
+    tier 1 with 10 seeds and tier 2 with 3 before the remaining seeds."""
     probs = P.resolve(problems)
     solvers = list(SOLVERS) if solvers is None else \
         ([s.strip() for s in solvers.split(",") if s.strip()] if isinstance(solvers, str)
@@ -65,6 +87,14 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
                 for s in solvers:
                     tasks.append({"problem": p.name, "family": p.family, "solver": s,
                                   "seed": seed, "budget": b, "tier": tier})
+    stages = parse_schedule(schedule)
+    if stages:
+        def stage(t):
+            for i, (tier, a, b) in enumerate(stages):
+                if t["tier"] == tier and a <= t["seed"] <= b:
+                    return i
+            return len(stages)
+        tasks = sorted(tasks, key=stage)  # stable: the default order within a stage
     return tasks
 
 
