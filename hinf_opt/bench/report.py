@@ -159,30 +159,30 @@ def _title(fig, text, legend=False):
     """A wrapped title above the axes (and room for a legend row below them)."""
     import textwrap
 
-    w, h = fig.get_size_inches()
+    w, _ = fig.get_size_inches()
     lines = textwrap.wrap(text, width=max(40, int(w * 11.5)))
-    fig.suptitle("\n".join(lines), fontsize=9)
-    top = 1 - (0.04 + 0.16 * len(lines)) / h
-    bottom = (0.6 if w < 6 else 0.3) / h if legend else 0
-    fig.tight_layout(rect=(0, bottom, 1, top))
+    fig.suptitle("\n".join(lines), fontsize=9)  # the figure's constrained layout places it
 
 
 def _fig_objectives(plt, fam, recs, refs, path, solvers):
     g = M.group(recs)
     probs = list(g)
     rows, cols = _grid(len(probs))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), squeeze=False,
+                             layout="constrained")
     for ax, prob in zip(axes.flat, probs):
         allruns = [r for rs in g[prob].values() for r in rs]
         fstar, src = M.best_known(allruns)
         rel = math.isfinite(fstar) and fstar > 0
         top = 1.0
+        plotted = []
         for i, s in enumerate(solvers):
             runs = g[prob].get(s, [])
             vals = np.array([M._obj(r) for r in runs if r.get("feasible")], float)
             vals = vals[np.isfinite(vals)]
             y = vals / fstar if rel else vals
             rng = np.random.default_rng(i)
+            plotted.extend(y.tolist())
             if y.size:
                 ax.scatter(i + rng.uniform(-0.18, 0.18, y.size), y, s=14, alpha=0.75,
                            color=COLORS.get(s, "k"), zorder=3)
@@ -219,6 +219,11 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
             hi = max(1.12, top * 1.15)
             ax.set_ylim(0.98, hi)
             _plain_log_ticks(ax, hi / 0.98)
+            above = sum(v > hi for v in plotted)
+            if above:
+                ax.text(0.01, 0.99, f"{above} run(s) above the axis (max "
+                        f"{max(plotted):.3g} f*)", fontsize=7, ha="left", va="top",
+                        transform=ax.transAxes, color="0.3")
         ax.set_xticks(range(len(solvers)))
         feas = [f"{sum(bool(r.get('feasible')) for r in g[prob].get(s, []))}/"
                 f"{len(g[prob].get(s, []))}" for s in solvers]
@@ -243,7 +248,8 @@ def _fig_ecdf(plt, fam, recs, path, solvers):
     g = M.group(recs)
     probs = list(g)
     rows, cols = _grid(len(probs))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False,
+                             layout="constrained")
     for ax, prob in zip(axes.flat, probs):
         allruns = [r for rs in g[prob].values() for r in rs]
         fstar, _ = M.best_known(allruns)
@@ -266,7 +272,7 @@ def _fig_ecdf(plt, fam, recs, path, solvers):
     for ax in list(axes.flat)[len(probs):]:
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, [LABELS.get(s, s) for s in labels], loc="lower center",
+    fig.legend(handles, [LABELS.get(s, s) for s in labels], loc="outside lower center",
                ncol=min(len(labels), 2 if cols == 1 else (3 if cols == 2 else 5)), fontsize=8)
     _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDFs, targets f* (1 + eps) for eps in "
            f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)} (dotted: budget)", legend=True)
@@ -276,7 +282,8 @@ def _fig_ecdf(plt, fam, recs, path, solvers):
 
 def _fig_family_ecdf(plt, fams, path, solvers):
     n = len(fams)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False,
+                             layout="constrained")
     x = np.logspace(-3, 0, 200)
     for ax, (fam, recs) in zip(axes.flat, fams.items()):
         g = M.group(recs)
@@ -312,7 +319,7 @@ def _fig_family_ecdf(plt, fams, path, solvers):
 
 def _fig_wall(plt, rows, path, solvers):
     probs = list(dict.fromkeys(r["problem"] for r in rows))
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.55 * len(probs) + 2), 4.2))
+    fig, ax = plt.subplots(figsize=(max(7.0, 0.5 * len(probs) + 3.5), 4.4), layout="constrained")
     w = 0.8 / max(1, len(solvers))
     for i, s in enumerate(solvers):
         v = [next((r["median_wall_s"] for r in rows if r["problem"] == p and r["solver"] == s),
@@ -323,11 +330,10 @@ def _fig_wall(plt, rows, path, solvers):
     ax.set_xticks(range(len(probs)))
     ax.set_xticklabels(probs, rotation=55, ha="right", fontsize=7)
     ax.set_ylabel("median wall time per run (s)", fontsize=8)
-    ax.set_title("Wall time per run at equal evaluation budgets (one core per run, shared "
+    fig.suptitle("Wall time per run at equal evaluation budgets (one core per run, shared "
                  "machine)", fontsize=9)
-    ax.legend(fontsize=7, ncol=3)
+    fig.legend(fontsize=7, loc="outside lower center", ncol=5)
     ax.grid(True, axis="y", which="both", alpha=0.25)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
