@@ -6,8 +6,9 @@ scatter of H-inf norm against damping for 3M9B, done as an epsilon-constraint sw
         [--out benchmarks/results/pareto] [--runs benchmarks/results/full/runs.jsonl]
         [--step 0.02] [--starts 8] [--seed 0]
 
-For each case/variant: floors 0, step, 2 step, ... up to 0.6 (stopping after two infeasible
-floors); IPOPT warm-started from the previous floor's design (see hinf_opt.bench.pareto).
+For each case/variant: floors 0, step, 2 step, ... up to --top (0.5) (stopping after two infeasible
+floors); IPOPT warm-started from the previous floor's design, and passes up and down from the
+best certified benchmark design of the problem (--anchors; see hinf_opt.bench.pareto).
 Writes <case>_<variant>.json and .png; the benchmark's runs on the same problem (at the
 variant's own floor), when --runs exists, are drawn as a scatter.
 """
@@ -33,10 +34,13 @@ def main(argv=None) -> int:
     ap.add_argument("--cases", default=DEFAULT)
     ap.add_argument("--out", default="benchmarks/results/pareto")
     ap.add_argument("--runs", default="benchmarks/results/full/runs.jsonl")
-    ap.add_argument("--step", type=float, default=0.02)
-    ap.add_argument("--top", type=float, default=0.6)
-    ap.add_argument("--starts", type=int, default=8)
+    ap.add_argument("--step", type=float, default=0.025)
+    ap.add_argument("--top", type=float, default=0.5)
+    ap.add_argument("--starts", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--anchors", type=int, default=1,
+                    help="also sweep from the best N certified benchmark designs of the problem "
+                         "(from --runs; 0: none)")
     a = ap.parse_args(argv)
     os.environ.setdefault("HINF_OPT_THREADS", "1")
     out = Path(a.out)
@@ -45,8 +49,14 @@ def main(argv=None) -> int:
     floors = np.round(np.arange(0.0, a.top + 1e-9, a.step), 6)
     for name in a.cases.split(","):
         case, variant = name.split("/")
+        cert = sorted((r for r in runs if r["problem"] == name and r.get("certified")
+                       and r.get("theta")), key=lambda r: r["objective"])
+        anchors = [r["theta"] for r in cert[: a.anchors]]
         res = damping_front(case, variant, floors, starts=a.starts, seed=a.seed,
+                            anchors=anchors,
                             progress=lambda s: print(s, file=sys.stderr, flush=True))
+        res["anchors_from"] = [{k: r[k] for k in ("solver", "seed", "objective", "min_damping")}
+                               for r in cert[: a.anchors]]
         tag = f"{case}_{variant}"
         (out / f"{tag}.json").write_text(json.dumps(res, indent=1))
         mine = [r for r in runs if r["problem"] == name and r.get("min_damping") is not None]

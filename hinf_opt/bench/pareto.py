@@ -43,12 +43,17 @@ def _solve(prob, x0, starts, seed, max_iter):
 
 
 def damping_front(case_name: str, variant: str | None, floors, *, starts: int = 8,
-                  seed: int = 0, max_iter: int = 400, progress=None) -> dict:
+                  seed: int = 0, max_iter: int = 400, progress=None, anchors=()) -> dict:
     """The epsilon-constraint sweep (see the module docstring).  Returns ``{"case",
     "variant", "floors", "passes": {"up": [...], "down": [...]}, "points" (best per floor),
     "front", "thesis" (the case's controllers: objective, min_damping, hinf_exact),
     "wall_time_s"}``; each point has ``floor``, ``objective``, ``min_damping``, ``feasible``,
-    ``certified``, ``hinf_exact``, ``theta``, ``evaluations``, ``pass``."""
+    ``certified``, ``hinf_exact``, ``theta``, ``evaluations``, ``pass``.
+
+    ``anchors``: further designs (parameter vectors, e.g. the benchmark's best runs) to sweep
+    from: from each, one pass up from the highest floor it meets and one pass down, warm-started
+    from it (an anchor in a better basin pulls the front down where the plain passes stay
+    stuck)."""
     from .. import cases
 
     t0 = time.perf_counter()
@@ -89,8 +94,18 @@ def damping_front(case_name: str, variant: str | None, floors, *, starts: int = 
     top = max((p["floor"] for p in up if p["feasible"]), default=None)
     down, _ = run([z for z in reversed(floors) if top is not None and z <= top], "down",
                   x_top) if top is not None else ([], None)
+    extra = []
+    for k, th in enumerate(anchors):
+        th = np.asarray(th, float)
+        d = float(case.problem(variant, min_damping=0.0).evaluate(th).min_damping)
+        below = [z for z in floors if z <= d]
+        if not below:
+            continue
+        u2, _ = run([z for z in floors if z >= below[-1]], f"anchor{k}-up", th)
+        d2, _ = run(list(reversed(below)), f"anchor{k}-down", th)
+        extra += u2 + d2
     best = {}
-    for p in up + down:
+    for p in up + down + extra:
         q = best.get(p["floor"])
         if q is None or (p["feasible"], -p["objective"]) > (q["feasible"], -q["objective"]):
             best[p["floor"]] = p
@@ -102,7 +117,7 @@ def damping_front(case_name: str, variant: str | None, floors, *, starts: int = 
                        "min_damping": float(a["min_damping"]),
                        "hinf_exact": float(a.get("hinf_exact", math.inf))})
     return {"case": case_name, "variant": variant, "floors": floors,
-            "passes": {"up": up, "down": down}, "points": points,
+            "passes": {"up": up, "down": down, "anchors": extra}, "points": points,
             "front": nondominated(points), "thesis": thesis,
             "variant_floor": case.problem_spec(variant).get("min_damping"),
             "wall_time_s": time.perf_counter() - t0}

@@ -421,6 +421,21 @@ def write_report(records, out, *, references=None, planned: int | None = None,
     doc.p("Pooled over the family's problems (each problem's own f* and budget): success = all "
           "successful runs / all runs; ERT = all evaluations spent / all successes; ERT / budget "
           "pools each run's evaluations divided by its problem's budget.")
+    doc.h(2, "Who wins where (1 % target)")
+    win = []
+    for prob in dict.fromkeys(r["problem"] for r in rows):
+        mine = [r for r in rows if r["problem"] == prob]
+        rank = sorted(mine, key=lambda r: (-(r["success_0.01"] or 0), r["ert_0.01"],
+                                           r["median"]))
+        a = rank[0]
+        b = rank[1] if len(rank) > 1 else None
+        win.append([prob, a["runs"], f"{a['solver']} ({_pct(a['success_0.01'])}, ERT "
+                    f"{_fmt(a['ert_0.01'], 3)})",
+                    "-" if b is None else f"{b['solver']} ({_pct(b['success_0.01'])}, ERT "
+                    f"{_fmt(b['ert_0.01'], 3)})",
+                    ", ".join(f"{r['solver']} {_pct(r['success_0.01'])}" for r in mine)])
+    doc.table(["problem", "runs per solver", "best (success, ERT)", "second", "all"], win)
+    doc.p("Ranked by success rate at the 1 % target, then ERT, then median objective.")
     _fig_family_ecdf(plt, fams, figs / "ecdf_families.png", solvers)
     doc.img("figures/ecdf_families.png", "Runtime ECDFs aggregated over each family: the "
             "fraction of (problem, run, target) triples reached against the fraction of the "
