@@ -142,9 +142,15 @@ def plot_front(front: dict, path, *, runs=None, title=None):
                            alpha=0.45, color=COLORS.get(s, "0.5"),
                            label=f"benchmark runs: {LABELS.get(s, s)}")
     pts = [p for p in front["points"] if p["feasible"]]
-    ax.scatter([p["min_damping"] for p in pts], [p["objective"] for p in pts], s=16,
-               facecolors="none", edgecolors="k", lw=0.8,
-               label="epsilon-constraint designs (one per floor)")
+    cert = [p for p in pts if p.get("certified")]
+    unc = [p for p in pts if not p.get("certified")]
+    if cert:
+        ax.scatter([p["min_damping"] for p in cert], [p["objective"] for p in cert], s=18,
+                   color="k", label="epsilon-constraint designs, certified (one per floor)")
+    if unc:
+        ax.scatter([p["min_damping"] for p in unc], [p["objective"] for p in unc], s=18,
+                   facecolors="none", edgecolors="k", lw=0.8,
+                   label="epsilon-constraint designs, not certified (exact norm > sampled)")
     fr = front["front"]
     ax.plot([p["min_damping"] for p in fr], [p["objective"] for p in fr], "k-", lw=1.6,
             label="Pareto front (non-dominated)")
