@@ -154,18 +154,23 @@ def plot_front(front: dict, path, *, runs=None, title=None):
     fr = front["front"]
     ax.plot([p["min_damping"] for p in fr], [p["objective"] for p in fr], "k-", lw=1.6,
             label="Pareto front (non-dominated)")
+    fmax = max((p["objective"] for p in pts), default=1.0)
+    ymax = 1.1 * max([fmax] + [t["objective"] for t in front["thesis"]
+                               if t["objective"] <= 2 * fmax])
     for i, t in enumerate(front["thesis"]):
-        ax.scatter([t["min_damping"]], [t["objective"]], marker="*", s=160, zorder=5,
-                   color=["#e377c2", "#17becf", "#bcbd22", "#8c564b"][i % 4], edgecolors="k",
-                   lw=0.6, label=f"thesis design '{t['name']}'")
+        off = t["objective"] > ymax
+        y = 0.97 * ymax if off else t["objective"]
+        ax.scatter([t["min_damping"]], [y], marker="^" if off else "*", s=110 if off else 160,
+                   zorder=5, color=["#e377c2", "#17becf", "#bcbd22", "#8c564b"][i % 4],
+                   edgecolors="k", lw=0.6,
+                   label=f"thesis design '{t['name']}'" + (f" (off the axis: {t['objective']:.3g})"
+                                                           if off else ""))
     vf = front.get("variant_floor")
     if vf:
         ax.axvline(vf, color="0.5", ls=":", lw=0.9)
-        ax.text(vf, 0.98, f" variant's floor {vf:g}", transform=ax.get_xaxis_transform(),
-                fontsize=7, va="top", color="0.3")
-    objs = [p["objective"] for p in pts] + [t["objective"] for t in front["thesis"]]
-    if objs:
-        ax.set_ylim(0, 1.08 * max(objs))
+        ax.text(vf, 0.5, f" variant's floor {vf:g}", transform=ax.get_xaxis_transform(),
+                fontsize=7, va="center", color="0.3", rotation=90)
+    ax.set_ylim(0, ymax)
     ax.set_xlabel("minimum closed-loop damping ratio (achieved)")
     ax.set_ylabel("objective (sampled H-inf norm on the variant's grid)")
     ax.set_title(title or f"{front['case']} / {front['variant']}: objective vs minimum damping",
