@@ -402,7 +402,10 @@ def write_report(records, out, *, references=None, planned: int | None = None,
           "tables say which). Targets: f* (1 + 1 %) and f* (1 + 5 %).\n"
           "- success = the run's best feasible objective reaches the target within the budget; "
           "ERT (COCO's aRT) = evaluations spent by all runs until success (or their whole "
-          "budget when they fail) / successes; inf when no run succeeds.\n"
+          "budget when they fail) / successes; inf when no run succeeds. The trace of a "
+          "population method has a point per evaluation; IPOPT's has one at the end of each "
+          "start (its iterates inside a start need not be feasible), so its ERT counts whole "
+          "starts, and `pbil+ipopt`'s polish counts as one block at its end.\n"
           "- best / median / worst: the final objective over seeds, an infeasible run counting "
           "as inf.")
     for n in notes or []:
