@@ -164,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
         pass
     else:
         add_tune_parser(sub)
+    from .bench.cli import add_bench_parser
+
+    add_bench_parser(sub)
     return p
 
 

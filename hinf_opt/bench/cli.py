@@ -1,0 +1,133 @@
+"""``hinf-opt bench``: the benchmark sweep and its report.
+
+The lead wires it into ``hinf_opt/cli.py`` with one line next to the other sub-parsers::
+
+    from .bench.cli import add_bench_parser; add_bench_parser(sub)
+
+(``sub`` being the ``add_subparsers()`` object); the parser sets ``func`` to `run`, which takes
+the parsed namespace and returns the exit code.  ``python -m hinf_opt.bench`` runs it alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+__all__ = ["add_bench_parser", "run", "main", "QUICK_BUDGETS", "FULL_PROBLEMS"]
+
+#: ``--quick``: three thesis cases, the small generated SOF instances, IPOPT and PBIL, 3 seeds
+#: (about 5 minutes on 2 shared cores)
+QUICK_BUDGETS = {"smib/thesis": 400, "wscc_3m9b/constrained": 400, "eskom_2pss/well_posed": 60,
+                 "sof/n4m2p1/s1": 300, "sof/n8m2p2/s2": 300}
+QUICK_SOLVERS = "ipopt,pbil"
+QUICK_SEEDS = 3
+
+#: the default (full) run: every thesis problem and generated family
+FULL_PROBLEMS = "thesis,sof,power"
+#: run order of the full run: the cheap tier with every seed, then tier 1 with 10 seeds and tier
+#: 2 with 3, then the remaining seeds, tier 3 last
+FULL_SCHEDULE = "0:0-19,1:0-9,2:0-2,1:10-19,2:3-19"
+FULL_RUN_NOTES = (
+    "Design of the default run (`hinf-opt bench`): 9 thesis problems, 7 `random_sof` and 4 "
+    "`power_system_problem` instances, 5 solvers, 20 seeds (2000 runs), 2 local worker "
+    "processes on a 2-core machine shared with other jobs. Budgets follow the cost of one IPOPT "
+    "evaluation with its Jacobian, measured on this machine: about 4 ms on SMIB/3M9B (budget "
+    "2000 per run), 5-20 ms on SOF up to 40 states (800-1000), 0.09 s at 60 states (600), "
+    "0.03 s for 4 machines (1000), 0.7 s for 8 machines (300), 0.4-0.7 s on ch3_siso and the "
+    "Eskom cases (300-400). The cheap problems (tiers 0 and 1: SMIB, 3M9B, SOF up to 40 states, "
+    "2 and 4 machines) come first, the expensive ones (tier 2: ch3_siso, the Eskom well-posed "
+    "variants, SOF 60 states, 8 machines) next, the degenerate Eskom thesis variants and 16 "
+    "machines (tier 3) last, in the order `--schedule " + FULL_SCHEDULE + "` (tier 0 with "
+    "every seed, tier 1 with seeds 0-9, tier 2 with seeds 0-2, then the remaining seeds), so "
+    "that a sweep stopped early has the same seeds for every problem of a tier. The sweep resumes "
+    "where it stopped (`hinf-opt bench --out DIR` again); the tables show how many seeds each "
+    "problem has.")
+
+
+def add_bench_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``bench`` sub-command to an argparse ``subparsers`` object; return its parser."""
+    p = subparsers.add_parser(
+        "bench", help="benchmark the solvers over problems x seeds at equal budgets",
+        description="Run problems x solvers x seeds at equal evaluation budgets, appending each "
+                    "finished run to OUT/runs.jsonl (an interrupted sweep resumes), then write "
+                    "the report (OUT/report.md, OUT/report.html, OUT/figures/*.png).")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a smoke run: {', '.join(QUICK_BUDGETS)}; solvers {QUICK_SOLVERS}; "
+                        f"{QUICK_SEEDS} seeds (a few minutes)")
+    p.add_argument("--problems", default=None,
+                   help="comma-separated problem or family names (thesis, sof, power, "
+                        "compleib:<path or dir>, smib/thesis, sof/n12m2p3/s3, power/m4/s1, ...); "
+                        f"default {FULL_PROBLEMS}")
+    p.add_argument("--solvers", default=None,
+                   help="comma-separated: ipopt, pbil, pbil+ipopt, cmaes, de (default all)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default 20)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--budget", type=int, default=None,
+                   help="evaluations per run for every problem (default: each problem's own)")
+    p.add_argument("--budget-scale", type=float, default=1.0,
+                   help="multiply every problem's default budget")
+    p.add_argument("--schedule", default=None,
+                   help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
+                        f"default for the full run: {FULL_SCHEDULE}")
+    p.add_argument("--out", default="bench-out", help="output directory (default bench-out)")
+    p.add_argument("--scheduler", default="local",
+                   help="'local' (processes on this machine) or a Dask scheduler address "
+                        "(tcp://host:8786; needs the extra hinf-opt[dask])")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: the machine's cores, at most 2)")
+    p.add_argument("--no-report", action="store_true", help="run only, write no report")
+    p.add_argument("--report-only", action="store_true",
+                   help="write the report from OUT/runs.jsonl without running anything")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run)
+    return p
+
+
+def _tasks(args):
+    from .runner import plan
+
+    if args.quick:
+        problems = args.problems or ",".join(QUICK_BUDGETS)
+        return plan(problems, args.solvers or QUICK_SOLVERS,
+                    args.seeds or QUICK_SEEDS, first_seed=args.first_seed,
+                    budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
+                    budget_scale=args.budget_scale)
+    return plan(args.problems or FULL_PROBLEMS, args.solvers, args.seeds or 20,
+                first_seed=args.first_seed, budget=args.budget, budget_scale=args.budget_scale,
+                schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE)
+
+
+def run(args) -> int:
+    import os
+
+    from .runner import RunStore, sweep
+
+    os.environ.setdefault("HINF_OPT_THREADS", "1")
+    from .runner import task_key
+
+    out = Path(args.out)
+    tasks = _tasks(args)
+    if args.report_only:
+        keys = {task_key(t) for t in tasks}
+        records = [r for r in RunStore(out / "runs.jsonl").load(repair=False)
+                   if task_key(r) in keys]
+    else:
+        workers = args.workers or min(os.cpu_count() or 1, 2)
+        records = sweep(tasks, out, scheduler=args.scheduler, workers=workers,
+                        progress=not args.quiet)
+    if not args.no_report:
+        from .report import write_report
+
+        paths = write_report(records, out, quick=args.quick, planned=len(tasks),
+                             notes=None if args.quick else [FULL_RUN_NOTES])
+        print(f"report: {paths['markdown']} and {paths['html']}", file=sys.stderr)
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="hinf-opt")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_bench_parser(sub)
+    args = ap.parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
+    return args.func(args)
