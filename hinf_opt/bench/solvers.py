@@ -138,10 +138,13 @@ def _ipopt(problem, seed, budget):
         if best_res is None and (fallback is None or r.violation < fallback.violation):
             fallback = r
     res = best_res or fallback
-    if res is None:  # the budget is below one start: report the first start point
+    if res is None:  # the budget is below one start: the first start point, one evaluation
+        used += 1
         res = problem.make_result(problem.from_unit(U0[0]), solver="ipopt", status="budget",
-                                  message="budget below one start", evaluations=0,
+                                  message="budget below one start", evaluations=used,
                                   wall_time_s=0.0, seed=seed)
+        if res.feasible:
+            trace.append([used, float(res.objective)])
     return _fields(res, trace, used, budget, starts=len(starts), dropped_starts=dropped,
                    start_outcomes=starts)
 

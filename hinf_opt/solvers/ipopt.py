@@ -510,6 +510,7 @@ class _Solver:
         self.opts = opts
         p = problem.n_params
         self.fz = fused.get(problem)
+        self.n_all_rows = 0
         self.u = ca.MX.sym("u", p)
         self.s = ca.MX.sym("s")
         exact = opts.hessian == "exact"
@@ -536,6 +537,7 @@ class _Solver:
 
     # ----- rows ---------------------------------------------------------------------------------
     def all_rows(self, u) -> np.ndarray:
+        self.n_all_rows += 1  # counted with IPOPT's g / jac_g calls as evaluations
         if self.fz is not None:
             return self.fz.rows(u)
         return np.asarray(self.problem.sigma2(u)).ravel()
@@ -590,6 +592,7 @@ class _Solver:
         pr = self.problem
         t0 = time.perf_counter()
         u0 = np.clip(np.asarray(u0, float), 0, 1)
+        n_rows0 = self.n_all_rows
         s2 = self.all_rows(u0)
         idx = self._pad(self._peaks(s2), s2) if self.use_active else np.arange(self.n_all)
         state = _StartState(self.opts.stall_iterations)
@@ -648,6 +651,9 @@ class _Solver:
             if self.RESET_STALL:  # the grown problem gets its own stall window
                 state.last_improvement = state.iter
         theta, ev, tracked = self._final(cands, state)
+        # every evaluation of the model counts: IPOPT's g and jac_g calls, the full-row checks
+        # of the active-set scheme, and the final evaluation(s) of the chosen point
+        evals += self.n_all_rows - n_rows0 + (1 if state.best is None else 2)
         status = STATUS.get(raw, raw)
         it = stats.get("iterations") or {}
         kkt = {k: float(it[k][-1]) for k in ("inf_pr", "inf_du") if it.get(k)}
