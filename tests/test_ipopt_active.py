@@ -75,3 +75,19 @@ def test_mode_rows_match_mode_block(smib):
         fd = np.column_stack([(np.asarray(val(a0 + h * e)) - np.asarray(val(a0 - h * e))).ravel()
                               / (2 * h) for e in np.eye(n * n)])
         assert np.max(np.abs(J - fd)) <= 1e-5 * max(1.0, np.max(np.abs(J)))
+
+
+def test_max_iter_holds_for_the_whole_start(smib):
+    """max_iter bounds the iterations of a start over all its active-set solves (this start
+    takes 5 solves and 126 iterations unbounded), and the start's evaluation count includes
+    the full-row checks (at least one per iteration)."""
+    ms = IpoptMultistart(starts=8, seed=2, processes=1)
+    u0 = ms.start_points(smib)[1]
+    for cap in (20, 40):
+        s = _Solver(smib, IpoptMultistart(starts=1, seed=2, processes=1, max_iter=cap))
+        o = s.run(u0, 0)
+        assert o["iterations"] <= cap + o["solves"]  # IPOPT's count includes iteration 0
+        assert o["status"] == "iteration_limit"
+        assert o["evaluations"] >= 3 * cap
+        assert o["objective"] == pytest.approx(smib.objective(np.asarray(o["theta"])),
+                                               rel=1e-12)

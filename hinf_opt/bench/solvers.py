@@ -10,13 +10,14 @@ are free (they never touch the model).  So at equal evaluations IPOPT gets its d
 nothing; the wall time beside every run shows what they cost.
 
 Budgets: ``ipopt`` runs seeded Sobol starts (the problem's x0 is not used) one after another,
-each with ``max_iter`` set to a third of the evaluations left (an iteration takes at least one
-``g`` and one ``jac_g`` call, plus line-search calls), until fewer than ``MIN_START`` evaluations
-are left; a start that still overshoots the budget is dropped.  ``pbil`` is the thesis PBIL
+each with ``max_iter`` set to a quarter of the evaluations left (an iteration takes one ``g``
+and one ``jac_g`` call and one check of every objective row, plus line-search calls; all are
+counted), until fewer than ``MIN_START`` evaluations are left; a start that still overshoots the
+budget is dropped.  ``pbil`` is the thesis PBIL
 (the case's thesis settings where it has them, else population 30, 22 bits) with
 ``generations = budget // population``.  ``pbil+ipopt`` is `PBIL.hybrid` with 60 % of the
-budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_iter`` a third
-of each candidate's share); when the polish overshoots, PBIL's own best is the run's design.
+budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_iter`` a
+quarter of each candidate's share); when the polish overshoots, PBIL's own best is the run's design.
 ``cmaes`` and ``de`` take ``evaluations=budget``; CMA-ES starts from a seeded uniform point (not
 the problem's x0); DE's popsize (15 x n_params by default) shrinks when two generations would not
 fit the budget.
@@ -37,6 +38,9 @@ __all__ = ["SOLVERS", "run_solver", "MIN_START"]
 
 SOLVERS = ["ipopt", "pbil", "pbil+ipopt", "cmaes", "de"]
 MIN_START = 12
+#: evaluations one IPOPT iteration takes at least: ``g``, ``jac_g`` and the full-row check of
+#: the active-set scheme (line searches add ``g`` calls)
+PER_ITERATION = 4
 POLISH_SHARE = 0.4
 
 
@@ -123,7 +127,7 @@ def _ipopt(problem, seed, budget):
         if left < MIN_START:
             break
         ms = IpoptMultistart(starts=0, include_x0=False, seed=seed, processes=1,
-                             max_iter=int(min(500, max(2, left // 3))))
+                             max_iter=int(min(500, max(2, left // PER_ITERATION))))
         r = ms.solve_from(problem, u0[None])
         if used + r.evaluations > budget:
             dropped += 1
@@ -158,7 +162,8 @@ def _pbil(problem, bp, seed, budget, hybrid):
         gens = max(1, int(budget * (1 - POLISH_SHARE)) // pop)
         share = (budget - gens * pop) / 3.0
         solver = PBIL.hybrid(population=pop, generations=gens, seed=seed, progress=False,
-                             polish_options={"processes": 1, "max_iter": max(2, int(share // 3))},
+                             polish_options={"processes": 1,
+                                             "max_iter": max(2, int(share // PER_ITERATION))},
                              **kw)
     else:
         gens = max(1, budget // pop)

@@ -59,7 +59,8 @@ class IpoptMultistart:
     seed : seed of the numpy Generator that draws the start points
     sampler : "sobol" (scrambled) or "lhs"
     processes : worker processes (default: the machine's cores, at most ``starts``)
-    max_iter, tol : IPOPT settings; ``hessian`` "limited-memory" (the eigenvalue constraints
+    max_iter, tol : IPOPT settings (``max_iter`` counts the iterations of a whole start, over
+        the solves of its active set); ``hessian`` "limited-memory" (the eigenvalue constraints
         have no second derivatives)
     polish : re-solve the best ``polish`` endings with tighter tolerances
     stall_iterations : stop a start after this many iterations without a 1e-6 relative
@@ -595,7 +596,7 @@ class _Solver:
         n_rows0 = self.n_all_rows
         s2 = self.all_rows(u0)
         idx = self._pad(self._peaks(s2), s2) if self.use_active else np.arange(self.n_all)
-        state = _StartState(self.opts.stall_iterations)
+        state = _StartState(self.opts.stall_iterations, self.opts.max_iter)
         x_start = u0
         iters = evals = solves = 0
         raw, stats = "unknown", {}
@@ -630,7 +631,7 @@ class _Solver:
             iters += int(stats.get("iter_count", 0))
             evals += int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0))
             cands.append(np.clip(x[:-1], 0, 1))
-            if last:
+            if last or state.iter_limited:
                 break
             if tracker.grow is not None:  # a dropped row rose well above the active ones
                 new, full, xg = tracker.grow, tracker.grow_rows, tracker.grow_x
@@ -657,7 +658,9 @@ class _Solver:
         status = STATUS.get(raw, raw)
         it = stats.get("iterations") or {}
         kkt = {k: float(it[k][-1]) for k in ("inf_pr", "inf_du") if it.get(k)}
-        if status == "interrupted" and state.stalled:
+        if state.iter_limited:
+            status = "iteration_limit"
+        elif status == "interrupted" and state.stalled:
             status = "stalled"  # stopped by us: no progress in stall_iterations at a feasible point
         return {"start": index, "status": status, "ipopt_status": raw,
                 "objective": ev.objective, "min_damping": ev.min_damping,
@@ -691,8 +694,10 @@ class _StartState:
     """What the iteration callback keeps across the solves of one start: the best feasible
     iterate (by the full objective) and the stall counter."""
 
-    def __init__(self, stall):
+    def __init__(self, stall, max_iter=None):
         self.stall = stall
+        self.max_iter = max_iter
+        self.iter_limited = False
         self.best = None
         self.best_f = np.inf
         self.iter = 0
@@ -771,6 +776,9 @@ class _Tracker(ca.Callback):
                 if f < st.best_f * (1 - 1e-6):
                     st.last_improvement = st.iter
                 st.best_f, st.best = f, x.copy()
+        if st.max_iter is not None and st.iter >= st.max_iter:
+            st.iter_limited = True
+            return [1]  # max_iter holds for the whole start, over every solve of its active set
         if self.grow is not None:
             return [1]  # stop: the active set grows and IPOPT goes on from here
         if st.stall and st.best is not None and st.iter - st.last_improvement >= st.stall:
