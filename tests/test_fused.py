@@ -113,7 +113,7 @@ def structures_problem(d22):
     return gp, loops
 
 
-@pytest.mark.parametrize("d22", [False, True])
+@pytest.mark.parametrize("d22", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_structures_and_channels_against_python_control(d22):
     """Polynomial, lead-lag, state-space and fixed loops; 1x1, 2x1, 1x3 and 2x2 channels (the
     closed form), a weighted term, a norm constraint: compiled rows vs python-control."""
