@@ -1,11 +1,8 @@
 """``hinf-opt bench``: the benchmark sweep and its report.
 
-The lead wires it into ``hinf_opt/cli.py`` with one line next to the other sub-parsers::
-
-    from .bench.cli import add_bench_parser; add_bench_parser(sub)
-
-(``sub`` being the ``add_subparsers()`` object); the parser sets ``func`` to `run`, which takes
-the parsed namespace and returns the exit code.  ``python -m hinf_opt.bench`` runs it alone.
+`add_bench_parser` adds the sub-command to ``hinf-opt`` (`hinf_opt.cli.build_parser`); the
+parser sets ``func`` to `run`, which takes the parsed namespace and returns the exit code.
+``python -m hinf_opt.bench`` runs it alone.
 """
 
 from __future__ import annotations
