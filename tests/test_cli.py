@@ -118,3 +118,17 @@ def test_analyse_and_report_a_result_file(tmp_path, capsys):
     md = (rep / "report.md").read_text()
     assert "ipopt" in md and "thesis sqp" in md
     assert (rep / "report.html").exists()
+
+
+def test_bench_is_a_sub_command(tmp_path, capsys):
+    """`hinf-opt bench` is wired into the main parser: a report-only run on an empty folder
+    writes an (empty) report and nothing else, and bad solver names are one-line errors."""
+    from hinf_opt.bench import cli as bench_cli
+    from hinf_opt.cli import build_parser
+
+    args = build_parser().parse_args(["bench", "--quick", "--out", str(tmp_path)])
+    assert args.func is bench_cli.run and args.quick
+    code, _, err = run(capsys, "bench", "--problems", "smib/thesis", "--solvers", "sqp",
+                       "--out", str(tmp_path / "x"))
+    assert code == 2 and "unknown solver" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
