@@ -228,12 +228,14 @@ def test_bench_parser_and_quick_plan():
     assert {t["family"] for t in tasks} >= {"thesis", "sof"}
     assert {t["solver"] for t in tasks} == {"ipopt", "pbil"}
     a = _parser().parse_args(["bench", "--problems", "smib,sof/n9m2p3/s1", "--solvers",
-                              "pbil,de", "--seeds", "4", "--budget", "77"])
+                              "pbil,de", "--seeds", "4", "--budget", "77", "--out", "y"])
     tasks = _tasks(a)
     assert len(tasks) == 3 * 2 * 4 and {t["budget"] for t in tasks} == {77}
     assert a.scheduler == "local"
     with pytest.raises(SystemExit):
-        _parser().parse_args(["bench", "--seeds", "many"])
+        _parser().parse_args(["bench", "--seeds", "many", "--out", "y"])
+    with pytest.raises(SystemExit):  # --out is required: nothing is written unasked
+        _parser().parse_args(["bench", "--quick"])
 
 
 @pytest.mark.slow
@@ -282,3 +284,37 @@ def test_damping_front_smib():
     objs = [p["objective"] for p in pts]
     assert objs[0] <= objs[2]
     assert [t["name"] for t in res["thesis"]] == list(ho.cases.load("smib").controllers)
+
+
+def test_the_output_folder_must_be_ours(tmp_path):
+    """The sweep writes only into a new or empty folder, one it marked, or one holding a runs
+    file of ours; never into someone else's folder, onto a file, or through a symlink."""
+    from hinf_opt.bench.runner import MARKER, BenchOutputError, claim_out_dir
+
+    new = tmp_path / "new" / "deeper"
+    assert claim_out_dir(new) == new and (new / MARKER).is_file()
+    claim_out_dir(new)  # ours: again is fine
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "report.md").write_text("my notes")
+    with pytest.raises(BenchOutputError, match="did not write"):
+        sweep(plan(["smib/thesis"], "pbil", 1, budget=40), foreign, progress=False)
+    assert (foreign / "report.md").read_text() == "my notes"
+    assert sorted(p.name for p in foreign.iterdir()) == ["report.md"]
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(BenchOutputError, match="not a folder"):
+        claim_out_dir(afile)
+    link = tmp_path / "link"
+    link.symlink_to(new)
+    with pytest.raises(BenchOutputError, match="not a folder"):
+        claim_out_dir(link)
+    other = tmp_path / "other.jsonl"
+    other.write_text('{"not": "ours"}\n')
+    with pytest.raises(BenchOutputError, match="not a runs file"):
+        sweep(plan(["smib/thesis"], "pbil", 1, budget=40), other, progress=False)
+    old = tmp_path / "older"  # a folder an earlier version wrote: runs.jsonl of ours, no marker
+    old.mkdir()
+    (old / "runs.jsonl").write_text('{"problem": "smib/thesis", "solver": "pbil", "seed": 5}\n')
+    (old / "sweep.log").write_text("")
+    assert claim_out_dir(old) == old and (old / MARKER).is_file()

@@ -67,7 +67,9 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--schedule", default=None,
                    help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
                         f"default for the full run: {FULL_SCHEDULE}")
-    p.add_argument("--out", default="bench-out", help="output directory (default bench-out)")
+    p.add_argument("--out", required=True,
+                   help="output folder (new, empty, or one an earlier `hinf-opt bench` wrote): "
+                        "runs.jsonl, report.md, report.html, summary.json, figures/")
     p.add_argument("--scheduler", default="local",
                    help="'local' (processes on this machine) or a Dask scheduler address "
                         "(tcp://host:8786; needs the extra hinf-opt[dask])")
@@ -106,6 +108,9 @@ def run(args) -> int:
     out = Path(args.out)
     tasks = _tasks(args)
     if args.report_only:
+        from .runner import claim_out_dir
+
+        claim_out_dir(out)
         keys = {task_key(t) for t in tasks}
         records = [r for r in RunStore(out / "runs.jsonl").load(repair=False)
                    if task_key(r) in keys]
@@ -123,8 +128,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="hinf-opt")
-    sub = ap.add_subparsers(dest="command", required=True)
-    add_bench_parser(sub)
-    args = ap.parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
-    return args.func(args)
+    """``python -m hinf_opt.bench ARGS`` = ``hinf-opt bench ARGS`` (same errors and exit codes)."""
+    from ..cli import main as hinf_opt_main
+
+    return hinf_opt_main(["bench", *(sys.argv[1:] if argv is None else argv)])

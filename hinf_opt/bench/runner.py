@@ -23,10 +23,63 @@ import sys
 import time
 from pathlib import Path
 
+from ..errors import HinfOptError
 from . import problems as P
 from .solvers import SOLVERS, run_solver
 
-__all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS"]
+__all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS",
+           "claim_out_dir", "BenchOutputError", "MARKER"]
+
+#: the file that marks a folder as a benchmark folder of ours (created on first use)
+MARKER = ".hinf_opt_bench"
+
+
+class BenchOutputError(HinfOptError, FileExistsError):
+    """The benchmark's output folder is not ours to write into."""
+
+
+def _ours_runs_file(path: Path) -> bool:
+    """True when ``path`` is a runs file of ours (its first line a record with the task keys)
+    or empty."""
+    try:
+        with open(path, "rb") as fh:
+            first = fh.readline()
+    except OSError:
+        return False
+    if not first.strip():
+        return True
+    try:
+        rec = json.loads(first)
+    except ValueError:
+        return False
+    return isinstance(rec, dict) and all(k in rec for k in ("problem", "solver", "seed"))
+
+
+def claim_out_dir(out) -> Path:
+    """Make sure ``out`` is a folder the benchmark may write into, and mark it; return it.
+
+    It is ours when it does not exist yet (created), is empty, carries the `MARKER` file, or
+    holds a runs.jsonl of ours (a sweep of an earlier version).  Anything else (a file, a
+    symbolic link, a folder of someone else's files) raises `BenchOutputError` before anything
+    is written: the report would replace report.md, report.html, summary.json and figures/."""
+    out = Path(out)
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise BenchOutputError(f"--out {out}: exists and is not a folder (give a new or empty "
+                               "folder, or one an earlier `hinf-opt bench` wrote)")
+    if out.is_dir() and not (out / MARKER).is_file():
+        entries = list(out.iterdir())
+        runs = out / "runs.jsonl"
+        if entries and not (runs.is_file() and not runs.is_symlink() and _ours_runs_file(runs)):
+            raise BenchOutputError(
+                f"--out {out}: the folder holds files that hinf-opt bench did not write "
+                f"({', '.join(sorted(e.name for e in entries)[:4])}{', ...' if len(entries) > 4 else ''}); "
+                "give a new or empty folder, or one an earlier `hinf-opt bench` wrote")
+    out.mkdir(parents=True, exist_ok=True)
+    marker = out / MARKER
+    if not marker.is_file():
+        marker.write_text("hinf-opt bench writes runs.jsonl, report.md, report.html, "
+                          "summary.json and figures/ in this folder\n")
+    return out
 
 #: the fields that make "the same table" (everything but timings)
 TABLE_FIELDS = ("problem", "solver", "seed", "budget", "objective", "feasible", "certified",
@@ -170,7 +223,8 @@ class RunStore:
     def append(self, record: dict) -> None:
         line = (json.dumps(_finite(record), separators=(",", ":")) + "\n").encode()
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT
+                     | getattr(os, "O_NOFOLLOW", 0), 0o644)
         try:
             os.write(fd, line)
             os.fsync(fd)
@@ -215,7 +269,12 @@ def sweep(tasks, out, *, scheduler="local", workers: int | None = None, progress
     ``scheduler``: "local" (``workers`` processes, default 1 = in this process) or a Dask
     scheduler address ("tcp://host:8786"), or a ``distributed.Client``."""
     out = Path(out)
-    store = RunStore(out if out.suffix == ".jsonl" else out / "runs.jsonl")
+    if out.suffix == ".jsonl":
+        if out.is_symlink() or (out.exists() and not _ours_runs_file(out)):
+            raise BenchOutputError(f"{out}: not a runs file of hinf-opt bench")
+        store = RunStore(out)
+    else:
+        store = RunStore(claim_out_dir(out) / "runs.jsonl")
     old = store.load()
     have = {task_key(r): r for r in old if "budget" in r}
     todo = [t for t in tasks if task_key(t) not in have]
