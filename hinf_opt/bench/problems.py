@@ -253,10 +253,11 @@ def references(name: str) -> list[dict]:
 
 
 def full_order_reference(name: str) -> float | None:
-    """HOOK: the verified full-order H-infinity level (a lower bound for any fixed-structure
-    controller on the objective channel), from ``hinf_opt.reference.full_order_bound`` when that
-    module exists (it is being written on another branch); None when it is absent or cannot
-    bound this problem (several operating points, damping floors it does not see, ...)."""
+    """The verified full-order H-infinity level on the objective channel, from
+    `hinf_opt.reference.full_order_bound` (the norm its controller demonstrably reaches: an
+    estimate from above of the full-order optimum, which bounds any fixed-structure design on
+    that channel from below; damping floors are not part of it); None where it cannot bound
+    this problem (several operating points, a failed synthesis)."""
     try:
         from ..reference import full_order_bound
     except ImportError:
