@@ -91,3 +91,22 @@ def test_max_iter_holds_for_the_whole_start(smib):
         assert o["evaluations"] >= 3 * cap
         assert o["objective"] == pytest.approx(smib.objective(np.asarray(o["theta"])),
                                                rel=1e-12)
+
+
+def test_max_evaluations_holds_for_a_start(smib):
+    """A start stops before it passes max_evaluations (counted as reported: every evaluation
+    of the rows, their Jacobian and all rows, plus the final one), at its best feasible
+    iterate, whose objective is the full problem's."""
+    ms = IpoptMultistart(starts=8, seed=2, processes=1)
+    u0 = ms.start_points(smib)[1]
+    free = _Solver(smib, ms).run(u0, 0)
+    assert free["evaluations"] > 300  # unbounded, this start takes 465
+    for cap in (60, 200):
+        s = _Solver(smib, IpoptMultistart(starts=1, seed=2, processes=1, max_evaluations=cap))
+        o = s.run(u0, 0)
+        assert o["status"] == "evaluation_limit"
+        assert cap * 0.5 <= o["evaluations"] <= cap
+        assert o["objective"] == pytest.approx(smib.objective(np.asarray(o["theta"])),
+                                               rel=1e-12)
+    with pytest.raises(ValueError, match="max_evaluations"):
+        IpoptMultistart(max_evaluations=0)

@@ -391,7 +391,7 @@ def write_report(records, out, *, references=None, planned: int | None = None,
           "as one evaluation: at equal evaluations IPOPT gets its derivatives for nothing, and "
           "the wall time shows what they cost.\n"
           "- `ipopt`: seeded Sobol starts (not the problem's x0) one after another until the "
-          "budget is spent (each start's max_iter a quarter of what is left; a start that would "
+          "budget is spent (each start stopped before it passes what is left; a start that would "
           "overshoot is dropped). `pbil`: the thesis PBIL (the case's settings where the thesis "
           "gives them, else population 30, 22 bits), generations = budget / population. "
           "`pbil+ipopt`: `PBIL.hybrid` (log-uniform search of positive parameters) with 60 % of "

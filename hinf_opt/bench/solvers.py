@@ -4,20 +4,21 @@ What one "evaluation" is, for every solver: one computation of the sampled objec
 the constraint values at one point.  PBIL, CMA-ES and DE evaluate whole populations through
 ``Problem.evaluate_unit_batch``: each row is one evaluation.  IPOPT evaluates the epigraph NLP's
 constraint function ``g`` (the objective rows and constraints) and its Jacobian ``jac_g``;
-`IpoptMultistart` counts ``n_call_nlp_g + n_call_nlp_jac_g``, i.e. a Jacobian call counts as one
-evaluation (it also returns the values), and the epigraph objective ``f = s`` and its gradient
-are free (they never touch the model).  So at equal evaluations IPOPT gets its derivatives for
+`IpoptMultistart` counts every evaluation of the objective rows (IPOPT's ``g``), of their
+Jacobian (``jac_g``: one evaluation, it also returns the values) and of all rows (the
+active-set check at each iterate), plus the final evaluation of the chosen point; the epigraph
+objective ``f = s`` and its gradient are free (they never touch the model).  So at equal evaluations IPOPT gets its derivatives for
 nothing; the wall time beside every run shows what they cost.
 
 Budgets: ``ipopt`` runs seeded Sobol starts (the problem's x0 is not used) one after another,
-each with ``max_iter`` set to a quarter of the evaluations left (an iteration takes one ``g``
-and one ``jac_g`` call and one check of every objective row, plus line-search calls; all are
-counted), until fewer than ``MIN_START`` evaluations are left; a start that still overshoots the
-budget is dropped.  ``pbil`` is the thesis PBIL
+each with ``max_evaluations`` the evaluations left (IPOPT is stopped between iterations before
+the next one could pass it; every evaluation of the rows, their Jacobian or all rows counts),
+until fewer than ``MIN_START`` evaluations are left; a start that still overshoots the budget is
+dropped.  ``pbil`` is the thesis PBIL
 (the case's thesis settings where it has them, else population 30, 22 bits) with
 ``generations = budget // population``.  ``pbil+ipopt`` is `PBIL.hybrid` with 60 % of the
-budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_iter`` a
-quarter of each candidate's share); when the polish overshoots, PBIL's own best is the run's design.
+budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_evaluations``
+a third of the rest each); when the polish overshoots, PBIL's own best is the run's design.
 ``cmaes`` and ``de`` take ``evaluations=budget``; CMA-ES starts from a seeded uniform point (not
 the problem's x0); DE's popsize (15 x n_params by default) shrinks when two generations would not
 fit the budget.
@@ -38,9 +39,6 @@ __all__ = ["SOLVERS", "run_solver", "MIN_START"]
 
 SOLVERS = ["ipopt", "pbil", "pbil+ipopt", "cmaes", "de"]
 MIN_START = 12
-#: evaluations one IPOPT iteration takes at least: ``g``, ``jac_g`` and the full-row check of
-#: the active-set scheme (line searches add ``g`` calls)
-PER_ITERATION = 4
 POLISH_SHARE = 0.4
 
 
@@ -127,7 +125,7 @@ def _ipopt(problem, seed, budget):
         if left < MIN_START:
             break
         ms = IpoptMultistart(starts=0, include_x0=False, seed=seed, processes=1,
-                             max_iter=int(min(500, max(2, left // PER_ITERATION))))
+                             max_evaluations=int(left))
         r = ms.solve_from(problem, u0[None])
         if used + r.evaluations > budget:
             dropped += 1
@@ -163,7 +161,7 @@ def _pbil(problem, bp, seed, budget, hybrid):
         share = (budget - gens * pop) / 3.0
         solver = PBIL.hybrid(population=pop, generations=gens, seed=seed, progress=False,
                              polish_options={"processes": 1,
-                                             "max_iter": max(2, int(share // PER_ITERATION))},
+                                             "max_evaluations": max(MIN_START, int(share))},
                              **kw)
     else:
         gens = max(1, budget // pop)

@@ -62,6 +62,11 @@ class IpoptMultistart:
     max_iter, tol : IPOPT settings (``max_iter`` counts the iterations of a whole start, over
         the solves of its active set); ``hessian`` "limited-memory" (the eigenvalue constraints
         have no second derivatives)
+    max_evaluations : stop a start before it has evaluated the model this many times (every
+        evaluation of the objective rows, their Jacobian or all rows counts, as reported in
+        ``evaluations``); the start ends at its best feasible iterate, status
+        ``evaluation_limit``.  IPOPT is stopped between iterations, keeping a margin of twice
+        the largest number of evaluations one iteration took so far (None: no limit)
     polish : re-solve the best ``polish`` endings with tighter tolerances
     stall_iterations : stop a start after this many iterations without a 1e-6 relative
         improvement of its best feasible objective (None: never)
@@ -77,6 +82,7 @@ class IpoptMultistart:
     include_x0: bool = True
     processes: int | None = None
     max_iter: int = 500
+    max_evaluations: int | None = None
     tol: float = 1e-8
     constr_viol_tol: float = 1e-8
     hessian: str = "limited-memory"
@@ -93,8 +99,8 @@ class IpoptMultistart:
     def settings(self) -> dict:
         return {"starts": self.starts, "seed": self.seed, "sampler": self.sampler,
                 "include_x0": self.include_x0, "processes": self.processes,
-                "max_iter": self.max_iter, "tol": self.tol,
-                "constr_viol_tol": self.constr_viol_tol, "hessian": self.hessian,
+                "max_iter": self.max_iter, "max_evaluations": self.max_evaluations,
+                "tol": self.tol, "constr_viol_tol": self.constr_viol_tol, "hessian": self.hessian,
                 "polish": self.polish, "stall_iterations": self.stall_iterations,
                 "active_rows": self.active_rows,
                 "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options),
@@ -130,6 +136,8 @@ class IpoptMultistart:
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
         self.processes = check_int("processes", self.processes, 1, allow_none=True)
         self.max_iter = check_int("max_iter", self.max_iter, 1)
+        if self.max_evaluations is not None:
+            self.max_evaluations = check_int("max_evaluations", self.max_evaluations, 1)
         self.polish = check_int("polish", self.polish, 0)
         self.stall_iterations = check_int("stall_iterations", self.stall_iterations, 1,
                                           allow_none=True)
@@ -537,8 +545,13 @@ class _Solver:
         self.ipopt.update(opts.ipopt_options)
 
     # ----- rows ---------------------------------------------------------------------------------
+    def model_evaluations(self) -> int:
+        """Every evaluation of the model so far in this process: objective rows (active set),
+        their Jacobian, all rows."""
+        return self.n_all_rows + sum(b.calls for (_, b, _) in self._nlps.values())
+
     def all_rows(self, u) -> np.ndarray:
-        self.n_all_rows += 1  # counted with IPOPT's g / jac_g calls as evaluations
+        self.n_all_rows += 1
         if self.fz is not None:
             return self.fz.rows(u)
         return np.asarray(self.problem.sigma2(u)).ravel()
@@ -593,10 +606,13 @@ class _Solver:
         pr = self.problem
         t0 = time.perf_counter()
         u0 = np.clip(np.asarray(u0, float), 0, 1)
-        n_rows0 = self.n_all_rows
+        ev0 = self.model_evaluations()
         s2 = self.all_rows(u0)
         idx = self._pad(self._peaks(s2), s2) if self.use_active else np.arange(self.n_all)
         state = _StartState(self.opts.stall_iterations, self.opts.max_iter)
+        if self.opts.max_evaluations is not None:
+            state.eval_cap = self.opts.max_evaluations
+            state.counter = lambda: self.model_evaluations() - ev0
         x_start = u0
         iters = evals = solves = 0
         raw, stats = "unknown", {}
@@ -629,9 +645,8 @@ class _Solver:
                 stats, raw, lam_g, lam_x = {}, f"error: {exc}", None, None
             solves += 1
             iters += int(stats.get("iter_count", 0))
-            evals += int(stats.get("n_call_nlp_g", 0)) + int(stats.get("n_call_nlp_jac_g", 0))
             cands.append(np.clip(x[:-1], 0, 1))
-            if last or state.iter_limited:
+            if last or state.iter_limited or state.eval_limited:
                 break
             if tracker.grow is not None:  # a dropped row rose well above the active ones
                 new, full, xg = tracker.grow, tracker.grow_rows, tracker.grow_x
@@ -652,13 +667,15 @@ class _Solver:
             if self.RESET_STALL:  # the grown problem gets its own stall window
                 state.last_improvement = state.iter
         theta, ev, tracked = self._final(cands, state)
-        # every evaluation of the model counts: IPOPT's g and jac_g calls, the full-row checks
-        # of the active-set scheme, and the final evaluation(s) of the chosen point
-        evals += self.n_all_rows - n_rows0 + (1 if state.best is None else 2)
+        # every evaluation of the model counts: the objective rows and their Jacobian (IPOPT's
+        # g and jac_g), the full-row checks of the active-set scheme, the final evaluation(s)
+        evals = self.model_evaluations() - ev0 + (1 if state.best is None else 2)
         status = STATUS.get(raw, raw)
         it = stats.get("iterations") or {}
         kkt = {k: float(it[k][-1]) for k in ("inf_pr", "inf_du") if it.get(k)}
-        if state.iter_limited:
+        if state.eval_limited:
+            status = "evaluation_limit"
+        elif state.iter_limited:
             status = "iteration_limit"
         elif status == "interrupted" and state.stalled:
             status = "stalled"  # stopped by us: no progress in stall_iterations at a feasible point
@@ -698,6 +715,11 @@ class _StartState:
         self.stall = stall
         self.max_iter = max_iter
         self.iter_limited = False
+        self.eval_cap = None
+        self.counter = None
+        self.eval_limited = False
+        self._last_used = 0
+        self._max_step = 0
         self.best = None
         self.best_f = np.inf
         self.iter = 0
@@ -776,6 +798,13 @@ class _Tracker(ca.Callback):
                 if f < st.best_f * (1 - 1e-6):
                     st.last_improvement = st.iter
                 st.best_f, st.best = f, x.copy()
+        if st.eval_cap is not None:
+            used = st.counter()
+            st._max_step = max(st._max_step, used - st._last_used)
+            st._last_used = used
+            if used + 2 * st._max_step + 2 >= st.eval_cap:
+                st.eval_limited = True
+                return [1]  # the next iteration could pass the start's evaluation budget
         if st.max_iter is not None and st.iter >= st.max_iter:
             st.iter_limited = True
             return [1]  # max_iter holds for the whole start, over every solve of its active set
