@@ -247,7 +247,7 @@ def references(name: str) -> list[dict]:
                         "meets_floor": None if floor is None else bool(md >= floor - 5e-4)})
     bound = full_order_reference(name)
     if bound is not None:
-        out.append({"kind": "full_order_bound", "name": "full-order H-inf (verified)",
+        out.append({"kind": "full_order_bound", "name": "full-order H-inf (verified; no damping floor)",
                     "objective": bound})
     return out
 

@@ -192,7 +192,7 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
             ax.set_yscale("log")
             for eps, ls in ((0.01, ":"), (0.05, "--")):
                 ax.axhline(1 + eps, color="0.5", ls=ls, lw=0.8, zorder=1)
-        hidden = 0
+        hidden, notes = 0, []
         for ref in refs.get(prob, []):
             v = ref.get("objective")
             if v is None or not math.isfinite(v):
@@ -202,6 +202,9 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
                 hidden += 1  # far above every run: in the table, not on the axis
                 continue
             if ref["kind"] == "full_order_bound":
+                if rel and yv < 0.98:  # below the axis: said in the corner, not drawn
+                    notes.append(f"full-order level {yv:.3g} f* (no damping floor)")
+                    continue
                 ax.axhline(yv, color="k", lw=1.2, zorder=2)
                 ax.text(len(solvers) - 0.5, yv, "full-order bound", fontsize=7, ha="right",
                         va="top")
@@ -213,17 +216,17 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
                     fontsize=7, ha="left", va="bottom", color="0.2")
             top = max(top, yv)
         if hidden:
-            ax.text(0.99, 0.99, f"{hidden} thesis design(s) above the axis", fontsize=7,
-                    ha="right", va="top", transform=ax.transAxes, color="0.3")
+            notes.append(f"{hidden} thesis design(s) above the axis")
         if rel:
             hi = max(1.12, top * 1.15)
             ax.set_ylim(0.98, hi)
             _plain_log_ticks(ax, hi / 0.98)
             above = sum(v > hi for v in plotted)
             if above:
-                ax.text(0.01, 0.99, f"{above} run(s) above the axis (max "
-                        f"{max(plotted):.3g} f*)", fontsize=7, ha="left", va="top",
-                        transform=ax.transAxes, color="0.3")
+                notes.append(f"{above} run(s) above the axis (max {max(plotted):.3g} f*)")
+        if notes:
+            ax.text(0.99, 0.99, "\n".join(notes), fontsize=7, ha="right", va="top",
+                    transform=ax.transAxes, color="0.3")
         ax.set_xticks(range(len(solvers)))
         feas = [f"{sum(bool(r.get('feasible')) for r in g[prob].get(s, []))}/"
                 f"{len(g[prob].get(s, []))}" for s in solvers]
