@@ -8,7 +8,9 @@ against the measured floor on the same candidates: the best eigenvalue kernel
     python benchmarks/bench_batch_floor.py [--cases smib,wscc_3m9b,eskom_2pss] [--reps 7]
 
 One-thread and two-thread figures are separate runs (HINF_OPT_THREADS=1 / 2); the two-thread
-floor runs its eigenvalue and objective halves on two threads as well.
+floor runs its eigenvalue and objective halves on two threads as well.  Our side runs with
+HINF_OPT_JIT=1 (the floor is the compiled kernel; under the default "auto" problems below 2000
+sampled rows, SMIB and 3M9B among them, keep CasADi's MX rows and are not compared here).
 """
 
 import argparse
@@ -92,7 +94,7 @@ def main():
 
     print(load())
     for th in a.threads.split(","):
-        env = dict(os.environ, HINF_OPT_THREADS=th)
+        env = dict(os.environ, HINF_OPT_THREADS=th, HINF_OPT_JIT="1")
         for case in a.cases.split(","):
             N = SIZES.get(case, 300)
             r = subprocess.run([sys.executable, __file__, "--child", case, str(N), str(a.reps),

@@ -80,14 +80,14 @@ def main():
         return f"x{np.median(q):6.1f} [{q.min():.0f}, {q.max():.0f}]"
 
     print(f"case {a.case}/{p.variant}: {p.n_params} parameters, {p.grid.size} frequencies, "
-          f"{p.n_loop_states} loop states; batches of {a.batch}, {a.reps} alternating repetitions; "
+          f"{p.models[0].loop.n + p.symbolic.nk} loop states; batches of {a.batch}, {a.reps} alternating repetitions; "
           f"eigenvalues: {ho.native.status()}")
     print(f"  naive python-control (value + poles): {1e6 * np.median(tn):9.1f} us/candidate")
     print(f"  compiled value + gradient, per call  : {1e6 * t_vg:9.1f} us/candidate   "
           f"x{np.median(tn) / t_vg:6.1f}")
     print(f"  compiled value, per call             : {1e6 * t_val:9.1f} us/candidate   "
           f"x{np.median(tn) / t_val:6.1f}")
-    print(f"  batched value + damping, {ho.problem.threads()} threads   : "
+    print(f"  batched value + damping, {ho.batch.threads()} threads   : "
           f"{1e6 * np.median(tb):9.1f} us/candidate   {ratio(tb)}  "
           f"({1 / np.median(tb):,.0f} candidates/s)")
     print(f"  batched value + damping, 1 thread    : {1e6 * np.median(t1):9.1f} us/candidate   "
