@@ -72,6 +72,12 @@ def damping_front(case_name: str, variant: str | None, floors, *, starts: int = 
         for z in order:
             prob = case.problem(variant, min_damping=z)
             r = _solve(prob, x0, starts if x0 is None else 0, seed, max_iter)
+            if x0 is not None:  # IPOPT moves x0 off its bounds first and can end worse than
+                r0 = prob.make_result(np.asarray(x0, float), solver="given",  # a feasible x0
+                                      status="warm start", message="", evaluations=1,
+                                      wall_time_s=0.0, seed=seed)
+                if (r0.feasible, -r0.objective) > (r.feasible, -r.objective):
+                    r = r0
             if x0 is not None and not r.feasible:  # warm start lost: one seeded multistart
                 r2 = _solve(prob, None, starts, seed, max_iter)
                 if (r2.feasible, -r2.objective) > (r.feasible, -r.objective):
