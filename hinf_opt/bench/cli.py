@@ -21,8 +21,7 @@ QUICK_SOLVERS = "ipopt,pbil"
 QUICK_SEEDS = 3
 
 #: the default (full) run: every thesis problem and default generated instance of tiers 0-2;
-#: the tier-3 problems (the degenerate Eskom "thesis" variants, where every design scores
-#: W1(0) ~ 999.8 and only feasibility counts, and the 16-machine system) run when named
+#: the tier-3 problem (the 16-machine system, minutes per IPOPT run) runs when named
 
 
 def _full_problems() -> str:
@@ -35,21 +34,21 @@ def _full_problems() -> str:
 #: 2 with 3, then the remaining seeds, tier 3 last
 FULL_SCHEDULE = "0:0-19,1:0-9,2:0-2,1:10-19,2:3-19"
 FULL_RUN_NOTES = (
-    "Design of the default run (`hinf-opt bench --out DIR`): 7 thesis problems, 7 `random_sof` "
-    "and 3 `power_system_problem` instances, 5 solvers, 20 seeds (1700 runs), 2 local worker "
+    "Design of the default run (`hinf-opt bench --out DIR`): 9 thesis problems, 7 `random_sof` "
+    "and 3 `power_system_problem` instances, 5 solvers, 20 seeds (1900 runs), 2 local worker "
     "processes on a 2-core machine. Budgets follow the cost of one IPOPT evaluation with its "
     "Jacobian, measured on this machine: about 4 ms on SMIB/3M9B (budget 2000 per run), 5-20 ms "
     "on SOF up to 40 states (800-1000), 0.09 s at 60 states (600), 0.03 s for 4 machines "
     "(1000), 0.7 s for 8 machines (300), 0.4-0.7 s on ch3_siso and the Eskom cases (300-400). "
     "The cheap problems (tiers 0 and 1: SMIB, 3M9B, SOF up to 40 states, 2 and 4 machines) come "
-    "first, the expensive ones (tier 2: ch3_siso, the Eskom well-posed variants, SOF 60 states, "
+    "first, the expensive ones (tier 2: ch3_siso, the four Eskom variants, SOF 60 states, "
     "8 machines) next, in the order `--schedule " + FULL_SCHEDULE + "` (tier 0 with every seed, "
     "tier 1 with seeds 0-9, tier 2 with seeds 0-2, then the remaining seeds), so that a sweep "
-    "stopped early has the same seeds for every problem of a tier. The tier-3 problems (the "
-    "degenerate Eskom thesis variants, where every design scores W1(0) = 999.8 and only "
-    "feasibility counts, and 16 machines) run only when named (`--problems`). The sweep resumes "
-    "where it stopped (`hinf-opt bench --out DIR` again); the tables show how many seeds each "
-    "problem has.")
+    "stopped early has the same seeds for every problem of a tier. The Eskom thesis variants are "
+    "degenerate (every design scores W1(0) = 999.8: only feasibility and damping count). The "
+    "tier-3 problem (16 machines) runs only when named (`--problems`). The sweep resumes where "
+    "it stopped (`hinf-opt bench --out DIR` again); the tables show how many seeds each problem "
+    "has.")
 
 
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
@@ -65,8 +64,8 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--problems", default=None,
                    help="comma-separated problem or family names (thesis, sof, power, "
                         "compleib:<path or dir>, smib/thesis, sof/n12m2p3/s3, power/m4/s1, ...); "
-                        "default: every thesis problem and generated instance but the tier-3 ones "
-                        "(eskom_2pss/thesis, eskom_pss_gov/thesis, power/m16/s3)")
+                        "default: every thesis problem and generated instance but the tier-3 one "
+                        "(power/m16/s3)")
     p.add_argument("--solvers", default=None,
                    help="comma-separated: ipopt, pbil, pbil+ipopt, cmaes, de (default all)")
     p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default 20)")

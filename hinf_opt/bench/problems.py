@@ -56,13 +56,13 @@ class BenchProblem:
 #: thesis PBIL budgets are 3000 (3M9B), 6400 (Eskom), 9000 (ch. 3); ours are smaller where one
 #: IPOPT evaluation (with its Jacobian) costs 0.4-0.7 s on this machine (ch3_siso, Eskom).  The
 #: Eskom "thesis" variants are degenerate (every design scores W1(0) ~ 999.8: only feasibility
-#: counts), so they come last (tier 3).
+#: counts); they run with the other expensive problems (tier 2).
 _THESIS_BUDGETS = {
     "smib/thesis": (2000, 0), "smib/well_posed": (2000, 0),
     "wscc_3m9b/constrained": (2000, 0), "wscc_3m9b/well_posed": (2000, 0),
     "ch3_siso/thesis": (400, 2),
     "eskom_2pss/well_posed": (300, 2), "eskom_pss_gov/well_posed": (300, 2),
-    "eskom_2pss/thesis": (300, 3), "eskom_pss_gov/thesis": (300, 3),
+    "eskom_2pss/thesis": (300, 2), "eskom_pss_gov/thesis": (300, 2),
 }
 THESIS = list(_THESIS_BUDGETS)
 
