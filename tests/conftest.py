@@ -1,7 +1,17 @@
+import os
+
 import numpy as np
 import pytest
+from hypothesis import settings
 
 import hinf_opt as ho
+
+# Property tests draw the same examples on every run (a CI run that passes today passes
+# tomorrow) and keep no example database in the working tree; HYPOTHESIS_PROFILE=explore
+# draws new examples and remembers failures, for looking for trouble on purpose.
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 
 @pytest.fixture(scope="session")
