@@ -28,6 +28,8 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from .callbacks import JacobianCallback
+
 __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
            "mode_jacobian", "n_mode_rows", "ModeBlock", "ModeRows"]
 
@@ -381,32 +383,11 @@ class ModeBlock(ca.Callback):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _ModeBlockJacobian(name, self)
+        self._jac = _ModeBlockJacobian(name, self, 1e-6 if self.fd_hessian else None)
         return self._jac
 
 
-class _ModeBlockJacobian(ca.Callback):
-    def __init__(self, name, parent: ModeBlock):
-        ca.Callback.__init__(self)
-        self.parent = parent
-        opts = {"enable_fd": parent.fd_hessian}
-        if parent.fd_hessian:
-            opts.update({"fd_method": "central", "fd_options": {"h": 1e-6}})
-        self.construct(name, opts)
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        pr = self.parent
-        return ca.Sparsity.dense(pr.p, 1) if i == 0 else ca.Sparsity.dense(pr.n_rows, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.parent.n_rows, self.parent.p)
-
+class _ModeBlockJacobian(JacobianCallback):
     def eval(self, arg):
         pr = self.parent
         A = pr._A(arg[0])
@@ -469,32 +450,11 @@ class ModeRows(ca.Callback):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _ModeRowsJacobian(name, self)
+        self._jac = _ModeRowsJacobian(name, self, 1e-6 if self.fd_hessian else None)
         return self._jac
 
 
-class _ModeRowsJacobian(ca.Callback):
-    def __init__(self, name, parent: ModeRows):
-        ca.Callback.__init__(self)
-        self.parent = parent
-        opts = {"enable_fd": parent.fd_hessian}
-        if parent.fd_hessian:
-            opts.update({"fd_method": "central", "fd_options": {"h": 1e-6}})
-        self.construct(name, opts)
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        pr = self.parent
-        return ca.Sparsity.dense(pr.n * pr.n, 1) if i == 0 else ca.Sparsity.dense(pr.n_rows, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.parent.n_rows, self.parent.n * self.parent.n)
-
+class _ModeRowsJacobian(JacobianCallback):
     def eval(self, arg):
         pr = self.parent
         A = pr._A(arg[0])

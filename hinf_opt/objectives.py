@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .callbacks import JacobianCallback
 from .closed_loop import Ops
 from .modes import damping_of  # noqa: F401  (re-exported: it lived here before)
 
@@ -262,33 +263,17 @@ class SigmaMax2(ca.Callback):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _SigmaMax2Jacobian(name, self)
+        self._jac = _SigmaMax2Jacobian(name, self, 1e-7 if self.fd_hessian else None)
         return self._jac
 
 
-class _SigmaMax2Jacobian(ca.Callback):
-    def __init__(self, name, parent: SigmaMax2):
-        ca.Callback.__init__(self)
-        self.parent = parent
-        pr = parent
+class _SigmaMax2Jacobian(JacobianCallback):
+    def _setup(self):
+        pr = self.parent
         k = 2 * pr.p * pr.m
         rows = np.repeat(np.arange(pr.nw), k)
         cols = (np.arange(k)[None, :] + k * np.arange(pr.nw)[:, None]).ravel()
         self._sp = ca.Sparsity.triplet(pr.nw, k * pr.nw, rows.tolist(), cols.tolist())
-        opts = {"enable_fd": parent.fd_hessian}
-        if parent.fd_hessian:
-            opts.update({"fd_method": "central", "fd_options": {"h": 1e-7}})
-        self.construct(name, opts)
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        pr = self.parent
-        return ca.Sparsity.dense(2 * pr.p * pr.m, pr.nw) if i == 0 else ca.Sparsity.dense(1, pr.nw)
 
     def get_sparsity_out(self, i):
         return self._sp

@@ -31,6 +31,7 @@ from .. import interrupts
 from ..errors import HinfOptError, ModelError
 from ..safeio import close_inherited_locks
 from ..validation import check_choice, check_int, check_real
+from ..callbacks import JacobianCallback
 from ..refine import refinable
 
 MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
@@ -469,25 +470,7 @@ class _RowBlock(ca.Callback):
         return self._jac
 
 
-class _RowBlockJacobian(ca.Callback):
-    def __init__(self, name, parent: _RowBlock):
-        ca.Callback.__init__(self)
-        self.parent = parent
-        self.construct(name, {"enable_fd": False})
-
-    def get_n_in(self):
-        return 2
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        pr = self.parent
-        return ca.Sparsity.dense(pr.p, 1) if i == 0 else ca.Sparsity.dense(pr.M, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.parent.M, self.parent.p)
-
+class _RowBlockJacobian(JacobianCallback):
     def eval(self, arg):
         return [self.parent.values_jac(np.asarray(arg[0]).ravel())[1]]
 
