@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import casadi as ca
@@ -81,6 +82,7 @@ class BatchEvaluator:
         outs += [ca.vec(m) for m in (sym.Ak, sym.Bk, sym.Ck, sym.Dk)]
         self._batch_outputs = ca.Function("batch1", [u], [ca.vertcat(*outs)])
         self._maps: dict[int, ca.Function] = {}
+        self._local = threading.local()  # CasADi function buffers, per thread
         self._serial_only = sym.has_callbacks
         self._grid_work = max([t.grid.size for t in problem.objective_terms], default=1)
         self.models = []
@@ -101,6 +103,39 @@ class BatchEvaluator:
                 self._maps.pop(next(iter(self._maps)))
         return self._maps[n]
 
+    def _call_map(self, U: np.ndarray) -> np.ndarray:
+        """``batch_map(N)(U.T)`` as a numpy (outputs, N) array, through a CasADi function
+        buffer (no DM conversions either way: 70 us less per SMIB batch of 30; the same
+        values).  A buffer per thread and population size."""
+        N = U.shape[0]
+        F = self.batch_map(N)
+        bufs = getattr(self._local, "bufs", None)
+        if bufs is None:
+            bufs = self._local.bufs = {}
+        entry = bufs.get(N)
+        if entry is None or entry[0] is not F:
+            buf, call = F.buffer()
+            sp = F.sparsity_out(0)
+            dense = sp.is_dense()
+            rc = None if dense else tuple(np.asarray(v, np.intp) for v in sp.get_triplet())
+            entry = bufs[N] = (F, buf, call, rc, sp.nnz())
+        _, buf, call, rc, nnz = entry
+        X = np.ascontiguousarray(U, dtype=float)  # (N, p) row-major = (p, N) column-major
+        n_out = F.size1_out(0)
+        if rc is None:  # (N, outputs) row-major = CasADi's dense (outputs, N)
+            out = np.empty((N, n_out))
+            buf.set_arg(0, memoryview(X.reshape(-1)))
+            buf.set_res(0, memoryview(out.reshape(-1)))
+            call()
+            return out.T
+        nz = np.empty(nnz)  # structural zeros (e.g. of the controller matrices) left out
+        buf.set_arg(0, memoryview(X.reshape(-1)))
+        buf.set_res(0, memoryview(nz))
+        call()
+        out = np.zeros((n_out, N))
+        out[rc] = nz
+        return out
+
     def _split(self, out: np.ndarray, N: int):
         f = out[0]
         norms = out[1:1 + self.n_norms]
@@ -118,7 +153,7 @@ class BatchEvaluator:
         N = U.shape[0]
         fz = fused.get(self.problem, build=N >= FUSED_MIN_BATCH)
         if fz is None:
-            return np.asarray(self.batch_map(N)(U.T)), {}
+            return self._call_map(U), {}
         nt = threads()
         if nt == 1 or N < 2 or N * self._grid_work < _FUSED_THREAD_WORK:
             out, loops = fz.batch(U)
@@ -216,7 +251,9 @@ class BatchEvaluator:
     def _assemble(blocks, Ak, Bk, Ck, Dk) -> np.ndarray:
         """Loop matrices of a stack of controllers: the package's LFT on numpy stacks."""
         M11, M12, M21, M22, m22_zero = blocks
-        Kt = NUMPY_OPS.blocks([[Ak, Bk], [Ck, Dk]])
+        nk, N = Ak.shape[-1], Ak.shape[0]
+        Kt = np.empty((N, nk + Ck.shape[1], nk + Bk.shape[2]))  # [[Ak, Bk], [Ck, Dk]]
+        Kt[:, :nk, :nk], Kt[:, :nk, nk:], Kt[:, nk:, :nk], Kt[:, nk:, nk:] = Ak, Bk, Ck, Dk
         return np.broadcast_to(lft(NUMPY_OPS, M11, M12, M21, M22, Kt, M22_zero=m22_zero),
                                (Ak.shape[0],) + M11.shape)
 
@@ -231,6 +268,16 @@ class BatchEvaluator:
             blk = Ak[:, i:i + nb, i:i + nb]
             i += nb
             ok = np.all(np.isfinite(blk.reshape(N, -1)), axis=1)
+            if nb <= 2 and ok.all():  # the usual case: no masking needed
+                if nb == 1:
+                    r = blk[:, 0, 0]
+                else:
+                    b00, b01, b10, b11 = blk[:, 0, 0], blk[:, 0, 1], blk[:, 1, 0], blk[:, 1, 1]
+                    tr = b00 + b11
+                    disc = tr * tr / 4 - (b00 * b11 - b01 * b10)
+                    r = tr / 2 + np.sqrt(np.maximum(disc, 0.0))
+                kre = np.maximum(kre, r)
+                continue
             r = np.full(N, np.inf)
             if nb == 1:
                 r[ok] = blk[ok, 0, 0]
@@ -253,10 +300,10 @@ def _mode_numbers(lam: np.ndarray, specs):
     if lam.shape[1] == 0:
         z = np.zeros(N)
         return np.full(N, np.inf), np.full(N, -np.inf), z, bad
-    lam = np.where(np.isfinite(lam), lam, 0.0)
+    if bad.any():
+        lam = np.where(np.isfinite(lam), lam, 0.0)
     zeta = damping_of(lam)
-    D = np.zeros(lam.shape)
-    S = np.zeros(lam.shape)
+    D = S = None  # zeros until a term adds to them (each term's part is >= 0 or NaN)
     for kind, a, b in specs:
         if kind == "damping":
             zmin, band = a, b
@@ -264,8 +311,12 @@ def _mode_numbers(lam: np.ndarray, specs):
             if band is not None:
                 aim = np.abs(lam.imag)
                 short = np.where((aim >= band[0]) & (aim <= band[1]), short, 0.0)
-            D = np.maximum(D, short)
+            D = short if D is None else np.maximum(D, short)
         else:  # stability margin
-            S = np.maximum(S, np.maximum(0.0, lam.real + a))
-    v = np.max(np.where(D > 0, D, S), axis=1)
+            part = np.maximum(0.0, lam.real + a)
+            S = part if S is None else np.maximum(S, part)
+    if D is None:
+        v = np.max(S, axis=1) if S is not None else np.zeros(N)
+    else:
+        v = np.max(np.where(D > 0, D, 0.0 if S is None else S), axis=1)
     return np.min(zeta, axis=1), np.max(lam.real, axis=1), v, bad

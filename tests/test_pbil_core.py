@@ -332,8 +332,40 @@ class TestUpdate:
         core.tell(np.array([[0.3], [0.9]]), [1.0, 2.0])
         assert core.best.x[0] == pytest.approx(19 / 64)
 
+    def test_tell_of_the_asked_bits_equals_tell_of_a_copy_decoded_again(self):
+        """The asked generation is decoded once (in ask); telling an equal integer copy goes
+        through the full decode: both cores must stay identical, generation after generation."""
+        enc = BinaryEncoding(np.zeros(3), np.ones(3), [5, 7, 4], gray=True)
+        a, b = PBILCore(enc, 6, rng=3), PBILCore(enc, 6, rng=3)
+        rng = np.random.default_rng(0)
+        for _ in range(25):
+            ba, xa = a.ask()
+            bb, xb = b.ask()
+            np.testing.assert_array_equal(xa, enc.decode(ba))
+            obj, vio = rng.random(6), np.where(rng.random(6) < 0.4, rng.random(6), 0.0)
+            ia = a.tell(ba, obj, vio)
+            ib = b.tell(bb.astype(np.int64), obj, vio)
+            assert (ia.best_objective, ia.best_violation, ia.entropy, ia.n_feasible) == \
+                (ib.best_objective, ib.best_violation, ib.entropy, ib.n_feasible)
+            np.testing.assert_array_equal(ia.best.bits, ib.best.bits)
+            np.testing.assert_array_equal(a.probability, b.probability)
+        assert a.best.x.tolist() == b.best.x.tolist()
+        # pending bits restored from a state are decoded on demand
+        a.ask()
+        c = PBILCore.from_state(a.state())
+        np.testing.assert_array_equal(c.pending_x(), enc.decode(a.pending))
+
+    def test_a_policy_returning_a_repeated_index_is_refused(self):
+        core = PBILCore(BinaryEncoding(0.0, 1.0, 3), 3, rng=0,
+                        policy=lambda o, v, e: np.array([1, 1, 0]))
+        with pytest.raises(ValueError, match="distinct"):
+            core.tell(np.array([_bits("111"), _bits("101"), _bits("001")]), [0.0, 1.0, 2.0])
+
     def test_entropy(self):
         assert bernoulli_entropy([0.5, 0.0, 1.0]).tolist() == [1.0, 0.0, 0.0]
+        p = np.array([1e-300, 0.25, 0.5, 0.9, 1 - 1e-16])
+        ref = [-(x * math.log2(x) + (1 - x) * math.log2(1 - x)) for x in p]
+        np.testing.assert_allclose(bernoulli_entropy(p), ref, rtol=1e-15, atol=1e-300)
         core = PBILCore(BinaryEncoding(0.0, 1.0, 8), 4, rng=0)
         assert core.entropy() == 8.0 and core.mean_entropy() == 1.0
 

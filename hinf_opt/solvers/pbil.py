@@ -306,8 +306,9 @@ class PBIL:
                 with interrupts.deferred():
                     bits = core.pending
                     if bits is None or bits.shape[0] != core.population:
-                        bits, _ = core.ask()
-                    V = core.encoding.decode(bits)
+                        bits, V = core.ask()
+                    else:  # asked before an interruption: the same generation
+                        V = core.pending_x()
                     r = problem.evaluate_unit_batch(to_problem(V))
                     info = core.tell(bits, r["objective"], r["violation"],
                                      {"damping": r["min_damping"]})

@@ -116,6 +116,8 @@ def bernoulli_entropy(p: ArrayLike) -> FloatArray:
     """
     p = np.clip(np.asarray(p, dtype=float), 0.0, 1.0)
     q = 1.0 - p
+    if p.size and p.min() > 0.0 and q.min() > 0.0:  # no 0 log 0 terms (the same values)
+        return -(p * np.log2(p) + q * np.log2(q))
     with np.errstate(divide="ignore", invalid="ignore"):
         h = -(np.where(p > 0, p * np.log2(p), 0.0) + np.where(q > 0, q * np.log2(q), 0.0))
     return h
@@ -768,6 +770,7 @@ class PBILCore:
         self.best: Optional[Sample] = None
         self._segment_best: Optional[Sample] = None
         self._pending: Optional[BoolArray] = None
+        self._pending_x: Optional[FloatArray] = None
         self._history: Dict[str, List[Any]] = {k: [] for k in _HISTORY_KEYS}
 
     # ---- read-only views --------------------------------------------------------------------
@@ -825,11 +828,24 @@ class PBILCore:
         """
         n = self.population if n is None else int(n)
         bits = self._rng.random((n, self._pv.size)) < self._pv
-        self._pending = bits
-        return bits.copy(), self.encoding.decode(bits)
+        x = self.encoding.decode(bits)
+        self._pending, self._pending_x = bits, x
+        return bits.copy(), x.copy()
+
+    def pending_x(self) -> Optional[FloatArray]:
+        """The decoded parameters of the :attr:`pending` bits (copy), or None."""
+        if self._pending is None:
+            return None
+        if self._pending_x is None:
+            self._pending_x = self.encoding.decode(self._pending)
+        return self._pending_x.copy()
 
     def _as_bits(self, x_or_bits: ArrayLike) -> Tuple[BoolArray, FloatArray]:
         a = np.asarray(x_or_bits)
+        p = self._pending
+        if (p is not None and a.dtype == np.bool_ and a.shape == p.shape
+                and self._pending_x is not None and np.array_equal(a, p)):
+            return a, self._pending_x  # the asked generation: decoded once, in ask
         if a.ndim != 2:
             raise ValueError(f"tell expects a 2-D array (samples x ...), got shape {a.shape}")
         if a.dtype == np.bool_ or np.issubdtype(a.dtype, np.integer):
@@ -870,8 +886,12 @@ class PBILCore:
         bits, x = self._as_bits(x_or_bits)
         m = bits.shape[0]
         obj = np.asarray(objective, dtype=float).reshape(-1)
-        vio = (np.zeros(m) if violation is None
-               else np.broadcast_to(np.asarray(violation, dtype=float), (m,)).astype(float))
+        if violation is None:
+            vio = np.zeros(m)
+        else:
+            vio = np.asarray(violation, dtype=float)
+            if vio.shape != (m,):  # (a scalar or a (1,) array for every sample)
+                vio = np.broadcast_to(vio, (m,)).astype(float)
         if obj.shape != (m,):
             raise ValueError(f"objective must have shape ({m},), got {obj.shape}")
         ext: Dict[str, FloatArray] = {}
@@ -901,12 +921,15 @@ class PBILCore:
 
         ranking = np.asarray(self._policy(all_obj, all_vio, all_ext), dtype=np.intp).reshape(-1)
         if ranking.size and (ranking.min() < 0 or ranking.max() >= e + m
-                             or np.unique(ranking).size != ranking.size):
+                             or np.bincount(ranking, minlength=e + m).max() > 1):
             raise ValueError("the selection policy must return distinct indices into the samples")
         # Completion: the rest in feasibility order (for the worst sample and statistics).
-        rest = np.setdiff1d(np.arange(e + m), ranking, assume_unique=True)
-        rest = rest[feasibility_ranking(all_obj[rest], all_vio[rest])]
-        complete = np.concatenate([ranking, rest])
+        if ranking.size == e + m:  # the policy ranked every sample
+            complete = ranking
+        else:
+            rest = np.setdiff1d(np.arange(e + m), ranking, assume_unique=True)
+            rest = rest[feasibility_ranking(all_obj[rest], all_vio[rest])]
+            complete = np.concatenate([ranking, rest])
 
         is_current = ranking >= e
         learn = ranking[is_current | ((ranking == seg_idx) & self.elitism)]
@@ -956,7 +979,7 @@ class PBILCore:
         self.best, self._segment_best, self.stall = new_glob, new_seg, stall
         self.generation += 1
         self.n_evaluations += m
-        self._pending = None
+        self._pending = self._pending_x = None
         h = self._history
         h["generation"].append(self.generation)
         h["evaluations"].append(self.n_evaluations)
@@ -985,7 +1008,7 @@ class PBILCore:
         self._pv = np.full(self._pv.size, 0.5)
         self._segment_best = self.best if keep_elite else None
         self.stall = 0
-        self._pending = None
+        self._pending = self._pending_x = None
         self.restarts += 1
 
     # ---- state ------------------------------------------------------------------------------
@@ -1072,6 +1095,7 @@ class PBILCore:
             core._segment_best = Sample.from_dict(state["segment_best"])
         pend = state.get("pending")
         core._pending = None if pend is None else _str_to_bits(pend)
+        core._pending_x = None
         core._history = {k: [(_dec_float(v) if isinstance(v, (str, float)) or v is None else v)
                              for v in state["history"].get(k, [])] for k in _HISTORY_KEYS}
         return core
