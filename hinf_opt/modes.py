@@ -223,10 +223,6 @@ def _g(lam, spec: ModeSpec):
     return lam.real + spec.zeta * mag + spec.shift
 
 
-import os as _os
-_ORDER = _os.environ.get('HO_ORDER', 'g')
-
-
 def _rows(lam, spec: ModeSpec, m: int):
     """Indices of the modes that fill the ``m`` rows (descending g), -1 for padding."""
     n = lam.size
@@ -238,8 +234,6 @@ def _rows(lam, spec: ModeSpec, m: int):
         a = np.abs(lam.imag[cand])
         cand = cand[(a >= lo) & (a <= hi)]
     order = cand[np.argsort(-g[cand], kind="stable")][:m]
-    if _ORDER == "freq":  # the kept modes in order of frequency: rows follow modes
-        order = order[np.lexsort((lam.real[order], -np.abs(lam.imag[order])))]
     return g, np.concatenate([order, -np.ones(m - order.size, int)])
 
 
