@@ -110,3 +110,18 @@ def test_max_evaluations_holds_for_a_start(smib):
                                                rel=1e-12)
     with pytest.raises(ValueError, match="max_evaluations"):
         IpoptMultistart(max_evaluations=0)
+
+
+def test_exact_hessian_runs_on_the_active_set(smib):
+    """hessian="exact" (central differences of the rows' and modes' Jacobians) on the
+    active-set row block: it failed to build its NLP ("Derivatives cannot be calculated for
+    jac_rows32").  Its start descends from x0 to a strictly stable design whose reported
+    objective is the full problem's."""
+    ms = IpoptMultistart(starts=1, seed=2, processes=1, hessian="exact", max_iter=40)
+    s = _Solver(smib, ms)
+    u0 = smib.to_unit(smib.x0)
+    o = s.run(u0, 0)
+    theta = np.asarray(o["theta"])
+    assert o["feasible"] and o["iterations"] > 5
+    assert o["objective"] == pytest.approx(smib.objective(theta), rel=1e-12)
+    assert o["objective"] < 0.9 * smib.objective(smib.x0)

@@ -422,9 +422,10 @@ class _RowBlock(ca.Callback):
     their exact Jacobian: the compiled fused kernel (`hinf_opt.fused`) or, without it, the
     problem's MX functions (all rows computed, M kept)."""
 
-    def __init__(self, name, problem, fz, M: int):
+    def __init__(self, name, problem, fz, M: int, fd_hessian: bool = False):
         ca.Callback.__init__(self)
         self.problem, self.fz, self.M, self.p = problem, fz, int(M), problem.n_params
+        self.fd_hessian = fd_hessian  # hessian="exact": central differences of the Jacobian
         self.idx = np.arange(self.M)
         self._jac = None
         self.calls = 0
@@ -466,7 +467,7 @@ class _RowBlock(ca.Callback):
         return True
 
     def get_jacobian(self, name, inames, onames, opts):
-        self._jac = _RowBlockJacobian(name, self)
+        self._jac = _RowBlockJacobian(name, self, 1e-6 if self.fd_hessian else None)
         return self._jac
 
 
@@ -568,7 +569,8 @@ class _Solver:
 
     def _nlp(self, M: int, warm: bool = False):
         if (M, warm) not in self._nlps:
-            block = _RowBlock(f"rows{M}", self.problem, self.fz, M)
+            block = _RowBlock(f"rows{M}", self.problem, self.fz, M,
+                              fd_hessian=self.opts.hessian == "exact")
             g = [block(self.u) * self.scale - self.s]
             for expr, _label, scaled in self.parts.constraints:
                 g.append(expr * self.scale if scaled else expr)
