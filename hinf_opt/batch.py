@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import os
-import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import casadi as ca
 import numpy as np
 
 from . import fused, native
+from .callbacks import BufferedFunction
 from .closed_loop import NUMPY_OPS, lft
 from .modes import damping_of
 
@@ -82,7 +82,7 @@ class BatchEvaluator:
         outs += [ca.vec(m) for m in (sym.Ak, sym.Bk, sym.Ck, sym.Dk)]
         self._batch_outputs = ca.Function("batch1", [u], [ca.vertcat(*outs)])
         self._maps: dict[int, ca.Function] = {}
-        self._local = threading.local()  # CasADi function buffers, per thread
+        self._buffered: dict[int, BufferedFunction] = {}
         self._serial_only = sym.has_callbacks
         self._grid_work = max([t.grid.size for t in problem.objective_terms], default=1)
         self.models = []
@@ -104,37 +104,18 @@ class BatchEvaluator:
         return self._maps[n]
 
     def _call_map(self, U: np.ndarray) -> np.ndarray:
-        """``batch_map(N)(U.T)`` as a numpy (outputs, N) array, through a CasADi function
-        buffer (no DM conversions either way: 70 us less per SMIB batch of 30; the same
-        values).  A buffer per thread and population size."""
+        """``batch_map(N)(U.T)`` as a numpy (outputs, N) array, through CasADi function
+        buffers (`BufferedFunction`: no DM conversions either way, 70 us less per SMIB batch
+        of 30; the same values)."""
         N = U.shape[0]
         F = self.batch_map(N)
-        bufs = getattr(self._local, "bufs", None)
-        if bufs is None:
-            bufs = self._local.bufs = {}
-        entry = bufs.get(N)
-        if entry is None or entry[0] is not F:
-            buf, call = F.buffer()
-            sp = F.sparsity_out(0)
-            dense = sp.is_dense()
-            rc = None if dense else tuple(np.asarray(v, np.intp) for v in sp.get_triplet())
-            entry = bufs[N] = (F, buf, call, rc, sp.nnz())
-        _, buf, call, rc, nnz = entry
-        X = np.ascontiguousarray(U, dtype=float)  # (N, p) row-major = (p, N) column-major
-        n_out = F.size1_out(0)
-        if rc is None:  # (N, outputs) row-major = CasADi's dense (outputs, N)
-            out = np.empty((N, n_out))
-            buf.set_arg(0, memoryview(X.reshape(-1)))
-            buf.set_res(0, memoryview(out.reshape(-1)))
-            call()
-            return out.T
-        nz = np.empty(nnz)  # structural zeros (e.g. of the controller matrices) left out
-        buf.set_arg(0, memoryview(X.reshape(-1)))
-        buf.set_res(0, memoryview(nz))
-        call()
-        out = np.zeros((n_out, N))
-        out[rc] = nz
-        return out
+        bf = self._buffered.get(N)
+        if bf is None or bf.F is not F:
+            bf = self._buffered[N] = BufferedFunction(F)
+            if len(self._buffered) > 8:
+                self._buffered.pop(next(iter(self._buffered)))
+        # (N, p) row-major = the map's (p, N) column-major input
+        return bf(np.ascontiguousarray(U, dtype=float))
 
     def _split(self, out: np.ndarray, N: int):
         f = out[0]

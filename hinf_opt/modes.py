@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from .callbacks import JacobianCallback
+from .callbacks import JacobianCallback, dm_vector
 
 __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
            "mode_jacobian", "n_mode_rows", "ModeBlock", "ModeRows"]
@@ -434,7 +434,7 @@ class ModeRows(ca.Callback):
         return np.asarray(a).reshape(self.n, self.n, order="F")
 
     def eval(self, arg):
-        a = np.asarray(arg[0])
+        a = dm_vector(arg[0])
         key = a.tobytes()
         if self._last is not None and self._last[0] == key:  # g again at the same point
             return [self._last[1]]
@@ -457,7 +457,7 @@ class ModeRows(ca.Callback):
 class _ModeRowsJacobian(JacobianCallback):
     def eval(self, arg):
         pr = self.parent
-        A = pr._A(arg[0])
+        A = pr._A(dm_vector(arg[0]))
         if not np.all(np.isfinite(A)):
             return [np.zeros((pr.n_rows, pr.n * pr.n))]
         lam, vl, vr = pr.cache.get(A)

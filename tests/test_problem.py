@@ -301,3 +301,32 @@ def test_mimo_controllers_and_matrix_channels(kind):
     for i in (0, 149, 150, 299):
         cl = p.numeric_closed_loop(p.from_unit(U[i]))
         assert r["min_damping"][i] == pytest.approx(cl.min_damping(), rel=1e-9, abs=1e-12)
+
+
+def test_buffered_casadi_calls_equal_numpy_conversions():
+    """`BufferedFunction` (CasADi function buffers, used by the batch map and IPOPT's rows)
+    against CasADi's own call and DM -> numpy conversion: dense and sparse outputs, several
+    outputs, a row vector; `dm_vector` against numpy's column-major flattening."""
+    import casadi as ca
+
+    from hinf_opt.callbacks import BufferedFunction, dm_vector
+
+    x = ca.MX.sym("x", 3, 2)
+    low = ca.MX(ca.Sparsity.lower(3), ca.vertcat(x[0, 0], x[1, 0], x[2, 0], x[1, 1],
+                                                    x[2, 1], x[0, 1]))
+    F = ca.Function("F", [x], [ca.vertcat(ca.vec(x) * 2, ca.sin(x[0, 0])), low,
+                               ca.horzcat(x[0, 0], x[1, 1], x[2, 1])])
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        v = rng.standard_normal(6)
+        got = BufferedFunction(F)(v)
+        ref = [np.asarray(t) for t in F(v.reshape(3, 2, order="F"))]
+        assert len(got) == 3
+        for g, r in zip(got, ref):
+            assert g.shape == r.shape and np.array_equal(g, r)
+    with pytest.raises(ValueError, match="input entries"):
+        BufferedFunction(F)(np.zeros(5))
+    M = ca.DM(rng.standard_normal((4, 3)))
+    assert np.array_equal(dm_vector(M), np.asarray(M).ravel(order="F"))
+    S = ca.DM(ca.Sparsity.lower(3), [1.0, 2, 3, 4, 5, 6])
+    assert np.array_equal(dm_vector(S), np.asarray(S).ravel(order="F"))

@@ -31,7 +31,7 @@ from .. import interrupts
 from ..errors import HinfOptError, ModelError
 from ..safeio import close_inherited_locks
 from ..validation import check_choice, check_int, check_real
-from ..callbacks import JacobianCallback
+from ..callbacks import BufferedFunction, JacobianCallback, dm_vector
 from ..refine import refinable
 
 MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
@@ -432,7 +432,9 @@ class _RowBlock(ca.Callback):
         if fz is None:
             u = ca.MX.sym("u", self.p)
             rows = ca.vec(problem.sigma2(u))
-            self._rows_jac = ca.Function("rows_jac", [u], [rows, ca.jacobian(rows, u)])
+            self._rows_jac = BufferedFunction(
+                ca.Function("rows_jac", [u], [rows, ca.jacobian(rows, u)]))
+            self._sigma2 = BufferedFunction(problem.sigma2)
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self):
@@ -451,17 +453,17 @@ class _RowBlock(ca.Callback):
         self.calls += 1
         if self.fz is not None:
             return self.fz.rows(u, self.idx)
-        return np.asarray(self.problem.sigma2(u)).ravel()[self.idx]
+        return self._sigma2(u).ravel()[self.idx]
 
     def values_jac(self, u):
         self.calls += 1
         if self.fz is not None:
             return self.fz.rows_jac(u, self.idx)
         r, J = self._rows_jac(u)
-        return np.asarray(r).ravel()[self.idx], np.asarray(J)[self.idx]
+        return r.ravel()[self.idx], J[self.idx]
 
     def eval(self, arg):
-        return [self.values(np.asarray(arg[0]).ravel())]
+        return [self.values(dm_vector(arg[0]))]
 
     def has_jacobian(self):
         return True
@@ -473,7 +475,7 @@ class _RowBlock(ca.Callback):
 
 class _RowBlockJacobian(JacobianCallback):
     def eval(self, arg):
-        return [self.parent.values_jac(np.asarray(arg[0]).ravel())[1]]
+        return [self.parent.values_jac(dm_vector(arg[0]))[1]]
 
 
 class _Solver:
@@ -503,6 +505,7 @@ class _Solver:
         self.opts = opts
         p = problem.n_params
         self.fz = fused.get(problem)
+        self._sigma2 = None
         self.n_all_rows = 0
         self.u = ca.MX.sym("u", p)
         self.s = ca.MX.sym("s")
@@ -538,7 +541,9 @@ class _Solver:
         self.n_all_rows += 1
         if self.fz is not None:
             return self.fz.rows(u)
-        return np.asarray(self.problem.sigma2(u)).ravel()
+        if self._sigma2 is None:
+            self._sigma2 = BufferedFunction(self.problem.sigma2)
+        return self._sigma2(u).ravel()
 
     def _peaks(self, s2: np.ndarray) -> np.ndarray:
         """Rows around every local maximum of each row curve, and a coarse cover."""
@@ -759,8 +764,8 @@ class _Tracker(ca.Callback):
     def eval(self, arg):
         st = self.state
         st.iter += 1
-        x = np.asarray(arg[self._ix]).ravel()
-        g = np.asarray(arg[self._ig]).ravel()
+        x = dm_vector(arg[self._ix])
+        g = dm_vector(arg[self._ig])
         if interrupts.requested():  # Ctrl+C / SIGTERM: stop IPOPT, the caller ends the run
             return [1]
         rest = g[self.n_sigma:]
@@ -776,8 +781,8 @@ class _Tracker(ca.Callback):
                 lvl = f_act / self.check.scale
                 self.grow = np.union1d(np.flatnonzero(full > lvl), self.check._peaks(full))
                 self.grow_x, self.grow_rows = x.copy(), full
-                self.grow_lam_g = np.asarray(arg[self._ilg]).ravel()
-                self.grow_lam_x = np.asarray(arg[self._ilx]).ravel()
+                self.grow_lam_g = dm_vector(arg[self._ilg])
+                self.grow_lam_x = dm_vector(arg[self._ilx])
         if rest.size == 0 or np.max(rest) <= 0.0:
             if f < st.best_f and np.all(x[:-1] >= 0) and np.all(x[:-1] <= 1):
                 if f < st.best_f * (1 - 1e-6):
