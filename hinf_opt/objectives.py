@@ -16,6 +16,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -230,7 +232,29 @@ class SigmaMax2(ca.Callback):
         self.p, self.m, self.nw = int(p), int(m), int(nw)
         self.fd_hessian = fd_hessian
         self._jac = None
+        self._local = threading.local()
         self.construct(name, {"enable_fd": False})
+
+    @contextlib.contextmanager
+    def only(self, freqs):
+        """Within this context (in this thread), evaluate the frequencies ``freqs`` only (an
+        index array; None: all): the other outputs are 0 and their Jacobian rows zero.  For
+        IPOPT's active set, which keeps a few rows of the grid: each frequency's SVD is the
+        same LAPACK call either way, so the kept values are those of a full evaluation."""
+        mask = None
+        if freqs is not None:
+            mask = np.zeros(self.nw, bool)
+            mask[np.asarray(freqs, np.intp)] = True
+        old = getattr(self._local, "mask", None)
+        self._local.mask = mask
+        try:
+            yield
+        finally:
+            self._local.mask = old
+
+    def _selected(self, ok):
+        mask = getattr(self._local, "mask", None)
+        return ok if mask is None else ok & mask
 
     def get_n_in(self):
         return 1
@@ -255,8 +279,11 @@ class SigmaMax2(ca.Callback):
         with np.errstate(all="ignore"):
             ok = np.all(np.isfinite(T.reshape(self.nw, -1)), axis=1)
             out = np.full(self.nw, np.inf)
-            if ok.any():
-                out[ok] = np.linalg.svd(T[ok], compute_uv=False)[:, 0] ** 2
+            sel = self._selected(ok)
+            if sel is not ok:
+                out[~sel & ok] = 0.0  # not asked for
+            if sel.any():
+                out[sel] = np.linalg.svd(T[sel], compute_uv=False)[:, 0] ** 2
         return [out.reshape(1, -1)]
 
     def has_jacobian(self):
@@ -282,7 +309,7 @@ class _SigmaMax2Jacobian(JacobianCallback):
         pr = self.parent
         T = pr._T(arg[0])
         vals = np.zeros((pr.nw, 2 * pr.p * pr.m))
-        ok = np.all(np.isfinite(T.reshape(pr.nw, -1)), axis=1)
+        ok = pr._selected(np.all(np.isfinite(T.reshape(pr.nw, -1)), axis=1))
         if ok.any():
             U, s, Vh = np.linalg.svd(T[ok])
             u = U[:, :, 0]

@@ -23,7 +23,7 @@ import numpy as np
 from .closed_loop import (NUMPY_OPS, casadi_ops, closed_loop_state_space, lft, reduced_blocks,
                           state_space_blocks)
 from .modes import LoopPlant, loop_plant
-from .objectives import CROW_OPS, CRow, controller_response, sigma2_rows
+from .objectives import CROW_OPS, CRow, SigmaMax2, controller_response, sigma2_rows
 from .systems import GeneralizedPlant, _freqresp
 
 __all__ = ["ModelLoop", "Symbolic"]
@@ -93,10 +93,15 @@ class Symbolic:
         self.row_specs: list[RowSpec] = []  # what the fused kernels (hinf_opt.fused) need
         # objective rows: one per (term, model), in term order then model order
         self.rows: list[tuple] = []   # (term index, model name, MX row (1 x nw))
+        self.row_callbacks: list = []  # per row: its SigmaMax2 callback (wide channels), or None
         for ti, t in enumerate(terms):
             for mname in t.models or list(self.models):
+                n_cb = len(self.callbacks)
                 row = self._sigma2(t, self.models[mname])
                 self.rows.append((ti, mname, row if t.weight == 1.0 else row * t.weight ** 2))
+                new = self.callbacks[n_cb:]
+                self.row_callbacks.append(new[-1] if new and isinstance(new[-1], SigmaMax2)
+                                          else None)
         if any(isinstance(cb, ca.Callback) for cb in self.callbacks):
             self.has_callbacks = True
 

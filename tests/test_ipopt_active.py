@@ -125,3 +125,30 @@ def test_exact_hessian_runs_on_the_active_set(smib):
     assert o["feasible"] and o["iterations"] > 5
     assert o["objective"] == pytest.approx(smib.objective(theta), rel=1e-12)
     assert o["objective"] < 0.9 * smib.objective(smib.x0)
+
+
+def test_wide_channel_svds_only_at_the_active_rows_change_nothing():
+    """On a 4 x 4 channel (the SVD callback) IPOPT's row block asks for the active rows' SVDs
+    only: the start's iterates, objective and evaluation count are those of the unrestricted
+    block, bit for bit, and the restricted callback's rows equal the full ones there."""
+    from hinf_opt.bench import problems as BP
+
+    p = BP.get("sof/n8m2p2/s2").build()
+    ms = IpoptMultistart(starts=2, seed=1, processes=1, max_iter=40)
+    u0 = ms.start_points(p)[1]
+    fast = _Solver(p, ms)
+    assert fast.svd_ranges and fast.fz is None
+    full = _Solver(p, ms)
+    full.svd_ranges = []
+    a, b = fast.run(u0, 0), full.run(u0, 0)
+    assert a["active_rows"] < p.n_sigma
+    for k in ("objective", "iterations", "evaluations", "theta", "status"):
+        assert a[k] == b[k], k
+    # the callback on a subset of frequencies
+    _, _, cb = fast.svd_ranges[0]
+    allrows = fast.all_rows(u0)
+    keep = np.array([0, 7, 150, 299])
+    with cb.only(keep):
+        part = fast.all_rows(u0)
+    assert np.array_equal(part[keep], allrows[keep])
+    assert np.all(part[np.setdiff1d(np.arange(300), keep)] == 0.0)

@@ -14,6 +14,7 @@ is kept.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import numbers
 import os
@@ -422,10 +423,11 @@ class _RowBlock(ca.Callback):
     their exact Jacobian: the compiled fused kernel (`hinf_opt.fused`) or, without it, the
     problem's MX functions (all rows computed, M kept)."""
 
-    def __init__(self, name, problem, fz, M: int, fd_hessian: bool = False):
+    def __init__(self, name, problem, fz, M: int, fd_hessian: bool = False, svd_ranges=()):
         ca.Callback.__init__(self)
         self.problem, self.fz, self.M, self.p = problem, fz, int(M), problem.n_params
         self.fd_hessian = fd_hessian  # hessian="exact": central differences of the Jacobian
+        self.svd_ranges = list(svd_ranges)  # (first row, end row, SigmaMax2) of wide channels
         self.idx = np.arange(self.M)
         self._jac = None
         self.calls = 0
@@ -449,17 +451,35 @@ class _RowBlock(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(self.M, 1)
 
+    @property
+    def idx(self) -> np.ndarray:
+        return self._idx
+
+    @idx.setter
+    def idx(self, idx):
+        """The rows IPOPT sees; the wide channels' SVDs are then done at these only."""
+        self._idx = idx = np.asarray(idx, np.intp)
+        self._only = [(cb, idx[(idx >= a) & (idx < b)] - a) for a, b, cb in self.svd_ranges]
+
+    def _restricted(self):
+        stack = contextlib.ExitStack()
+        for cb, freqs in self._only:
+            stack.enter_context(cb.only(freqs))
+        return stack
+
     def values(self, u):
         self.calls += 1
         if self.fz is not None:
             return self.fz.rows(u, self.idx)
-        return self._sigma2(u).ravel()[self.idx]
+        with self._restricted():
+            return self._sigma2(u).ravel()[self.idx]
 
     def values_jac(self, u):
         self.calls += 1
         if self.fz is not None:
             return self.fz.rows_jac(u, self.idx)
-        r, J = self._rows_jac(u)
+        with self._restricted():
+            r, J = self._rows_jac(u)
         return r.ravel()[self.idx], J[self.idx]
 
     def eval(self, arg):
@@ -517,9 +537,15 @@ class _Solver:
         f0 = float(np.max(self.all_rows(problem.to_unit(problem.x0))))
         self.scale = 1.0 / max(f0, 1e-12) if np.isfinite(f0) else 1.0
         # where each objective row curve starts (term, model order, as Problem.sigma2)
-        sizes = [problem.terms[ti].grid.size for (ti, m, r) in problem.symbolic.rows
-                 if any(problem.terms[ti] is t for t in problem.objective_terms)]
+        sym = problem.symbolic
+        obj = [any(problem.terms[ti] is t for t in problem.objective_terms)
+               for (ti, m, r) in sym.rows]
+        sizes = [problem.terms[ti].grid.size for (ti, m, r), o in zip(sym.rows, obj) if o]
         self.curves = np.cumsum([0] + sizes)
+        # the wide-channel SVD callbacks of the objective rows, with their row ranges
+        cbs = [cb for cb, o in zip(getattr(sym, "row_callbacks", [None] * len(obj)), obj) if o]
+        self.svd_ranges = [(int(a), int(b), cb) for a, b, cb in
+                           zip(self.curves[:-1], self.curves[1:], cbs) if cb is not None]
         self.use_active = opts.active_rows and self.n_all > 2 * self.BUCKET
         self._nlps: dict = {}
         self.lbx = np.concatenate([np.zeros(p), [0.0]])
@@ -575,7 +601,8 @@ class _Solver:
     def _nlp(self, M: int, warm: bool = False):
         if (M, warm) not in self._nlps:
             block = _RowBlock(f"rows{M}", self.problem, self.fz, M,
-                              fd_hessian=self.opts.hessian == "exact")
+                              fd_hessian=self.opts.hessian == "exact",
+                              svd_ranges=self.svd_ranges)
             g = [block(self.u) * self.scale - self.s]
             for expr, _label, scaled in self.parts.constraints:
                 g.append(expr * self.scale if scaled else expr)
