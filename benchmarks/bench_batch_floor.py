@@ -6,11 +6,13 @@ against the measured floor on the same candidates: the best eigenvalue kernel
 (main at 2dd7fdc) in a subprocess, alternating.
 
     python benchmarks/bench_batch_floor.py [--cases smib,wscc_3m9b,eskom_2pss] [--reps 7]
+                                          [--jit 1|auto]
 
 One-thread and two-thread figures are separate runs (HINF_OPT_THREADS=1 / 2); the two-thread
 floor runs its eigenvalue and objective halves on two threads as well.  Our side runs with
-HINF_OPT_JIT=1 (the floor is the compiled kernel; under the default "auto" problems below 2000
-sampled rows, SMIB and 3M9B among them, keep CasADi's MX rows and are not compared here).
+HINF_OPT_JIT=1 (the floor is the compiled kernel); ``--jit auto`` times our side at the default
+instead, where problems below 2000 sampled rows (SMIB, 3M9B) keep CasADi's MX rows (the floor
+still compiles its kernel for itself).
 """
 
 import argparse
@@ -47,8 +49,10 @@ def child(case, N, reps, threads):
 
     p = ho.cases.load(case).problem()
     U = np.random.default_rng(0).uniform(size=(N, p.n_params))
-    p.evaluate_unit_batch(U)  # compiles
+    p.evaluate_unit_batch(U)  # compiles (HINF_OPT_JIT=1)
     fz = fused.get(p)
+    if fz is None:  # --jit auto on a problem the default leaves to the MX rows
+        fz = fused.FusedObjective(p)  # the floor's kernel only, not used by our side
     A = np.ascontiguousarray(p.loop_matrices(U))
     pool = ThreadPoolExecutor(max_workers=2)
 
@@ -81,6 +85,7 @@ def main():
     ap.add_argument("--cases", default="smib,wscc_3m9b,eskom_2pss")
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--threads", default="1,2")
+    ap.add_argument("--jit", default="1", choices=("1", "auto"))
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
@@ -94,7 +99,7 @@ def main():
 
     print(load())
     for th in a.threads.split(","):
-        env = dict(os.environ, HINF_OPT_THREADS=th, HINF_OPT_JIT="1")
+        env = dict(os.environ, HINF_OPT_THREADS=th, HINF_OPT_JIT=a.jit)
         for case in a.cases.split(","):
             N = SIZES.get(case, 300)
             r = subprocess.run([sys.executable, __file__, "--child", case, str(N), str(a.reps),
@@ -107,7 +112,7 @@ def main():
                 n = run("new", BASE_CODE.format(case=case, N=N, k=max(1, a.reps // 2)),
                         {"HINF_OPT_THREADS": th})
                 base_ratio.append(np.median(b) / np.median(n))
-            print(f"threads {th} {case} ({N} candidates): ours {np.median(ours) * 1e6:.1f} us, "
+            print(f"threads {th} HINF_OPT_JIT={a.jit} {case} ({N} candidates): ours {np.median(ours) * 1e6:.1f} us, "
                   f"floor {np.median(fl) * 1e6:.1f} us per candidate; "
                   + ratio_line("ours / floor", ours / fl) + "; "
                   + ratio_line("baseline / ours", base_ratio), flush=True)
