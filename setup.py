@@ -26,7 +26,10 @@ class optional_build_ext(build_ext):
 
     def build_extension(self, ext):
         if self.compiler.compiler_type == "unix":
-            ext.extra_compile_args = ["-O3"]
+            # -fno-wrapv undoes the -fwrapv of Python's own CFLAGS: with it the kernel's int
+            # index arithmetic cannot be optimised as well (measured: 15-20 % slower on the
+            # 21-state 3M9B loops); the kernel has no signed overflow, so results are the same
+            ext.extra_compile_args = ["-O3", "-fno-wrapv"]
         try:
             super().build_extension(ext)
         except Exception as e:  # CompileError, LinkError, a compiler that is `false`, ...
