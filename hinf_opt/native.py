@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import sys
 import threading
 
 import numpy as np
@@ -323,16 +324,20 @@ def eigvals(stack: np.ndarray, *, threaded: bool = False) -> np.ndarray:
 # BLAS threads
 
 _BLAS_LOCK = threading.Lock()
-_BLAS: dict = {"depth": 0, "saved": None, "libs": None}
+_BLAS: dict = {"depth": 0, "saved": None, "libs": None, "modules": -1}
 
 
-def _blas_libs():
+def _blas_libs(rescan: bool = False):
     """threadpoolctl's controllers of the BLAS libraries loaded now (numpy's and scipy's, as
-    hinf_opt imports both); found once, on first use."""
-    if _BLAS["libs"] is None:
+    hinf_opt imports both, and any an imported extension brought since, e.g. slycot's own
+    OpenBLAS): found on first use, and again (``rescan``) when modules were imported since the
+    last search (a cheap sign that a new shared library may have been loaded)."""
+    n_modules = len(sys.modules)
+    if _BLAS["libs"] is None or (rescan and n_modules != _BLAS["modules"]):
         from threadpoolctl import ThreadpoolController
 
         _BLAS["libs"] = ThreadpoolController().select(user_api="blas").lib_controllers
+        _BLAS["modules"] = len(sys.modules)
     return _BLAS["libs"]
 
 
@@ -355,7 +360,7 @@ class blas_threads_limited:
 
     def __enter__(self):
         with _BLAS_LOCK:
-            libs = _blas_libs()
+            libs = _blas_libs(rescan=_BLAS["depth"] == 0)  # the same list until the last exit
             now = [lib.get_num_threads() for lib in libs]
             if _BLAS["depth"] == 0:
                 _BLAS["saved"] = now

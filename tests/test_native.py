@@ -562,3 +562,23 @@ def test_the_wheel_builds_and_works_without_a_compiler(tmp_path):
     assert lines[0].startswith(str(site))
     assert lines[1].startswith("False numpy fallback: the optional compiled kernel")
     assert lines[2] == "True"
+
+
+def test_blas_threads_limited_covers_a_blas_loaded_later():
+    """A BLAS library loaded after the first limit (slycot brings its own OpenBLAS, loaded
+    when exact norms are first computed) is limited too."""
+    code = (
+        "import numpy as np, hinf_opt.native as nat\n"
+        "from threadpoolctl import threadpool_info\n"
+        "c = lambda: [(d['filepath'], d['num_threads']) for d in threadpool_info() "
+        "if d['user_api'] == 'blas']\n"
+        "with nat.blas_threads_limited(1): pass\n"
+        "n0 = len(c())\n"
+        "import slycot\n"
+        "with nat.blas_threads_limited(1):\n"
+        "    inside = c()\n"
+        "print(n0, len(inside), all(k == 1 for _, k in inside))\n")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="2")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True).stdout.split()
+    assert out[2] == "True", out
