@@ -252,10 +252,14 @@ def test_sigterm_mid_run_then_resume_gives_the_identical_result(tmp_path, capsys
                                  pytest.param(signal.SIGHUP, marks=pytest.mark.slow)],
                          ids=["SIGINT", "SIGHUP"])
 def test_sigint_mid_run_gives_an_interrupted_result_with_the_best_so_far(tmp_path, sig):
+    """The run's process starts with the signal at its default action, whatever pytest
+    inherited: under ``nohup`` SIGHUP is ignored, and a run rightly leaves it so (it then
+    goes on; `interrupts.handling` installs no handler for an ignored signal)."""
     out = tmp_path / "run.json"
     p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
                                   "--quiet", "--out", out, "--checkpoint-every", "0.05"),
-                         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(sig, signal.SIG_DFL))
     _, err = _interrupt_when(out, lambda d: d.get("status") == "running", p, sig)
     assert p.returncode == 128 + sig and "Traceback" not in err
     r = Result.load(out)
