@@ -178,7 +178,7 @@ def test_two_concurrent_runs_on_one_out_the_second_is_refused(capsys, tmp_path):
         assert code == 2 and "being written by another hinf-opt run" in err
     finally:
         p.send_signal(signal.SIGTERM)
-        p.communicate(timeout=60)
+        _communicate(p, 60)
     assert p.returncode == 128 + signal.SIGTERM
     d = json.loads(out.read_text())
     assert d["status"] == "interrupted" and d["solver"] == "pbil"  # the first run's, kept
@@ -211,10 +211,26 @@ def test_result_file_carries_the_format_marker_and_the_schema_accepts_new_fields
 
 # ===== 2. interruption and resume ==================================================================
 
+def _communicate(proc, timeout):
+    """``proc.communicate(timeout)``; on a timeout the process is killed (no run is left
+    behind by a failed test) and the timeout raised."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise
+
+
 def _interrupt_when(path, pred, proc, sig):
-    wait_for(lambda: pred(read_status(path) or {}), proc=proc)
-    proc.send_signal(sig)
-    out, err = proc.communicate(timeout=120)
+    try:
+        wait_for(lambda: pred(read_status(path) or {}), proc=proc)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=120)
+    finally:  # a failed test leaves no run behind
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     return out, err
 
 
@@ -428,7 +444,7 @@ def test_a_killed_worker_ends_the_multistart_with_a_clear_error_instead_of_a_han
     wait_for(lambda: (read_status(out) or {}).get("status") == "running", proc=p)
     workers = wait_for(lambda: _children(p.pid), proc=p)
     os.kill(workers[0], signal.SIGKILL)
-    _, err = p.communicate(timeout=120)  # the old Pool.imap_unordered waited forever here
+    _, err = _communicate(p, 120)  # the old Pool.imap_unordered waited forever here
     assert p.returncode == 2 and "a worker process died" in err and "--resume" in err
     r = Result.load(out)
     assert r.status == "interrupted" and r.extra["stop_reason"] == "worker_died"
@@ -444,7 +460,7 @@ def test_killing_the_parent_leaves_no_workers_and_no_broken_pipe_tracebacks(tmp_
     wait_for(lambda: (read_status(out) or {}).get("status") == "running", proc=p)
     workers = wait_for(lambda: _children(p.pid), proc=p)
     p.kill()
-    _, err = p.communicate(timeout=60)
+    _, err = _communicate(p, 60)
     time.sleep(1.0)
     alive = [w for w in workers if os.path.exists(f"/proc/{w}")
              and "Z" not in open(f"/proc/{w}/stat").read().split()[2]]
