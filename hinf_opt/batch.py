@@ -81,8 +81,7 @@ class BatchEvaluator:
         outs += problem.norm_exprs
         outs += [ca.vec(m) for m in (sym.Ak, sym.Bk, sym.Ck, sym.Dk)]
         self._batch_outputs = ca.Function("batch1", [u], [ca.vertcat(*outs)])
-        self._maps: dict[int, ca.Function] = {}
-        self._buffered: dict[int, BufferedFunction] = {}
+        self._maps: dict[int, BufferedFunction] = {}
         self._serial_only = sym.has_callbacks
         self._grid_work = max([t.grid.size for t in problem.objective_terms], default=1)
         self.models = []
@@ -93,12 +92,17 @@ class BatchEvaluator:
         self.controller_margin = problem.controller_margin
 
     def batch_map(self, n: int) -> ca.Function:
+        return self._buffered_map(n).F
+
+    def _buffered_map(self, n: int) -> BufferedFunction:
+        """The map over ``n`` candidates, called through CasADi function buffers."""
         if n not in self._maps:
             nt = threads()
             use_threads = (nt > 1 and n > 1 and not self._serial_only and
                            n * self._grid_work >= _THREAD_MAP_WORK)
-            self._maps[n] = (self._batch_outputs.map(n, "thread", nt) if use_threads
-                             else self._batch_outputs.map(n, "serial"))
+            self._maps[n] = BufferedFunction(self._batch_outputs.map(n, "thread", nt)
+                                             if use_threads
+                                             else self._batch_outputs.map(n, "serial"))
             if len(self._maps) > 8:  # keep a few population sizes only
                 self._maps.pop(next(iter(self._maps)))
         return self._maps[n]
@@ -106,16 +110,8 @@ class BatchEvaluator:
     def _call_map(self, U: np.ndarray) -> np.ndarray:
         """``batch_map(N)(U.T)`` as a numpy (outputs, N) array, through CasADi function
         buffers (`BufferedFunction`: no DM conversions either way, 70 us less per SMIB batch
-        of 30; the same values)."""
-        N = U.shape[0]
-        F = self.batch_map(N)
-        bf = self._buffered.get(N)
-        if bf is None or bf.F is not F:
-            bf = self._buffered[N] = BufferedFunction(F)
-            if len(self._buffered) > 8:
-                self._buffered.pop(next(iter(self._buffered)))
-        # (N, p) row-major = the map's (p, N) column-major input
-        return bf(np.ascontiguousarray(U, dtype=float))
+        of 30; the same values).  (N, p) row-major is the map's (p, N) column-major input."""
+        return self._buffered_map(U.shape[0])(np.ascontiguousarray(U, dtype=float))
 
     def _split(self, out: np.ndarray, N: int):
         f = out[0]
@@ -249,26 +245,22 @@ class BatchEvaluator:
             blk = Ak[:, i:i + nb, i:i + nb]
             i += nb
             ok = np.all(np.isfinite(blk.reshape(N, -1)), axis=1)
-            if nb <= 2 and ok.all():  # the usual case: no masking needed
-                if nb == 1:
-                    r = blk[:, 0, 0]
-                else:
-                    b00, b01, b10, b11 = blk[:, 0, 0], blk[:, 0, 1], blk[:, 1, 0], blk[:, 1, 1]
-                    tr = b00 + b11
-                    disc = tr * tr / 4 - (b00 * b11 - b01 * b10)
-                    r = tr / 2 + np.sqrt(np.maximum(disc, 0.0))
-                kre = np.maximum(kre, r)
-                continue
-            r = np.full(N, np.inf)
+            every = bool(ok.all())  # the usual case: no masking needed
+            b = blk if every else blk[ok]
             if nb == 1:
-                r[ok] = blk[ok, 0, 0]
+                rk = b[:, 0, 0]
             elif nb == 2:
-                tr = blk[ok, 0, 0] + blk[ok, 1, 1]
-                det = blk[ok, 0, 0] * blk[ok, 1, 1] - blk[ok, 0, 1] * blk[ok, 1, 0]
+                tr = b[:, 0, 0] + b[:, 1, 1]
+                det = b[:, 0, 0] * b[:, 1, 1] - b[:, 0, 1] * b[:, 1, 0]
                 disc = tr * tr / 4 - det
-                r[ok] = tr / 2 + np.sqrt(np.maximum(disc, 0.0))
-            elif ok.any():
-                r[ok] = np.max(native.eigvals(blk[ok]).real, axis=1)
+                rk = tr / 2 + np.sqrt(np.maximum(disc, 0.0))
+            else:
+                rk = np.max(native.eigvals(b).real, axis=1) if b.shape[0] else np.zeros(0)
+            if every:
+                r = rk
+            else:
+                r = np.full(N, np.inf)
+                r[ok] = rk
             kre = np.maximum(kre, r)
         return kre
 

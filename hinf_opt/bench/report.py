@@ -164,14 +164,21 @@ def _title(fig, text, legend=False):
     fig.suptitle("\n".join(lines), fontsize=9)  # the figure's constrained layout places it
 
 
-def _fig_objectives(plt, fam, recs, refs, path, solvers):
+def _problem_panels(plt, recs, height):
+    """One panel per problem of a family: (runs by problem and solver, figure, axes, and per
+    problem (axis, name, every run of it))."""
     g = M.group(recs)
-    probs = list(g)
-    rows, cols = _grid(len(probs))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), squeeze=False,
+    rows, cols = _grid(len(g))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, height * rows), squeeze=False,
                              layout="constrained")
-    for ax, prob in zip(axes.flat, probs):
-        allruns = [r for rs in g[prob].values() for r in rs]
+    panels = [(ax, prob, [r for rs in g[prob].values() for r in rs])
+              for ax, prob in zip(axes.flat, g)]
+    return g, fig, axes, panels
+
+
+def _fig_objectives(plt, fam, recs, refs, path, solvers):
+    g, fig, axes, panels = _problem_panels(plt, recs, 3.7)
+    for ax, prob, allruns in panels:
         fstar, src = M.best_known(allruns)
         rel = math.isfinite(fstar) and fstar > 0
         top = 1.0
@@ -237,7 +244,7 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
         ax.set_ylabel("objective / f*" if rel else "objective", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, axis="y", which="both", alpha=0.25)
-    for ax in list(axes.flat)[len(probs):]:
+    for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: final objective per run relative to the best "
            "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
@@ -248,13 +255,8 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
 
 
 def _fig_ecdf(plt, fam, recs, path, solvers):
-    g = M.group(recs)
-    probs = list(g)
-    rows, cols = _grid(len(probs))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.4 * rows), squeeze=False,
-                             layout="constrained")
-    for ax, prob in zip(axes.flat, probs):
-        allruns = [r for rs in g[prob].values() for r in rs]
+    g, fig, axes, panels = _problem_panels(plt, recs, 3.4)
+    for ax, prob, allruns in panels:
         fstar, _ = M.best_known(allruns)
         tg = [M.target(fstar, e) for e in M.ECDF_PRECISIONS]
         budget = max(int(r.get("budget") or 1) for r in allruns)
@@ -272,7 +274,7 @@ def _fig_ecdf(plt, fam, recs, path, solvers):
         ax.set_ylabel("fraction of (run, target)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.25)
-    for ax in list(axes.flat)[len(probs):]:
+    for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, [LABELS.get(s, s) for s in labels], loc="outside lower center",

@@ -423,20 +423,15 @@ class _RowBlock(ca.Callback):
     their exact Jacobian: the compiled fused kernel (`hinf_opt.fused`) or, without it, the
     problem's MX functions (all rows computed, M kept)."""
 
-    def __init__(self, name, problem, fz, M: int, fd_hessian: bool = False, svd_ranges=()):
+    def __init__(self, name, solver: "_Solver", M: int):
         ca.Callback.__init__(self)
-        self.problem, self.fz, self.M, self.p = problem, fz, int(M), problem.n_params
-        self.fd_hessian = fd_hessian  # hessian="exact": central differences of the Jacobian
-        self.svd_ranges = list(svd_ranges)  # (first row, end row, SigmaMax2) of wide channels
+        self.solver, self.fz, self.M = solver, solver.fz, int(M)
+        self.p = solver.problem.n_params
+        self.fd_hessian = solver.opts.hessian == "exact"  # central differences of the Jacobian
+        self.svd_ranges = solver.svd_ranges  # (first row, end row, SigmaMax2) of wide channels
         self.idx = np.arange(self.M)
         self._jac = None
         self.calls = 0
-        if fz is None:
-            u = ca.MX.sym("u", self.p)
-            rows = ca.vec(problem.sigma2(u))
-            self._rows_jac = BufferedFunction(
-                ca.Function("rows_jac", [u], [rows, ca.jacobian(rows, u)]))
-            self._sigma2 = BufferedFunction(problem.sigma2)
         self.construct(name, {"enable_fd": False})
 
     def get_n_in(self):
@@ -472,14 +467,14 @@ class _RowBlock(ca.Callback):
         if self.fz is not None:
             return self.fz.rows(u, self.idx)
         with self._restricted():
-            return self._sigma2(u).ravel()[self.idx]
+            return self.solver.sigma2_fn(u).ravel()[self.idx]
 
     def values_jac(self, u):
         self.calls += 1
         if self.fz is not None:
             return self.fz.rows_jac(u, self.idx)
         with self._restricted():
-            r, J = self._rows_jac(u)
+            r, J = self.solver.rows_jac_fn()(u)
         return r.ravel()[self.idx], J[self.idx]
 
     def eval(self, arg):
@@ -525,7 +520,8 @@ class _Solver:
         self.opts = opts
         p = problem.n_params
         self.fz = fused.get(problem)
-        self._sigma2 = None
+        self.sigma2_fn = BufferedFunction(problem.sigma2)  # the MX rows (without the kernel)
+        self._rows_jac = None
         self.n_all_rows = 0
         self.u = ca.MX.sym("u", p)
         self.s = ca.MX.sym("s")
@@ -567,9 +563,16 @@ class _Solver:
         self.n_all_rows += 1
         if self.fz is not None:
             return self.fz.rows(u)
-        if self._sigma2 is None:
-            self._sigma2 = BufferedFunction(self.problem.sigma2)
-        return self._sigma2(u).ravel()
+        return self.sigma2_fn(u).ravel()
+
+    def rows_jac_fn(self) -> BufferedFunction:
+        """u -> (all MX rows, their Jacobian), built once per solver for every row block."""
+        if self._rows_jac is None:
+            u = ca.MX.sym("u", self.problem.n_params)
+            rows = ca.vec(self.problem.sigma2(u))
+            self._rows_jac = BufferedFunction(
+                ca.Function("rows_jac", [u], [rows, ca.jacobian(rows, u)]))
+        return self._rows_jac
 
     def _peaks(self, s2: np.ndarray) -> np.ndarray:
         """Rows around every local maximum of each row curve, and a coarse cover."""
@@ -600,9 +603,7 @@ class _Solver:
 
     def _nlp(self, M: int, warm: bool = False):
         if (M, warm) not in self._nlps:
-            block = _RowBlock(f"rows{M}", self.problem, self.fz, M,
-                              fd_hessian=self.opts.hessian == "exact",
-                              svd_ranges=self.svd_ranges)
+            block = _RowBlock(f"rows{M}", self, M)
             g = [block(self.u) * self.scale - self.s]
             for expr, _label, scaled in self.parts.constraints:
                 g.append(expr * self.scale if scaled else expr)
