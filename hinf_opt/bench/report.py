@@ -278,7 +278,7 @@ def _fig_ecdf(plt, fam, recs, path, solvers):
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
     fig.legend(handles, [LABELS.get(s, s) for s in labels], loc="outside lower center",
-               ncol=min(len(labels), 2 if cols == 1 else (3 if cols == 2 else 5)), fontsize=8)
+               ncol=min(len(labels), 2 if axes.shape[1] == 1 else (3 if axes.shape[1] == 2 else 5)), fontsize=8)
     _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDFs, targets f* (1 + eps) for eps in "
            f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)} (dotted: budget)", legend=True)
     fig.savefig(path, dpi=110)
