@@ -121,8 +121,8 @@ def test_analyse_and_report_a_result_file(tmp_path, capsys):
 
 
 def test_bench_is_a_sub_command(tmp_path, capsys):
-    """`hinf-opt bench` is wired into the main parser: a report-only run on an empty folder
-    writes an (empty) report and nothing else, and bad solver names are one-line errors."""
+    """`hinf-opt bench` is wired into the main parser, and bad solver names are one-line
+    errors."""
     from hinf_opt.bench import cli as bench_cli
     from hinf_opt.cli import build_parser
 
@@ -132,3 +132,20 @@ def test_bench_is_a_sub_command(tmp_path, capsys):
                        "--out", str(tmp_path / "x"))
     assert code == 2 and "unknown solver" in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()
+
+
+def test_bench_report_only_of_a_plan_with_no_runs_is_a_clear_error(tmp_path, capsys):
+    """`--report-only` on a runs file that holds none of the plan's runs (a quick run's
+    folder reported without --quick) says so in one line and writes nothing; with the run's
+    own options it reports."""
+    from hinf_opt.bench.runner import plan, sweep
+
+    out = tmp_path / "b"
+    sweep(plan(["smib/thesis"], "pbil", 1, budget=40), out, progress=False)
+    before = sorted(p.name for p in out.iterdir())
+    code, _, err = run(capsys, "bench", "--out", str(out), "--report-only")
+    assert code == 2 and "holds no run of this plan (1 runs of other plans)" in err
+    assert "Traceback" not in err and sorted(p.name for p in out.iterdir()) == before
+    code, _, err = run(capsys, "bench", "--problems", "smib/thesis", "--solvers", "pbil",
+                       "--seeds", "1", "--budget", "40", "--out", str(out), "--report-only")
+    assert code == 0 and (out / "report.md").exists()

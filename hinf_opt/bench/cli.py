@@ -122,8 +122,15 @@ def run(args) -> int:
 
         claim_out_dir(out)
         keys = {task_key(t) for t in tasks}
-        records = [r for r in RunStore(out / "runs.jsonl").load(repair=False)
-                   if task_key(r) in keys]
+        stored = RunStore(out / "runs.jsonl").load(repair=False)
+        records = [r for r in stored if task_key(r) in keys]
+        if not records:
+            from ..errors import HinfOptError
+
+            raise HinfOptError(
+                f"{out / 'runs.jsonl'} holds no run of this plan ({len(stored)} runs of other "
+                "plans): give the run's own options again (--quick for a quick run's report; "
+                "--problems, --solvers, --seeds for a selection)")
     else:
         workers = args.workers or min(os.cpu_count() or 1, 2)
         records = sweep(tasks, out, scheduler=args.scheduler, workers=workers,
