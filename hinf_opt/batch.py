@@ -167,16 +167,19 @@ class BatchEvaluator:
         viol = mode_v.copy()
         if self.controller_margin is not None:
             viol = viol + np.maximum(0.0, kre + self.controller_margin)
+        nbv = np.zeros(N)  # the norm bounds' part, apart (exact terms replace it)
         for j, nb in enumerate(self.problem.norm_bounds):
             val = norms[j]
-            viol = viol + (np.maximum(0.0, val - nb.upper) if nb.upper is not None else
-                           np.maximum(0.0, nb.lower - val))
+            part = (np.maximum(0.0, val - nb.upper) if nb.upper is not None else
+                    np.maximum(0.0, nb.lower - val))
+            viol = viol + part
+            nbv = nbv + part
         bad = ~finite | ill
         viol = np.where(np.isfinite(viol) & ~bad, viol, np.inf)
         f = np.where(bad, np.inf, f)
         mind = np.where(bad, -np.inf, mind)
         return {"objective": f, "violation": viol, "min_damping": mind, "max_real": maxre,
-                "controller_max_real": kre, "ill_posed": ill}
+                "controller_max_real": kre, "ill_posed": ill, "norm_violation": nbv}
 
     def loop_matrices(self, U: np.ndarray, model: int = 0) -> np.ndarray:
         """The (N, n, n) loop matrices of a model for unit points U (the batched path)."""

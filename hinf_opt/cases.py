@@ -218,8 +218,11 @@ class Case:
 
     def problem(self, variant: str | None = None, *, min_damping=..., bounds=None,
                 structures=None, grid=None, channels=None, controller_pole_margin=1e-6,
-                objective_lower_bound=...):
+                objective_lower_bound=..., exact=False):
         """The thesis optimisation problem ``variant`` as a `TuningProblem`.
+
+        ``exact=True`` gives ``problem.exact()``: every Hinf term the exact H-infinity norm of
+        its channel instead of the maximum over the frequency grid.
 
         ``min_damping``, ``objective_lower_bound``, ``grid`` and ``channels`` override the
         thesis values; ``bounds`` is ``{loop: {param: (lo, hi)}}``; ``structures`` replaces a
@@ -271,8 +274,10 @@ class Case:
         olb = spec.get("objective_lower_bound") if objective_lower_bound is ... else \
             objective_lower_bound
         theta0 = np.concatenate(x0)
+        if not isinstance(exact, bool):
+            raise ModelError(f"exact must be True or False, got {exact!r}")
         try:
-            return TuningProblem(
+            prob = TuningProblem(
                 self.generalized, loops,
                 channels if channels is not None else self.channels(variant),
                 grid if grid is not None else self.grid(variant), min_damping=md,
@@ -280,6 +285,7 @@ class Case:
                 name=self.name, variant=variant, notes=spec.get("notes", []),
                 x0=np.clip(theta0, np.concatenate([lp.structure.lower for lp in loops]),
                            np.concatenate([lp.structure.upper for lp in loops])))
+            return prob.exact() if exact else prob
         except (ModelError, SignalError) as exc:
             if exc.args and self.source and self.source in str(exc):
                 raise

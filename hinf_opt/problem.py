@@ -385,8 +385,14 @@ class Problem:
 
     # ----- numeric evaluation -----------------------------------------------------------------
     def objective(self, theta) -> float:
-        """Sampled objective (max over terms, models and grid frequencies) at theta."""
-        return float(self.objective_fn(self.to_unit(self.check_theta(theta))))
+        """The objective at theta: max over terms and models of the sampled norm (max over
+        the grid frequencies) or, for exact terms, the exact norm (inf if not stable)."""
+        u = self.to_unit(self.check_theta(theta))
+        if any(t.exact for t in self.objective_terms):
+            from .exact import oracle
+
+            return float(oracle(self).evaluate(u).f)
+        return float(self.objective_fn(u))
 
     def sigma_rows(self, theta) -> np.ndarray:
         """Weighted sigma-max per objective (term, model) pair per frequency: shape (pairs, n)
@@ -402,7 +408,8 @@ class Problem:
         U = np.atleast_2d(np.asarray(U, float))
         if U.ndim != 2 or U.shape[1] != self.n_params:
             raise ModelError(f"U must have shape (N, {self.n_params}), got {np.shape(U)}")
-        return self._batch.evaluate(U)
+        r = self._batch.evaluate(U)
+        return self._exact_numbers(U, r) if self.has_exact else r
 
     def loop_matrices(self, U: np.ndarray, model=None) -> np.ndarray:
         """The loop matrices (N, n, n) of a model at unit points ``U`` (rows), assembled by the
@@ -424,6 +431,61 @@ class Problem:
         if not np.all(np.isfinite(a)):  # an ill-posed loop: no modes to speak of
             return np.full(n, np.nan + 0j)
         return np.linalg.eigvals(a.reshape(n, n, order="F"))
+
+    @property
+    def has_exact(self) -> bool:
+        """Whether an objective or norm-bound term is the exact norm (``Hinf(exact=True)``)."""
+        return any(getattr(t, "exact", False) for t in self.terms)
+
+    def exact(self) -> "Problem":
+        """The same problem with every `Hinf` term (objective and norm bounds) the exact
+        H-infinity norm of its channel, each keeping its grid for the solvers that sample.
+        Built once and kept."""
+        if all(t.exact for t in self.terms):
+            return self
+        p = self.__dict__.get("_exact_problem")
+        if p is None:
+            new = {id(t): t.as_exact() for t in self.terms}
+            obj = [new[id(t)] for t in self.objective_terms]
+            norms = [NormBound(tuple(new[id(t)] for t in nb.terms), upper=nb.upper,
+                               lower=nb.lower) for nb in self.constraints.norms]
+            cons = (self.constraints.damping + self.constraints.stable + norms +
+                    [self.constraints.controller])
+            p = Problem(self.plants, self.loops, obj, cons, name=self.name,
+                        variant=self.variant, x0=self.x0, notes=self.notes,
+                        fixed_tol=self.fixed_tol, refine=self.refine)
+            # the single-model shorthand's descriptive fields (results record them)
+            for k in ("plant", "channels", "grid", "min_damping", "controller_pole_margin",
+                      "objective_lower_bound"):
+                if k in self.__dict__:
+                    p.__dict__.setdefault(k, self.__dict__[k])
+            self.__dict__["_exact_problem"] = p
+        return p
+
+    def _exact_numbers(self, U: np.ndarray, r: dict) -> dict:
+        """Batch numbers with the exact terms evaluated exactly (stable candidates only)."""
+        from .exact import oracle
+
+        orc = oracle(self)
+        f = np.array(r["objective"], float)
+        v = np.array(r["violation"], float)
+        exact_obj = any(t.exact for t in self.objective_terms)
+        exact_nb = [j for j, nb in enumerate(self.norm_bounds) if any(t.exact for t in nb.terms)]
+        nbv = r.get("norm_violation")
+        for i in np.flatnonzero(np.isfinite(f)):
+            pt = orc.evaluate(U[i], objective=exact_obj)
+            if exact_obj:
+                f[i] = pt.f
+            if exact_nb:
+                ex = 0.0
+                for j, nb in enumerate(self.norm_bounds):
+                    row = pt.c[orc.n_rows - len(self.norm_bounds) + j]
+                    scale = nb.upper if nb.upper is not None else max(nb.lower, 1e-300)
+                    ex += max(0.0, row) * scale
+                v[i] = v[i] - (nbv[i] if nbv is not None else 0.0) + ex
+        out = dict(r)
+        out["objective"], out["violation"] = f, v
+        return out
 
     def evaluate(self, theta) -> Evaluation:
         theta = self.check_theta(theta)

@@ -125,6 +125,8 @@ def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict
             sampled = float(np.max(cl.sigma_max(w, (t.inputs, t.outputs)))) * t.weight
             exact, peak = _channel_norm(cl, t)
             exact = exact * t.weight if math.isfinite(exact) else math.inf
+            if getattr(t, "exact", False):  # the term is the exact norm: nothing sampled
+                sampled = exact
             band, bpeak = _channel_norm(cl, t, (float(w[0]), float(w[-1])))
             band = band * t.weight if math.isfinite(band) else math.inf
             row = {"term": t.name, "model": mname, "weight": t.weight, "sampled": sampled,

@@ -24,7 +24,7 @@ an error there rather than as a run whose every candidate fails.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -87,7 +87,13 @@ class Hinf:
     ``weight``, on the models ``models`` (names of the problem's plants; None = every model).
 
     ``grid=None`` chooses 400 log-spaced points two decades around the plant's and weights'
-    natural frequencies (see `default_grid`); the result always reports the exact norm too."""
+    natural frequencies (see `default_grid`); the result always reports the exact norm too.
+
+    ``grid="exact"`` (or ``exact=True``) makes the term the *exact* H-infinity norm of the
+    channel (no grid: a level-set method finds the peak, see `hinf_opt.exact`); such a term
+    still keeps a sampling grid (``grid=None``'s automatic one with ``grid="exact"``, or the
+    grid given with ``exact=True``) for the solvers that sample (population methods, IPOPT),
+    while the nonsmooth solver `BFGS`, `Problem.evaluate` and the result use the exact norm."""
 
     inputs: tuple
     outputs: tuple
@@ -95,9 +101,17 @@ class Hinf:
     weight: float = 1.0
     models: tuple | None = None
     name: str = ""
+    exact: bool = False
 
     def __post_init__(self):
         set_ = object.__setattr__
+        if isinstance(self.grid, str):
+            if self.grid != "exact":
+                raise ModelError(f"Hinf grid must be frequencies, a logspace spec or 'exact', "
+                                 f"got {self.grid!r}")
+            set_(self, "grid", None)
+            set_(self, "exact", True)
+        set_(self, "exact", _flag(self.exact, "Hinf exact"))
         set_(self, "inputs", _names(self.inputs, "Hinf inputs"))
         set_(self, "outputs", _names(self.outputs, "Hinf outputs"))
         set_(self, "grid", _grid(self.grid))
@@ -122,11 +136,17 @@ class Hinf:
     def __gt__(self, gamma):
         return self.__ge__(gamma)
 
+    def as_exact(self) -> "Hinf":
+        """The same term with the exact norm (its grid kept for the solvers that sample)."""
+        return self if self.exact else replace(self, exact=True)
+
     def describe(self) -> str:
         w = "" if self.weight == 1 else f"{self.weight:g} x "
+        on = "" if self.models is None else f" on {', '.join(self.models)}"
+        if self.exact:
+            return f"{w}||{self.name}||_inf (exact){on}"
         g = "auto grid" if self.grid is None else \
             f"{self.grid.size} frequencies {self.grid[0]:.3g}..{self.grid[-1]:.3g} rad/s"
-        on = "" if self.models is None else f" on {', '.join(self.models)}"
         return f"{w}sigma-max({self.name}) over {g}{on}"
 
 

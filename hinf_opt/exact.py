@@ -1,0 +1,525 @@
+"""The exact objective and the spectral constraint functions of a `Problem`, with gradients:
+what the nonsmooth solver (`hinf_opt.solvers.bfgs`) sees.
+
+At a point ``u`` (unit coordinates) `Oracle.evaluate` gives
+
+* ``f``: the objective, the maximum over the objective terms and their models of ``weight *
+  ||T||`` where ``||T||`` is the *exact* H-infinity norm of the closed-loop channel for a term
+  with ``exact=True`` (slycot's ab13dd, the level-set method python-control uses) and the sampled
+  maximum over the term's grid otherwise; ``+inf`` when the closed loop is not stable.  Its
+  gradient is the gradient of the active piece: for an exact term at its peak frequency w* with
+  top singular vectors u1, v1 of T(j w*) = C (j w* - A)^-1 B + D,
+
+      d sigma / dA = Re(conj(y) x^T),  d sigma / dB = Re(conj(y) v1^T),
+      d sigma / dC = Re(conj(u1) x^T), d sigma / dD = Re(conj(u1) v1^T),
+      x = (j w* - A)^-1 B v1,  y = (j w* - A)^-H C^H u1,
+
+  chained to ``u`` through the compiled CasADi closed loop (one reverse-mode product); a peak at
+  w = 0 or w = inf (a D term) uses the same formulas (T(inf) = D);
+* ``c``, ``J``: constraint rows ``c <= 0`` with their Jacobian: per model and per `Damping` or
+  `Stable` term the largest values of ``Re(l) + zeta |l| + margin`` over the loop modes (in the
+  term's band; sorted, so several near-active modes are seen at once: the damping abscissa and
+  the spectral abscissa are the first rows), each with the gradient of its eigenvalue,
+  ``dl = v^H dA u / (v^H u)`` (right and left eigenvectors u, v); the controllers' pole
+  conditions; norm bounds ``Hinf(...) <= gamma`` (exact or sampled as their terms say);
+* ``max_real``: the spectral abscissa of the loop modes (every model), and its gradient.
+
+Fixed modes left out on request (``exclude_fixed=True``) are left out here too: they are
+deflated from the loop plant, and from a channel when they are not stable but invisible in it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+from scipy.linalg.lapack import zgetrf as _zgetrf, zgetrs as _zgetrs
+
+from .callbacks import BufferedFunction
+from .modes import ModeSpec, _deflate, _eig_left_right, _pbh, mode_jacobian, n_mode_rows
+
+__all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
+
+ROWS_PER_TERM = 6  # mode rows per (Damping/Stable term, model): the largest values
+
+
+@dataclass
+class Point:
+    """Everything the solver needs at one point ``u``."""
+
+    u: np.ndarray
+    f: float                       # objective (+inf: not stable, or a term's norm infinite)
+    g: np.ndarray                  # its gradient (zeros where f is infinite)
+    c: np.ndarray                  # constraint rows, c <= 0 wanted
+    J: np.ndarray                  # their Jacobian (rows x p)
+    max_real: float                # spectral abscissa of the loop modes (max over models)
+    g_max_real: np.ndarray         # its gradient
+    peaks: list = field(default_factory=list)   # per objective piece: (name, value, frequency)
+    stable: bool = True
+
+    @property
+    def violation(self) -> float:
+        """Sum of the positive parts of the rows (the exact penalty's violation)."""
+        return float(np.sum(np.maximum(self.c, 0.0))) if self.c.size else 0.0
+
+    @property
+    def max_violation(self) -> float:
+        return float(np.max(self.c, initial=-np.inf)) if self.c.size else -np.inf
+
+
+def exact_norm(A, B, C, D, *, tol: float = 1e-10) -> tuple[float, float]:
+    """H-infinity (L-infinity) norm and peak frequency of (A, B, C, D) by slycot's ab13dd (no
+    stability check: the caller knows). A peak at infinity is reported as ``inf``."""
+    n = A.shape[0]
+    if n == 0 or B.shape[1] == 0 or C.shape[0] == 0:
+        s = np.linalg.svd(D, compute_uv=False) if D.size else np.zeros(1)
+        return float(s[0]) if s.size else 0.0, math.inf
+    import slycot
+
+    g, w = slycot.ab13dd("C", "I", "S", "D", n, B.shape[1], C.shape[0], A, np.eye(n), B, C, D,
+                         tol)
+    return float(g), float(w)
+
+
+def _crossings(A, B, C, D, gamma):
+    """Frequencies w >= 0 at which ``gamma`` is a singular value of T(jw) = C (jw - A)^-1 B + D:
+    the imaginary-axis eigenvalues of the Hamiltonian of the level ``gamma`` (which must exceed
+    sigma_max(D)); None if the Hamiltonian cannot be formed."""
+    m, q = B.shape[1], C.shape[0]
+    R = D.T @ D - gamma * gamma * np.eye(m)
+    S = D @ D.T - gamma * gamma * np.eye(q)
+    try:
+        RiDt = np.linalg.solve(R, D.T)
+        RiBt = np.linalg.solve(R, B.T)
+        Si = np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return None
+    H = np.block([[A - B @ (RiDt @ C), -gamma * (B @ RiBt)],
+                  [gamma * (C.T @ Si @ C), -A.T + C.T @ (D @ RiBt)]])
+    ev = np.linalg.eigvals(H)
+    if not np.all(np.isfinite(ev)):
+        return None
+    tol = np.maximum(1e-8 * np.abs(ev), 1e-12 * np.linalg.norm(H, 1))
+    on = ev[(np.abs(ev.real) <= tol) & (ev.imag >= 0)]
+    return np.sort(on.imag)
+
+
+def level_set_norm(A, B, C, D, hints=(), *, tol: float = 1e-10, max_iter: int = 30):
+    """The H-infinity norm of a stable (A, B, C, D) and its peak frequency by the level-set
+    (Boyd-Balakrishnan, Bruinsma-Steinbuch) iteration, warm-started at the frequencies
+    ``hints`` (e.g. the peak at a nearby point: then one Hamiltonian eigenvalue problem usually
+    confirms it): the largest sigma_max(T(jw)) at w = 0, inf and the hints (each polished to its
+    local peak) is a lower bound gamma; while the Hamiltonian at (1 + 2 tol) gamma has
+    imaginary-axis eigenvalues, gamma rises to the largest value at the midpoints of the
+    intervals they bound.  Returns (value, frequency, (u1, v1, lu, x) at the peak or None);
+    None when it does not converge (the caller then uses ab13dd)."""
+    sD = float(np.linalg.svd(D, compute_uv=False)[0]) if D.size else 0.0
+    best, wbest, at = sD, math.inf, None
+    tried = set()
+
+    def candidates(ws):
+        nonlocal best, wbest, at
+        for w in ws:
+            if w is None or not math.isfinite(w) or w < 0 or w in tried:
+                continue
+            tried.add(w)
+            if w > 0:
+                w, r = refine_peak(A, B, C, D, w)
+            else:
+                r = _sigma_at(A, B, C, D, 0.0)
+            if not math.isfinite(r[0]):
+                return False
+            if r[0] > best:
+                best, wbest, at = r[0], w, r
+        return True
+
+    if not candidates(list(hints) + [0.0]):
+        return None
+    if best <= sD * (1 + 1e-6) or not hints:  # no peak seen yet: the poles' frequencies
+        lam = np.linalg.eigvals(A)
+        if not candidates(np.unique(np.abs(lam))):
+            return None
+    for _ in range(max_iter):
+        if best <= 0:
+            return 0.0, wbest, at
+        gamma = max(best, sD * (1 + 1e-6)) * (1 + 2 * tol)
+        cross = _crossings(A, B, C, D, gamma)
+        if cross is None:
+            return None
+        if cross.size == 0:
+            return best, wbest, at
+        pts = np.unique(np.concatenate([[0.0], cross]))
+        mids = 0.5 * (pts[:-1] + pts[1:]) if pts.size > 1 else pts
+        mids = np.concatenate([mids, [pts[-1] * 1.5 + 1e-12]])
+        up = None
+        for w in mids:
+            r = _sigma_at(A, B, C, D, float(w))
+            if r[0] > gamma and (up is None or r[0] > up[1][0]):
+                up = (float(w), r)
+        if up is None:  # no interval above the level: the crossings were tangencies
+            return best, wbest, at
+        w, r = refine_peak(A, B, C, D, up[0]) if up[0] > 0 else up
+        best, wbest, at = r[0], w, r
+    return None
+
+
+def _sigma_at(A, B, C, D, w):
+    """sigma_max(T(j w)), its singular vectors, the LU of (j w - A), x = (j w - A)^-1 B v1, and
+    d sigma / d w."""
+    n = A.shape[0]
+    M = -A.astype(complex)
+    M[np.diag_indices(n)] += 1j * w
+    lu, piv, info = _zgetrf(M)
+    if info != 0:  # j w is an eigenvalue: the response is infinite there
+        return math.inf, None, None, (lu, piv), None, 0.0
+    X, _ = _zgetrs(lu, piv, B.astype(complex))
+    T = C @ X + D
+    U, s, Vh = np.linalg.svd(T)
+    u1, v1 = U[:, 0], np.conj(Vh[0])
+    x = X @ v1
+    # dT/dw = -j C (jw - A)^-2 B, so dsigma/dw = Re(u1^H dT/dw v1)
+    dx, _ = _zgetrs(lu, piv, x)
+    ds = float(np.real(np.conj(u1) @ (-1j * (C @ dx))))
+    return float(s[0]), u1, v1, (lu, piv), x, ds
+
+
+def refine_peak(A, B, C, D, w, *, steps: int = 4):
+    """Polish a peak frequency ``w`` (0 < w < inf) of sigma_max(T(jw)) by secant steps on
+    d sigma / d w = 0, staying within 1 % of ``w`` and keeping the largest value found: the
+    value of the norm to rounding instead of the level-set tolerance."""
+    best = _sigma_at(A, B, C, D, w)
+    wb = w
+    w0, d0 = w, best[5]
+    w1 = w * (1 + 1e-7 * (1 if d0 >= 0 else -1))
+    lo, hi = w / 1.01, w * 1.01
+    for _ in range(steps):
+        r = _sigma_at(A, B, C, D, w1)
+        if r[0] > best[0]:
+            best, wb = r, w1
+        d1 = r[5]
+        if d1 == d0 or not math.isfinite(d1):
+            break
+        w2 = w1 - d1 * (w1 - w0) / (d1 - d0)
+        if not (lo <= w2 <= hi) or abs(w2 - w1) <= 1e-15 * w1:
+            break
+        w0, d0, w1 = w1, d1, w2
+    return wb, best
+
+
+def channel_norm_gradient(A, B, C, D, w):
+    """sigma_max(T(j w)) and its gradients with respect to A, B, C, D (see module docstring);
+    ``w = inf`` means T = D."""
+    if not math.isfinite(w) or A.shape[0] == 0:
+        T = D.astype(complex)
+        U, s, Vh = np.linalg.svd(T)
+        u1, v1 = U[:, 0], np.conj(Vh[0])
+        GD = np.real(np.conj(u1)[:, None] * v1[None, :])
+        return float(s[0]), np.zeros_like(A), np.zeros_like(B), np.zeros_like(C), GD
+    return _gradients(C, _sigma_at(A, B, C, D, w))
+
+
+def _gradients(C, at):
+    s, u1, v1, (lu, piv), x, _ = at
+    y, _ = _zgetrs(lu, piv, C.conj().T @ u1, trans=2)
+    cy, cu = np.conj(y), np.conj(u1)
+    return (s, np.real(cy[:, None] * x[None, :]), np.real(cy[:, None] * v1[None, :]),
+            np.real(cu[:, None] * x[None, :]), np.real(cu[:, None] * v1[None, :]))
+
+
+class _Piece:
+    """One (term, model) pair of the objective or of a norm bound."""
+
+    def __init__(self, term, model, iw, iz):
+        self.term, self.model, self.iw, self.iz = term, model, iw, iz
+        self.name = f"{term.name} on {model}"
+
+
+class Oracle:
+    """The exact objective and the constraint rows of a problem (see the module docstring).
+    Built once per problem (`oracle`); evaluating is thread-unsafe (buffers), so each
+    process or thread uses its own (forked workers get a copy)."""
+
+    def __init__(self, problem, *, rows_per_term: int = ROWS_PER_TERM, refine: bool = False):
+        self.problem = problem
+        self.refine = refine  # polish each peak frequency (values exact to rounding)
+        pr = problem
+        p = pr.n_params
+        self.p = p
+        sym = pr.symbolic
+        u = sym.u
+        self.models = list(pr.models)
+        self.mnames = [m.name for m in self.models]
+        # ---- the closed loops (A, B, C, D) and their reverse-mode products ----------------
+        cl_outs = []
+        self._cl_vjp = {}
+        for m in self.models:
+            A, B, C, D = sym.closed_loop(m)
+            outs = [ca.densify(x) for x in (A, B, C, D)]
+            cl_outs += outs
+            seeds = [ca.MX.sym(f"G{k}", *x.shape) for k, x in zip("ABCD", outs)]
+            dot = sum(ca.dot(sd, x) for sd, x in zip(seeds, outs))
+            F = ca.Function(f"cl_vjp_{m.name}_", [u] + seeds, [ca.gradient(dot, u)])
+            sizes = [int(x.numel()) for x in outs]
+            z = ca.MX.sym("z", p + sum(sizes))
+            parts = ca.vertsplit(z, np.cumsum([0, p] + sizes).tolist())
+            args = [parts[0]] + [ca.reshape(q, x.shape) for q, x in zip(parts[1:], outs)]
+            self._cl_vjp[m.name] = BufferedFunction(
+                ca.Function(f"cl_vjp_{m.name}", [z], [F(*args)]))
+        # ---- objective and norm-bound pieces ------------------------------------------------
+        def pieces(terms):
+            out = []
+            for t in terms:
+                for mname in t.models or self.mnames:
+                    gp = pr.plants[mname]
+                    out.append(_Piece(t, mname, gp.exogenous_index(t.inputs),
+                                      gp.performance_index(t.outputs)))
+            return out
+
+        self.obj_pieces = pieces(pr.objective_terms)
+        self.bounds = []  # (NormBound, pieces)
+        for nb in pr.constraints.norms:
+            self.bounds.append((nb, pieces(nb.terms)))
+        # sampled pieces: sqrt(max row) and its gradient, one function for all of them
+        sampled = [pc for pc in self.obj_pieces + [q for _, ps in self.bounds for q in ps]
+                   if not getattr(pc.term, "exact", False)]
+        self._sampled_index = {}
+        self._n_cl = len(cl_outs)
+        if sampled:
+            exprs = []
+            for pc in sampled:
+                row = None
+                for (ti, mname, r) in sym.rows:
+                    if pr.terms[ti] is pc.term and mname == pc.model:
+                        row = r
+                        break
+                self._sampled_index[id(pc)] = len(exprs)
+                exprs.append(ca.sqrt(ca.mmax(row)))
+            vec = ca.vertcat(*exprs)
+            cl_outs += [ca.densify(vec), ca.densify(ca.jacobian(vec, u))]
+        self._cl = BufferedFunction(ca.Function("closed_loops", [u], cl_outs))
+        # ---- loop modes ---------------------------------------------------------------------
+        mode_outs = []
+        self.n_loop = {}
+        self.specs = {}
+        self.rows_per_term = rows_per_term
+        for m in self.models:
+            fun = pr.a_loop[m.name]
+            n = int(round(math.sqrt(fun.size1_out(0))))
+            self.n_loop[m.name] = n
+            a = fun(u)
+            mode_outs += [ca.densify(a), ca.densify(ca.jacobian(a, u))]
+            d_terms, s_terms = pr._terms_on(m.name)
+            specs = [(ModeSpec(c.zeta, 0.0, c.band), c.describe()) for c in d_terms]
+            specs += [(ModeSpec(0.0, c.margin, None), c.describe()) for c in s_terms]
+            self.specs[m.name] = specs
+        g, labels = pr.controller_conditions_fn()
+        self.ctrl_labels = list(labels)
+        self._has_ctrl = g is not None
+        if g is not None:
+            gu = g(u)
+            mode_outs += [ca.densify(gu), ca.densify(ca.jacobian(gu, u))]
+        self._modes = BufferedFunction(ca.Function("loop_modes", [u], mode_outs))
+        # models whose closed loop holds excluded fixed modes that are not stable: deflated
+        # from each channel before its norm is taken (they are invisible in it, or the
+        # problem would have been refused)
+        self._unstable_fixed = {}
+        for f in pr.excluded_fixed:
+            lam = complex(*f["eigenvalue"])
+            if lam.real >= -1e-9 * max(1.0, abs(lam)):
+                self._unstable_fixed.setdefault(f["model"], []).append(lam)
+        self.labels = self._row_labels()
+        self.n_rows = len(self.labels)
+        self.row_scale = self._row_scales()
+        self.evaluations = 0
+
+    # ----- row labels --------------------------------------------------------------------
+    def _row_labels(self) -> list[str]:
+        out = []
+        for m in self.models:
+            k = min(self.rows_per_term, n_mode_rows(self.n_loop[m.name]))
+            for _, desc in self.specs[m.name]:
+                out += [f"{desc} on {m.name} (mode {j + 1})" for j in range(k)]
+        out += list(self.ctrl_labels)
+        for nb, _ in self.bounds:
+            out.append(nb.describe())
+        return out
+
+    def _row_scales(self) -> np.ndarray:
+        """1 / (a frequency of the model) for its mode rows (rad/s -> dimensionless): the
+        median modulus of the open-loop loop plant's nonzero eigenvalues, within [1e-3, 1e3];
+        1 for the controller and norm-bound rows."""
+        out = []
+        for m in self.models:
+            k = min(self.rows_per_term, n_mode_rows(self.n_loop[m.name]))
+            A = m.loop.A
+            mags = np.abs(np.linalg.eigvals(A)) if A.size else np.zeros(0)
+            mags = mags[mags > 1e-9 * max(1.0, float(np.max(mags, initial=0.0)))]
+            w = float(np.median(mags)) if mags.size else 1.0
+            w = min(max(w, 1e-3), 1e3)
+            out += [1.0 / w] * (k * len(self.specs[m.name]))
+        out += [1.0] * (len(self.ctrl_labels) + len(self.bounds))
+        return np.array(out)
+
+    # ----- pieces --------------------------------------------------------------------------
+    def _piece_value(self, pc, cl, u, sampled):
+        """(value, frequency, gradient in u) of one piece (weight included)."""
+        w8 = pc.term.weight
+        if not getattr(pc.term, "exact", False):
+            k = self._sampled_index[id(pc)]
+            vals, jac = sampled
+            return float(vals[k]) * w8, math.nan, jac[k] * w8
+        A, B, C, D = cl[pc.model]
+        Bc, Cc, Dc = B[:, pc.iw], C[pc.iz, :], D[np.ix_(pc.iz, pc.iw)]
+        Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc)
+        if Ad is None:
+            return math.inf, math.nan, np.zeros(self.p)
+        val, w = exact_norm(Ad, Bd, Cd, Dc)
+        if not math.isfinite(val):
+            return math.inf, w, np.zeros(self.p)
+        if self.refine and 0 < w < math.inf and A.shape[0]:
+            w, at = refine_peak(A, Bc, Cc, Dc, w)
+            if not math.isfinite(at[0]):
+                return math.inf, w, np.zeros(self.p)
+            s, GA, GB, GC, GD = _gradients(Cc, at)
+            val = max(val, s)
+        else:
+            s, GA, GB, GC, GD = channel_norm_gradient(A, Bc, Cc, Dc, w)
+            if not math.isfinite(s):
+                return math.inf, w, np.zeros(self.p)
+        GBf = np.zeros_like(B)
+        GBf[:, pc.iw] = GB
+        GCf = np.zeros_like(C)
+        GCf[pc.iz, :] = GC
+        GDf = np.zeros_like(D)
+        GDf[np.ix_(pc.iz, pc.iw)] = GD
+        z = np.concatenate([u] + [G.ravel(order="F") for G in (GA, GBf, GCf, GDf)])
+        grad = self._cl_vjp[pc.model](z).ravel()
+        return val * w8, w, grad * w8
+
+    def _visible(self, model, A, B, C):
+        """The channel's realisation without the excluded fixed modes that are not stable
+        (they are uncontrollable from its input or unobservable from its output); None when
+        such a mode shows in the channel."""
+        bad = self._unstable_fixed.get(model)
+        if not bad:
+            return A, B, C
+        lam = np.linalg.eigvals(A)
+        tol = 1e-9 * np.maximum(1.0, np.abs(lam))
+        cand = lam[lam.real >= -tol]
+        if cand.size == 0:
+            return A, B, C
+        unobs, unctrl = [], []
+        for mu, (c, o) in zip(cand, _pbh(A, B, C, cand)):
+            if o <= 1e-6:
+                unobs.append(complex(mu))
+            elif c <= 1e-6:
+                unctrl.append(complex(mu))
+            else:
+                return None, None, None
+        A, B, C = _deflate(A, B, C, unobs, left=False)
+        A, B, C = _deflate(A, B, C, unctrl, left=True)
+        return A, B, C
+
+    # ----- evaluation ------------------------------------------------------------------------
+    def evaluate(self, u, *, objective: bool = True) -> Point:
+        """Objective, constraint rows and spectral abscissa at ``u`` (see module docstring);
+        ``objective=False`` skips the norms (f = nan) when only the modes are wanted."""
+        self.evaluations += 1
+        u = np.asarray(u, float)
+        p = self.p
+        rows, jacs = [], []
+        max_real, g_mr = -math.inf, np.zeros(p)
+        stable = True
+        mo = self._modes(u)
+        mo = mo if isinstance(mo, tuple) else (mo,)
+        for mi, m in enumerate(self.models):
+            n = self.n_loop[m.name]
+            specs = self.specs[m.name]
+            k = min(self.rows_per_term, n_mode_rows(n))
+            if n == 0:
+                for _ in specs:
+                    rows.append(np.full(k, -1.0))
+                    jacs.append(np.zeros((k, p)))
+                continue
+            A = mo[2 * mi].reshape(n, n, order="F")
+            if not np.all(np.isfinite(A)):
+                stable = False
+                for _ in specs:
+                    rows.append(np.full(k, math.inf))
+                    jacs.append(np.zeros((k, p)))
+                max_real = math.inf
+                continue
+            Ja = mo[2 * mi + 1]
+            lam, vl, vr = _eig_left_right(A)
+            mr_done = False
+            for spec, _ in specs:
+                vals, JA = mode_jacobian(lam, vl, vr, spec, k)
+                J = JA @ Ja
+                rows.append(vals)
+                jacs.append(J)
+                if not mr_done and spec.zeta == 0 and spec.band is None and not spec.ratio:
+                    mr_done = True  # the first row is the spectral abscissa + margin
+                    if vals[0] - spec.shift > max_real:
+                        max_real, g_mr = float(vals[0] - spec.shift), J[0]
+            if not mr_done:
+                i = int(np.argmax(lam.real))
+                if lam[i].real > max_real:
+                    _, JA = mode_jacobian(lam, vl, vr, ModeSpec(0.0, 0.0, None), 1)
+                    max_real, g_mr = float(lam[i].real), (JA @ Ja).ravel()
+        if max_real >= 0:
+            stable = False
+        if self._has_ctrl:
+            rows.append(mo[-2].ravel())
+            jacs.append(mo[-1].reshape(-1, p))
+        f, g, peaks = math.nan, np.zeros(p), []
+        cl = {}
+        sampled = None
+        if stable and (objective or self.bounds):
+            out = self._cl(u)
+            out = out if isinstance(out, tuple) else (out,)
+            for mi, m in enumerate(self.models):
+                cl[m.name] = out[4 * mi:4 * mi + 4]
+            if self._sampled_index:
+                sampled = (out[-2].ravel(), out[-1].reshape(-1, p))
+        if objective:
+            if not stable:
+                f = math.inf
+            else:
+                f = -math.inf
+                for pc in self.obj_pieces:
+                    v, w, gr = self._piece_value(pc, cl, u, sampled)
+                    peaks.append((pc.name, v, w))
+                    if v > f:
+                        f, g = v, gr
+                if not math.isfinite(f):
+                    f, g = math.inf, np.zeros(p)
+        for nb, ps in self.bounds:
+            if not stable:
+                rows.append(np.array([math.inf]))
+                jacs.append(np.zeros((1, p)))
+                continue
+            best, gb = -math.inf, np.zeros(p)
+            for pc in ps:
+                v, w, gr = self._piece_value(pc, cl, u, sampled)
+                if v > best:
+                    best, gb = v, gr
+            if nb.upper is not None:
+                rows.append(np.array([(best - nb.upper) / nb.upper]))
+                jacs.append((gb / nb.upper)[None, :])
+            else:  # max >= lower: lower - max <= 0
+                rows.append(np.array([(nb.lower - best) / max(nb.lower, 1e-300)]))
+                jacs.append((-gb / max(nb.lower, 1e-300))[None, :])
+        c = np.concatenate(rows) if rows else np.zeros(0)
+        J = np.vstack(jacs) if jacs else np.zeros((0, p))
+        return Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable)
+
+
+def oracle(problem) -> Oracle:
+    """The problem's `Oracle`, built on first use and kept on the problem."""
+    o = problem.__dict__.get("_oracle")
+    if o is None:
+        o = Oracle(problem)
+        problem.__dict__["_oracle"] = o
+    return o
