@@ -21,15 +21,15 @@ from .weights import augment
 __version__ = "0.1.0"
 
 _LAZY = {"Problem": ".problem", "TuningProblem": ".problem", "Result": ".result",
-         "compare": ".result", "IpoptMultistart": ".solvers", "PBIL": ".solvers",
+         "compare": ".result", "IpoptMultistart": ".solvers", "BFGS": ".solvers", "PBIL": ".solvers",
          "CMAES": ".solvers", "DifferentialEvolution": ".solvers", "solve": ".solvers"}
-_MODULES = {"analysis", "native", "result", "solvers", "fused", "problem", "batch"}
+_MODULES = {"analysis", "native", "result", "solvers", "fused", "problem", "batch", "exact"}
 
 __all__ = ["analysis", "cases", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
            "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
            "SignalError", "UnstableClosedLoopError", "Problem", "TuningProblem", "Hinf",
            "Damping", "Stable", "ControllerStable", "NormBound", "terms", "Result", "compare",
-           "GeneralizedPlant", "Plant", "augment", "IpoptMultistart", "PBIL", "CMAES",
+           "GeneralizedPlant", "Plant", "augment", "IpoptMultistart", "BFGS", "PBIL", "CMAES",
            "DifferentialEvolution", "solve"]
 
 

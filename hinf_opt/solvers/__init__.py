@@ -6,10 +6,10 @@ The solver modules load on first use (PEP 562), so that importing a submodule su
 
 import importlib
 
-__all__ = ["IpoptMultistart", "PBIL", "CMAES", "DifferentialEvolution", "solve"]
+__all__ = ["IpoptMultistart", "BFGS", "PBIL", "CMAES", "DifferentialEvolution", "solve"]
 
 _WHERE = {"IpoptMultistart": ".ipopt", "CMAES": ".others", "DifferentialEvolution": ".others",
-          "PBIL": ".pbil"}
+          "PBIL": ".pbil", "BFGS": ".bfgs"}
 
 
 def __getattr__(name):

@@ -378,10 +378,7 @@ class IpoptMultistart:
         return r
 
 
-class WorkerDiedError(HinfOptError, RuntimeError):
-    """A worker process of the multistart died (killed, out of memory) before any start
-    finished."""
-
+from .multistart import WorkerDiedError  # noqa: E402  (one class for every multistart)
 
 _WORKER = None
 

@@ -1,0 +1,288 @@
+"""`BFGS`: the nonsmooth local solver on the exact H-infinity norm, multistart.
+
+From each start (the problem's x0 and seeded Sobol/LHS points, in worker processes):
+
+1. **Stabilise** (if the closed loop is not stable there): BFGS with a weak Wolfe line search on
+   the spectral abscissa of the loop modes (max over models of max Re(l)), as HIFOO does, until
+   every loop mode has real part below the stability margins;
+2. **Minimise** the objective (the exact norm of every exact term, see `hinf_opt.exact`; +inf
+   where the loop is unstable, which the line search avoids) subject to the damping floors,
+   stability margins, controller pole conditions and norm bounds, by BFGS-SQP with steering
+   (`hinf_opt.solvers.nonsmooth`, the GRANSO method), the parameters kept in their bounds;
+   without active constraints this is plain BFGS with a weak Wolfe line search (Lewis-Overton);
+3. **Restart** (``restarts``) a start that stalled or whose line search failed without a small
+   stationarity measure, from its end with a fresh Hessian approximation;
+4. optionally **sample gradients** (``gradient_sampling``: rounds of 2p + 1 gradients in a
+   ball around the end, radii 1e-4, 1e-5, 1e-6 in unit coordinates; a gradient-sampling step when
+   the measure is not small), which gives each start a stationarity certificate.
+
+Each start reports ``stationarity``: the norm of the smallest convex combination of the exact
+penalty's gradients at the last iterates within 1e-4 of its end (and, with sampling, of the
+sampled gradients): near 0 at a (Clarke) stationary point of the penalty, the measure HIFOO and
+GRANSO use.  The objective is the exact norm, so a feasible ending is certified by
+construction (the result's exact norm is computed again, independently).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ModelError
+from ..problem import FEAS_TOL
+from ..validation import check_int, check_real
+from . import nonsmooth
+from .multistart import Multistart
+
+__all__ = ["BFGS"]
+
+@dataclass
+class BFGS(Multistart):
+    """Multistart BFGS / BFGS-SQP on the exact norm (see the module docstring).
+
+    Parameters
+    ----------
+    starts : random starts besides x0 (when ``include_x0``)
+    seed : seed of the numpy Generator that draws the start points
+    sampler : "sobol" (scrambled), "lhs" or "uniform"
+    processes : worker processes (default: the machine's cores, at most 2, at most the starts)
+    max_iter : BFGS iterations per start (over its phases and restarts)
+    max_evaluations : evaluations per start (each is the objective, the constraints and their
+        gradients at one point)
+    tol : stationarity measure below which a feasible start has converged
+    restarts : restarts of a start that stalled or failed its line search while not stationary
+    gradient_sampling : gradient-sampling rounds at the end of each start (0: the measure from
+        the BFGS iterates only)
+    exact : solve ``problem.exact()`` (every Hinf term the exact norm); False: the problem as
+        given (a sampled term is then the maximum over its grid, also a nonsmooth function)
+    verbose : one line per start on stderr
+    """
+
+    starts: int = 20
+    seed: int | None = 0
+    sampler: str = "sobol"
+    include_x0: bool = True
+    processes: int | None = None
+    max_iter: int = 400
+    max_evaluations: int | None = None
+    tol: float = 1e-6
+    restarts: int = 1
+    gradient_sampling: int = 0
+    exact: bool = True
+    stall: int = 40
+    verbose: bool = False
+
+    name = "bfgs"
+    kind = "bfgs"
+    converged_statuses = ("converged",)
+
+    def __post_init__(self):
+        self._check_common()
+        self.max_iter = check_int("max_iter", self.max_iter, 1)
+        if self.max_evaluations is not None:
+            self.max_evaluations = check_int("max_evaluations", self.max_evaluations, 1)
+        self.tol = check_real("tol", self.tol, lo=0, lo_open=True)
+        self.restarts = check_int("restarts", self.restarts, 0)
+        self.gradient_sampling = check_int("gradient_sampling", self.gradient_sampling, 0)
+        self.stall = check_int("stall", self.stall, 1)
+        if not isinstance(self.exact, bool):
+            raise ModelError(f"exact must be True or False, got {self.exact!r}")
+
+    def settings(self) -> dict:
+        return {"starts": self.starts, "seed": self.seed, "sampler": self.sampler,
+                "include_x0": self.include_x0, "processes": self.processes,
+                "max_iter": self.max_iter, "max_evaluations": self.max_evaluations,
+                "tol": self.tol, "restarts": self.restarts,
+                "gradient_sampling": self.gradient_sampling, "exact": self.exact,
+                "stall": self.stall}
+
+    def prepare(self, problem):
+        return problem.exact() if self.exact else problem
+
+    def warm_up(self, problem):
+        from ..exact import oracle
+
+        oracle(problem)
+
+    # ---------------------------------------------------------------------------------------
+    def run_start(self, problem, u0, index: int) -> dict:
+        from ..exact import oracle
+
+        orc = oracle(problem)
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        p = problem.n_params
+        lo, hi = np.zeros(p), np.ones(p)
+        u0 = np.clip(np.asarray(u0, float), 0.0, 1.0)
+        e0 = orc.evaluations
+        budget = self.max_evaluations
+        left = [self.max_iter]
+
+        def used():
+            return orc.evaluations - e0
+
+        def cap():
+            return None if budget is None else max(1, budget - used())
+
+        scale = orc.row_scale
+        pt = orc.evaluate(u0)
+        phases = []
+        x = u0
+        status = "feasible_start"
+        # ---- phase 1: reach the constraints (and with them stability) ----------------------
+        # minimise the largest constraint row (the damping and spectral abscissae, the
+        # controller pole conditions, the norm bounds; scaled) until every row is negative,
+        # as HIFOO first minimises the spectral abscissa until the loop is stable
+        def worst(q):
+            return float(np.max(q.c * scale)) if q.c.size else -math.inf
+
+        if not (pt.stable and math.isfinite(pt.f) and worst(pt) < 0):
+            def fun1(xx):
+                q = orc.evaluate(xx, objective=False)
+                return _worst_row(xx, q, scale)
+
+            o1 = nonsmooth.minimise(
+                fun1, x, lo, hi, nonsmooth.Options(max_iter=left[0], max_evaluations=cap(),
+                                                   stall=self.stall,
+                                                   stop=lambda it: it.f < 0),
+                first=fun1(x))
+            left[0] -= o1.iterations
+            phases.append({"phase": "reach_constraints", "status": o1.status,
+                           "iterations": o1.iterations, "worst_row": float(o1.point.f)})
+            x = o1.x
+            pt = orc.evaluate(x)
+            if not (pt.stable and math.isfinite(pt.f)):
+                status = "not_stabilised"
+        # ---- phase 2: the objective under the constraints ------------------------------------
+        best = {"f": math.inf, "x": None}
+        stat = math.inf
+        if status != "not_stabilised":
+            rho = 1.0
+            restarts = self.restarts
+            while True:
+                # the objective in units of its value where this phase starts
+                fref = pt.f if pt.f > 0 and math.isfinite(pt.f) else 1.0
+
+                def fun2(xx, fref=fref):
+                    q = orc.evaluate(xx)
+                    if q.stable and math.isfinite(q.f) and q.max_violation <= FEAS_TOL and \
+                            q.f < best["f"]:
+                        best["f"], best["x"] = q.f, xx.copy()
+                    return nonsmooth.Iterate(xx, q.f / fref, q.g / fref, q.c * scale,
+                                             q.J * scale[:, None], q)
+
+                first = fun2(x)
+                opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap(),
+                                         tol=self.tol, stall=self.stall, rho0=rho)
+                o2 = nonsmooth.minimise(fun2, x, lo, hi, opts, first=first)
+                left[0] -= o2.iterations
+                x, pt, rho, stat = o2.x, o2.point.extra, o2.rho, o2.stationarity
+                status = o2.status
+                phases.append({"phase": "minimise", "status": o2.status,
+                               "iterations": o2.iterations, "objective": float(pt.f),
+                               "violation": float(o2.point.violation), "rho": float(rho),
+                               "stationarity": float(stat)})
+                if (status in ("converged", "iteration_limit", "evaluation_limit") or
+                        restarts <= 0 or left[0] <= 0 or (budget is not None and
+                                                          used() >= budget)):
+                    break
+                restarts -= 1
+            if self.gradient_sampling and status != "evaluation_limit":
+                x, pt, stat, gs = self._sample(orc, problem, x, pt, stat, best)
+                phases.append(gs)
+        # ---- the ending ------------------------------------------------------------------
+        theta = problem.from_unit(np.clip(x, 0, 1))
+        ev = problem.evaluate(theta)
+        tracked = False
+        if best["x"] is not None and (not ev.feasible or best["f"] < ev.objective):
+            th2 = problem.from_unit(np.clip(best["x"], 0, 1))
+            ev2 = problem.evaluate(th2)
+            if (ev2.feasible, -ev2.objective) > (ev.feasible, -ev.objective):
+                theta, ev, tracked = th2, ev2, True
+        iters = sum(ph["iterations"] for ph in phases if "iterations" in ph)
+        return {"start": index, "status": status, "objective": float(ev.objective),
+                "min_damping": float(ev.min_damping), "violation": float(ev.violation),
+                "feasible": bool(ev.feasible),
+                "controller_max_real": float(ev.controller_max_real),
+                "stationarity": float(stat), "iterations": int(iters),
+                "evaluations": int(used()), "seconds": time.perf_counter() - t0,
+                "cpu_seconds": time.process_time() - c0, "theta": theta.tolist(),
+                "best_iterate": tracked, "phases": phases,
+                "theta0": problem.from_unit(u0).tolist()}
+
+    def _sample(self, orc, problem, x, pt, stat, best):
+        """Gradient-sampling rounds at the end of a start (see the module docstring)."""
+        rng = np.random.default_rng([0 if self.seed is None else int(self.seed), 7])
+        p = x.size
+        scale = orc.row_scale
+        fref = pt.f if pt.f > 0 and math.isfinite(pt.f) else 1.0
+        lo, hi = np.zeros(p), np.ones(p)
+        rounds = 0
+        measure = stat
+
+        def mk(xx):
+            q = orc.evaluate(xx)
+            if q.stable and math.isfinite(q.f) and q.max_violation <= FEAS_TOL and q.f < best["f"]:
+                best["f"], best["x"] = q.f, xx.copy()
+            return nonsmooth.Iterate(xx, q.f / fref, q.g / fref, q.c * scale,
+                                     q.J * scale[:, None], q)
+
+        cur = mk(x)
+        for radius in (1e-4, 1e-5, 1e-6):
+            for _ in range(self.gradient_sampling):
+                rounds += 1
+                pts = [cur]
+                for _ in range(2 * p):
+                    z = rng.normal(size=p)
+                    z *= radius * rng.uniform() ** (1.0 / p) / max(np.linalg.norm(z), 1e-300)
+                    pts.append(mk(np.clip(cur.x + z, lo, hi)))
+                pts = [q for q in pts if math.isfinite(q.f)]
+                measure = nonsmooth.stationarity(pts, 1.0, cur.x, lo, hi)
+                if measure <= self.tol:
+                    break
+                # a step along minus the smallest combination, Armijo backtracking
+                d = -_min_norm_combination(pts, cur.x, lo, hi)
+                phi0 = cur.phi(1.0)
+                t, moved = 1.0, False
+                for _ in range(30):
+                    trial = mk(np.clip(cur.x + t * d, lo, hi))
+                    if trial.phi(1.0) < phi0 - 1e-6 * t * float(d @ d):
+                        cur, moved = trial, True
+                        break
+                    t *= 0.5
+                if not moved:
+                    break
+            if measure <= self.tol:
+                break
+        return cur.x, cur.extra, measure, {"phase": "gradient_sampling", "rounds": rounds,
+                                           "stationarity": float(measure)}
+
+
+def _worst_row(x, q, scale) -> nonsmooth.Iterate:
+    """The largest scaled constraint row at a point, with its gradient, as an objective."""
+    p = x.size
+    if q.c.size == 0:
+        return nonsmooth.Iterate(x, -1.0, np.zeros(p), np.zeros(0), np.zeros((0, p)), q)
+    r = q.c * scale
+    j = int(np.argmax(r))
+    f = float(r[j]) if np.all(np.isfinite(r)) else math.inf
+    return nonsmooth.Iterate(x, f, q.J[j] * scale[j], np.zeros(0), np.zeros((0, p)), q)
+
+
+def _min_norm_combination(pts, x, lo, hi):
+    """The smallest convex combination of the penalty gradients (rho = 1) at ``pts``."""
+    import daqp
+
+    G = np.array([q.grad_phi(1.0) for q in pts]).T
+    q = G.shape[1]
+    H = G.T @ G
+    A = np.ones((1, q))
+    x_, _, flag, _ = daqp.solve(H, np.zeros(q), A, np.concatenate([np.ones(q), [1.0]]),
+                                np.concatenate([np.zeros(q), [1.0]]),
+                                np.array([0] * q + [5], dtype=np.int32), eps_prox=-1)
+    if flag < 1:
+        return G[:, 0]
+    return G @ x_

@@ -1,0 +1,314 @@
+"""What every multistart local solver shares: seeded start points, worker processes, interrupts,
+checkpoints and resume, and the common `Result` of the best ending.
+
+A subclass gives ``name``, ``settings()`` and ``run_start(problem, u0, index) -> dict`` (an
+outcome with at least ``start``, ``status``, ``objective``, ``feasible``, ``violation``,
+``evaluations``, ``theta``), and optionally ``converged_statuses``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import numbers
+import os
+import signal
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+
+import numpy as np
+
+from .. import interrupts
+from ..errors import HinfOptError, ModelError
+from ..safeio import close_inherited_locks
+from ..validation import check_choice, check_int
+
+__all__ = ["Multistart", "WorkerDiedError", "start_points", "init_worker"]
+
+MAX_STARTS = 100_000
+
+
+class WorkerDiedError(HinfOptError, RuntimeError):
+    """A worker process of the multistart died (killed, out of memory) before any start
+    finished."""
+
+
+def start_points(problem, starts: int, seed, sampler: str = "sobol",
+                 include_x0: bool = True) -> np.ndarray:
+    """Unit-coordinate start points: x0 first (if included), then ``starts`` seeded samples
+    (scrambled Sobol, Latin hypercube or uniform)."""
+    from scipy.stats import qmc
+
+    p = problem.n_params
+    rng = np.random.default_rng(seed)
+    pts = []
+    if include_x0:
+        pts.append(problem.to_unit(problem.x0))
+    if starts:
+        if sampler == "sobol":
+            eng = qmc.Sobol(d=p, scramble=True, seed=rng)
+            m = int(np.ceil(np.log2(max(starts, 1))))
+            sample = eng.random_base2(m)[:starts]
+        elif sampler == "lhs":
+            sample = qmc.LatinHypercube(d=p, seed=rng).random(starts)
+        elif sampler == "uniform":
+            sample = rng.uniform(size=(starts, p))
+        else:
+            raise ModelError(f"unknown sampler '{sampler}' (sobol, lhs, uniform)")
+        pts.extend(sample)
+    return np.array(pts, float).reshape(-1, p)
+
+
+def init_worker(parent_pid: int):
+    """A forked worker: Ctrl+C is the parent's business (it ends the workers); SIGTERM ends a
+    worker silently; the worker dies with its parent (Linux PR_SET_PDEATHSIG)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    interrupts.reset_in_child()
+    close_inherited_locks()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(0)
+
+
+_WORKER = None
+
+
+def _work(args):
+    i, u0 = args
+    problem, solver = _WORKER
+    return solver.run_start(problem, u0, i)
+
+
+class Multistart:
+    """The multistart driver (see the module docstring).  Fields expected on the subclass (a
+    dataclass): starts, seed, sampler, include_x0, processes, verbose."""
+
+    name = "multistart"
+    kind = "multistart"          # the checkpoint's kind
+    converged_statuses = ("success",)
+
+    def _check_common(self):
+        self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
+        self.processes = check_int("processes", self.processes, 1, allow_none=True)
+        check_choice("sampler", self.sampler, ("sobol", "lhs", "uniform"))
+        if isinstance(self.seed, (numbers.Real, bool)):
+            self.seed = check_int("seed", self.seed, 0)
+
+    def start_points(self, problem) -> np.ndarray:
+        return start_points(problem, self.starts, self.seed, self.sampler, self.include_x0)
+
+    def prepare(self, problem):
+        """The problem the starts run on (e.g. its exact form); default: as given."""
+        return problem
+
+    def solve(self, problem, x0=None, *, resume=None, checkpoint=None):
+        """Run every start; return the common `Result` (best feasible ending).
+        ``resume`` / ``checkpoint``: see `solve_from`."""
+        problem = self.prepare(problem)
+        if x0 is not None:
+            problem.x0 = problem.check_theta(x0, "x0")
+        return self.solve_from(problem, self.start_points(problem), resume=resume,
+                               checkpoint=checkpoint)
+
+    def solve_from(self, problem, U0, *, resume=None, checkpoint=None):
+        """Run from the given unit-coordinate start points (rows of U0).
+
+        Ctrl+C (or SIGTERM under ``hinf-opt tune``) ends the run with the starts finished so
+        far (status "interrupted", a ``checkpoint`` in the Result); a worker that dies ends it
+        the same way (``extra["stop_reason"] == "worker_died"``).  ``resume``: the checkpoint of
+        such a Result (same problem and start points): its finished starts are kept and only
+        the others run.  ``checkpoint(build)`` is called after every finished start; ``build()``
+        gives the Result so far (status "running")."""
+        problem = self.prepare(problem)
+        self._best_so_far = np.inf
+        with interrupts.handling():
+            return self._solve_from(problem, U0, resume, checkpoint)
+
+    def _solve_from(self, problem, U0, resume, checkpoint):
+        t0 = time.perf_counter()
+        U0 = np.atleast_2d(np.asarray(U0, float))
+        if U0.shape[0] == 0:
+            raise ModelError("no start points: set starts > 0 or include_x0")
+        if U0.shape[1] != problem.n_params or np.any(U0 < 0) or np.any(U0 > 1):
+            raise ModelError("start points must be unit coordinates in [0, 1]^n_params")
+        done: dict[int, dict] = {}
+        wall0 = 0.0
+        if resume is not None:
+            wall0 = self._restore(resume, U0, done)
+        n = U0.shape[0]
+
+        def state():
+            return {"kind": self.kind, "phase": "starts", "U0": U0.tolist(),
+                    "settings": self.settings(),
+                    "outcomes": [done[i] for i in sorted(done)],
+                    "wall_time_s": wall0 + time.perf_counter() - t0}
+
+        def on_outcome(o):
+            if checkpoint is not None:
+                checkpoint(lambda: self._result(problem, list(done.values()),
+                                                wall0 + time.perf_counter() - t0, "running", n,
+                                                state()))
+
+        stop, died = self._run_all(problem, U0, done, on_outcome)
+        outcomes = [done[i] for i in sorted(done)]
+        if not outcomes:
+            if stop == "worker_died":
+                raise WorkerDiedError(f"a {self.name} worker process died before any start "
+                                      f"finished ({died})")
+            raise KeyboardInterrupt("interrupted before any start finished")
+        wall = wall0 + time.perf_counter() - t0
+        if stop is None:
+            return self._result(problem, outcomes, wall, None, n, None)
+        return self._result(problem, outcomes, wall, "interrupted", n, state(), stop, died)
+
+    def _restore(self, ck, U0, done) -> float:
+        if not isinstance(ck, dict) or ck.get("kind") != self.kind:
+            raise ModelError(f"not a {self.name} checkpoint (kind '{self.kind}')",
+                             field="checkpoint")
+        try:
+            U = np.asarray(ck.get("U0", []), float)
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"damaged checkpoint ({exc})", field="checkpoint.U0") from None
+        if U.shape != U0.shape or not np.array_equal(U, U0):
+            raise ModelError(f"the checkpoint's {U.shape[0] if U.ndim else 0} start points are "
+                             f"not this run's {U0.shape[0]} (different seed, starts or problem)",
+                             field="checkpoint.U0")
+        if "settings" in ck and _jsonable(ck["settings"]) != _jsonable(self.settings()):
+            raise ModelError("the checkpoint was made with other solver settings",
+                             field="checkpoint.settings")
+        for o in ck.get("outcomes", []):
+            ok = isinstance(o, dict) and isinstance(o.get("start"), int) and \
+                0 <= o["start"] < U0.shape[0] and len(o.get("theta", ())) == U0.shape[1]
+            if not ok:
+                raise ModelError(f"damaged checkpoint: outcome {str(o)[:80]} does not fit the "
+                                 f"{U0.shape[0]} starts of this problem",
+                                 field="checkpoint.outcomes")
+            done[o["start"]] = dict(o)
+        return float(ck.get("wall_time_s", 0.0))
+
+    def _nproc(self, n_todo):
+        nproc = self.processes or min(os.cpu_count() or 1, 2)
+        return max(1, min(nproc, n_todo))
+
+    def _run_all(self, problem, U0, done, on_outcome):
+        todo = [i for i in range(U0.shape[0]) if i not in done]
+        if not todo:
+            return None, None
+        nproc = self._nproc(len(todo))
+        n = U0.shape[0]
+        if nproc == 1 or sys.platform == "win32":
+            try:
+                for i in todo:
+                    o = self.run_start(problem, U0[i], i)
+                    if interrupts.requested():
+                        return "interrupted", None
+                    done[i] = o
+                    self._progress(o, len(done), n)
+                    on_outcome(o)
+            except KeyboardInterrupt:
+                return "interrupted", None
+            return None, None
+        global _WORKER
+        self.warm_up(problem)  # what the workers share (compiled once, before the fork)
+        _WORKER = (problem, self)
+        ex = ProcessPoolExecutor(nproc, mp_context=mp.get_context("fork"),
+                                 initializer=init_worker, initargs=(os.getpid(),))
+        stop = died = None
+        clean = False
+        try:
+            with interrupts.deferred():
+                futures = {ex.submit(_work, (i, U0[i])): i for i in todo}
+                pending = set(futures)
+                while pending and stop is None:
+                    finished, pending = wait(pending, timeout=0.2,
+                                             return_when=FIRST_COMPLETED)
+                    for f in sorted(finished, key=futures.get):
+                        try:
+                            o = f.result()
+                        except BrokenProcessPool as exc:
+                            stop, died = "worker_died", str(exc)
+                            continue
+                        done[o["start"]] = o
+                        self._progress(o, len(done), n)
+                        on_outcome(o)
+                    if interrupts.requested():
+                        stop = "interrupted"
+            clean = stop is None
+        except KeyboardInterrupt:
+            stop = "interrupted"
+        finally:
+            if not clean:
+                for proc in list(getattr(ex, "_processes", {}).values()):
+                    if proc.is_alive():
+                        proc.terminate()
+            ex.shutdown(wait=True, cancel_futures=True)
+            _WORKER = None
+        return stop, died
+
+    def warm_up(self, problem):
+        """Build what every start needs, once, before workers fork."""
+
+    def _progress(self, o, k, n):
+        if not self.verbose:
+            return
+        if o["feasible"] and o["objective"] < self._best_so_far:
+            self._best_so_far = o["objective"]
+        best = self._best_so_far
+        tail = f"best feasible so far {best:.6g}" if np.isfinite(best) else \
+            "no feasible start yet"
+        print(f"[{self.name}] start {o['start']:3d} ({k}/{n}): {o['status']:16s} objective "
+              f"{o['objective']:.6g} {'feasible' if o['feasible'] else 'infeasible'} "
+              f"{o.get('iterations', 0)} it {o.get('seconds', 0.0):.2f} s; {tail}",
+              file=sys.stderr, flush=True)
+
+    def _result(self, problem, outcomes, wall, override, n_starts, checkpoint, stop=None,
+                died=None):
+        done = sorted([o for o in outcomes if "theta" in o], key=lambda o: o["start"])
+        feas = [o for o in done if o["feasible"]]
+        if feas:
+            best = min(feas, key=lambda o: o["objective"])
+        else:
+            best = min(done, key=lambda o: (o["violation"], o["objective"]))
+        evals = sum(o["evaluations"] for o in done)
+        if override is not None:
+            status = override
+        elif not feas:
+            status = "infeasible"
+        else:
+            status = "success" if best["status"] in self.converged_statuses else \
+                "feasible_" + best["status"]
+        n_conv = sum(o["status"] in self.converged_statuses for o in done)
+        msg = (f"{len(done)}/{n_starts} starts done, {n_conv} converged, {len(feas)} feasible; "
+               f"best from start {best['start']} ({best['status']})")
+        extra = {}
+        if stop == "worker_died":
+            msg += f"; stopped: a {self.name} worker process died ({died})"
+            extra = {"stop_reason": "worker_died", "error": died}
+        elif stop is not None:
+            msg += "; stopped: interrupted"
+            extra = {"stop_reason": "interrupted"}
+        r = problem.make_result(np.asarray(best["theta"]), solver=self.name, status=status,
+                                message=msg, evaluations=evals, wall_time_s=wall,
+                                seed=self.seed, settings=self.settings(),
+                                history=[dict(o) for o in done], extra=extra)
+        r.checkpoint = checkpoint
+        return r
+
+
+def _jsonable(o):
+    import json
+
+    from ..result import _clean
+
+    return json.loads(json.dumps(_clean(o)))

@@ -1,0 +1,149 @@
+"""The nonsmooth local solver: the BFGS-SQP engine on functions whose minimisers are known, its
+QP against scipy, and `ho.BFGS` on generated and thesis problems (results checked with
+python-control's norm of an independently built closed loop)."""
+
+import control
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+import hinf_opt as ho
+from hinf_opt import cases
+from hinf_opt.solvers import nonsmooth
+from test_exact import _closed_loop, _sof_problem
+
+
+def _it(x, f, g, c=None, J=None):
+    p = x.size
+    c = np.zeros(0) if c is None else np.atleast_1d(np.asarray(c, float))
+    J = np.zeros((0, p)) if J is None else np.atleast_2d(np.asarray(J, float))
+    return nonsmooth.Iterate(x, float(f), np.asarray(g, float), c, J, None)
+
+
+def test_bfgs_minimises_a_nonsmooth_function():
+    # f = |x1 - 0.3| + 2 |x2 - 0.6| + (x1 - 0.3)^2: minimum 0 at (0.3, 0.6), a kink on both axes
+    def fun(x):
+        a, b = x[0] - 0.3, x[1] - 0.6
+        return _it(x, abs(a) + 2 * abs(b) + a * a, [np.sign(a) + 2 * a, 2 * np.sign(b)])
+
+    lo, hi = np.zeros(2), np.ones(2)
+    out = nonsmooth.minimise(fun, np.array([0.9, 0.1]), lo, hi, nonsmooth.Options(max_iter=200))
+    assert out.point.f < 1e-6
+    assert np.allclose(out.x, [0.3, 0.6], atol=1e-6)
+
+
+def test_bfgs_sqp_meets_a_nonsmooth_constraint():
+    # min (x1 - 0.9)^2 + (x2 - 0.8)^2  s.t.  max(x1, x2) <= 0.5: the solution (0.5, 0.5) sits on
+    # the constraint's kink
+    def fun(x):
+        j = int(np.argmax(x))
+        return _it(x, (x[0] - 0.9) ** 2 + (x[1] - 0.8) ** 2, [2 * (x[0] - 0.9), 2 * (x[1] - 0.8)],
+                   [x[j] - 0.5], [np.eye(2)[j]])
+
+    lo, hi = np.zeros(2), np.ones(2)
+    out = nonsmooth.minimise(fun, np.array([0.1, 0.2]), lo, hi, nonsmooth.Options(max_iter=300))
+    assert out.point.violation <= 1e-8
+    assert np.allclose(out.x, [0.5, 0.5], atol=1e-5), out.x
+
+
+def test_penalty_qp_matches_scipy():
+    """The steering QP: min_d rho g'd + sum max(0, c + J d) + d' H^-1 d / 2 in the box, with
+    H = L L'; against SLSQP on the epigraph form."""
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        p, m = 3, 2
+        L = np.tril(rng.standard_normal((p, p))) + 3 * np.eye(p)
+        H = L @ L.T
+        g = rng.standard_normal(p)
+        c = rng.standard_normal(m)
+        J = rng.standard_normal((m, p))
+        lo, hi = -np.ones(p), np.ones(p)
+        rho = 0.5
+        d, _ = nonsmooth.penalty_qp(L, rho * g, c, J, lo, hi)
+        Hi = np.linalg.inv(H)
+
+        def q(d):
+            return rho * g @ d + np.sum(np.maximum(0, c + J @ d)) + 0.5 * d @ Hi @ d
+
+        # epigraph: variables (d, s), s >= 0, s >= c + J d
+        def obj(z):
+            return rho * g @ z[:p] + z[p:].sum() + 0.5 * z[:p] @ Hi @ z[:p]
+
+        cons = [{"type": "ineq", "fun": lambda z: z[p:] - c - J @ z[:p]}]
+        ref = minimize(obj, np.zeros(p + m), method="SLSQP", constraints=cons,
+                       bounds=[(a, b) for a, b in zip(lo, hi)] + [(0, None)] * m,
+                       options={"ftol": 1e-12, "maxiter": 500})
+        assert np.all(d >= lo - 1e-9) and np.all(d <= hi + 1e-9)
+        assert q(d) <= ref.fun + 1e-7 * max(1.0, abs(ref.fun))
+
+
+@pytest.mark.parametrize("seed,n,m,p", [(0, 4, 1, 1), (4, 5, 1, 2),
+                                        pytest.param(3, 10, 2, 3, marks=pytest.mark.slow)])
+def test_bfgs_stabilises_and_beats_the_known_gain(seed, n, m, p):
+    """From K = 0 (the open loop, unstable by construction) and 2 Sobol starts: every start
+    ends stable, and the best design's norm (python-control, on a closed loop built with numpy)
+    is below the norm of the gain the plant was built around."""
+    sof, prob = _sof_problem(seed, n, m, p)
+    r = ho.BFGS(starts=2, seed=0, processes=1).solve(prob)
+    assert r.feasible and len(r.history) == 3
+    assert all(h["feasible"] for h in r.history)
+    K = np.asarray(r.theta, float).reshape(sof.known_gain.shape)
+    ref = control.norm(control.ss(*_closed_loop(sof, K)), "inf")
+    assert r.objective == pytest.approx(ref, rel=1e-6)
+    k0 = control.norm(control.ss(*_closed_loop(sof, sof.known_gain)), "inf")
+    assert ref < k0
+    for h in r.history:
+        assert h["stationarity"] >= 0 and h["evaluations"] > 0 and h["phases"]
+
+
+def test_bfgs_is_deterministic_and_resumes():
+    sof, prob = _sof_problem(0, 4, 1, 1)
+    solver = ho.BFGS(starts=3, seed=5, processes=1)
+    a = solver.solve(prob)
+    b = ho.BFGS(starts=3, seed=5, processes=1).solve(prob)
+    assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
+    # interrupted after the second finished start (an event, not a clock), then resumed
+    seen = []
+
+    def ck(build):
+        seen.append(1)
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+
+    part = ho.BFGS(starts=3, seed=5, processes=1).solve(prob, checkpoint=ck)
+    assert part.status == "interrupted" and len(part.history) == 2
+    full = ho.BFGS(starts=3, seed=5, processes=1).solve(prob, resume=part.checkpoint)
+    assert [h["theta"] for h in full.history] == [h["theta"] for h in a.history]
+    assert full.objective == a.objective
+    with pytest.raises(ho.ModelError, match="settings"):
+        ho.BFGS(starts=3, seed=5, processes=1, max_iter=7).solve(prob, resume=part.checkpoint)
+
+
+def test_bfgs_workers_equal_serial():
+    sof, prob = _sof_problem(0, 4, 1, 1)
+    a = ho.BFGS(starts=3, seed=2, processes=1).solve(prob)
+    b = ho.BFGS(starts=3, seed=2, processes=2).solve(prob)
+    assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
+
+
+def test_bfgs_smib_meets_the_thesis_floor():
+    """SMIB with the thesis' damping floor 0.274 (ch. 2): from the case's x0 the start ends on
+    the floor at an exact norm within 3 % of the best known 0.8892 (IPOPT, the thesis' 0.89)."""
+    prob = cases.load("smib").problem()
+    r = ho.BFGS(starts=0, processes=1).solve(prob)
+    assert r.feasible
+    assert r.min_damping >= 0.274 - 1e-6
+    assert r.objective <= 0.8892 * 1.03
+    assert r.objective >= 0.8892 * (1 - 1e-3)  # nothing below the best known design
+    assert r.history[0]["status"] == "converged"
+
+
+def test_bfgs_rejects_bad_settings():
+    for kw in ({"starts": -1}, {"max_iter": 0}, {"tol": 0.0}, {"restarts": -2},
+               {"exact": "yes"}, {"sampler": "grid"}):
+        with pytest.raises(ho.ModelError):
+            ho.BFGS(**kw)
+    with pytest.raises(ho.ModelError, match="exact"):
+        cases.load("smib").problem(exact=1)
+    with pytest.raises(ho.ModelError, match="exact"):
+        ho.Hinf(["w"], ["z"], grid="exactly")
