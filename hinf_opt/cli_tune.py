@@ -9,8 +9,8 @@ file, not even with ``--force``).  One run at a time writes a given ``--out`` (a
 No run is lost: every ``--checkpoint-every`` seconds the ``--out`` file is rewritten with the
 result so far (status "running") and a ``checkpoint``; SIGINT or SIGTERM end the run with the
 result so far (status "interrupted", exit status 128 + the signal number).  ``--resume FILE``
-continues such a run (PBIL and PBIL+IPOPT from the saved search state, the IPOPT multistart by
-skipping the finished starts) to the result an uninterrupted run gives.
+continues such a run (PBIL, PBIL+IPOPT and PBIL+BFGS from the saved search state, the IPOPT and
+BFGS multistarts by skipping the finished starts) to the result an uninterrupted run gives.
 """
 
 from __future__ import annotations
@@ -23,15 +23,19 @@ import os
 import sys
 import time
 
-SOLVERS = ("ipopt", "pbil", "pbil+ipopt", "cmaes", "de")
+SOLVERS = ("ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de")
+RESUMABLE = ("ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs")
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
 SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
             "generations", "evaluations", "polish", "processes", "refine")
 DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0, "refine": 0}
 # settings that only some solvers use: giving them to another solver is an error
-ONLY_FOR = {"starts": ("ipopt",), "population": ("pbil", "pbil+ipopt", "cmaes", "de"),
-            "generations": ("pbil", "pbil+ipopt", "cmaes", "de"),
-            "evaluations": ("cmaes", "de"), "polish": ("ipopt", "pbil", "pbil+ipopt")}
+ONLY_FOR = {"starts": ("ipopt", "bfgs"),
+            "population": ("pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"),
+            "generations": ("pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"),
+            "evaluations": ("cmaes", "de"),
+            "polish": ("ipopt", "pbil", "pbil+ipopt", "pbil+bfgs"),
+            "refine": ("ipopt", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de")}
 
 
 def _int_arg(minimum: int):
@@ -80,7 +84,7 @@ def add_tune_parser(sub):
                    help="override the damping floor (plant + controller modes), in [0, 1)")
     s.add_argument("--solver", choices=SOLVERS, default=None, help="default: ipopt")
     s.add_argument("--starts", type=_int_arg(0), default=None,
-                   help="IPOPT random starts besides x0 (default 20; 0: x0 only)")
+                   help="ipopt/bfgs random starts besides x0 (default 20; 0: x0 only)")
     s.add_argument("--seed", type=_int_arg(0), default=None, help="default 0")
     s.add_argument("--population", type=_int_arg(2), default=None,
                    help="PBIL samples per generation (default: the thesis script's)")
@@ -89,8 +93,9 @@ def add_tune_parser(sub):
     s.add_argument("--evaluations", type=_int_arg(1), default=None,
                    help="budget for cmaes/de (default: population x generations)")
     s.add_argument("--polish", type=_int_arg(0), default=None,
-                   help="IPOPT polish of the best N candidates (pbil+ipopt: default 3)")
-    s.add_argument("--processes", type=_int_arg(1), default=None, help="IPOPT worker processes")
+                   help="local polish of the best N candidates (pbil+ipopt and pbil+bfgs: "
+                        "default 3)")
+    s.add_argument("--processes", type=_int_arg(1), default=None, help="multistart worker processes (ipopt, bfgs and the polish)")
     s.add_argument("--refine", type=_int_arg(0), nargs="?", const=3, default=None,
                    metavar="ROUNDS",
                    help="grid refinement: add the exact peak frequencies of the best designs to "
@@ -136,7 +141,7 @@ def _run_settings(args) -> tuple[dict, dict | None, dict | None]:
     if prev.status not in ("running", "interrupted") or not ck or "cli" not in ck:
         raise HinfOptError(f"--resume {args.resume}: holds no resumable run (status "
                            f"'{prev.status}'{', no checkpoint' if not ck else ''}); "
-                           "only interrupted ipopt, pbil and pbil+ipopt runs can be resumed")
+                           f"only interrupted {', '.join(RESUMABLE)} runs can be resumed")
     run = dict(ck["cli"])
     for k, v in given.items():
         was = run.get(k)
@@ -156,7 +161,7 @@ def _model_digest(path) -> str:
 
 
 def build_solver(run: dict, case, quiet: bool):
-    from .solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
+    from .solvers import BFGS, CMAES, PBIL, DifferentialEvolution, IpoptMultistart
     from .thesis import thesis_pbil_settings
 
     progress = not quiet  # on stderr: starts done / generation, best so far
@@ -166,16 +171,21 @@ def build_solver(run: dict, case, quiet: bool):
                                processes=run["processes"],
                                polish=run["polish"] if run["polish"] is not None else 0,
                                verbose=not quiet, refine=refine)
+    if run["solver"] == "bfgs":  # the exact norm: nothing to refine
+        return BFGS(starts=run["starts"], seed=run["seed"], processes=run["processes"],
+                    verbose=not quiet)
     pb = thesis_pbil_settings(case, run["variant"])
     pop = run["population"] if run["population"] is not None else pb.get("population", 30)
     gens = run["generations"] if run["generations"] is not None else pb.get("generations", 100)
-    if run["solver"] in ("pbil", "pbil+ipopt"):
+    if run["solver"] in ("pbil", "pbil+ipopt", "pbil+bfgs"):
         polish = run["polish"] if run["polish"] is not None else (
-            3 if run["solver"] == "pbil+ipopt" else 0)
+            3 if run["solver"] != "pbil" else 0)
         kw = {k: pb[k] for k in ("bits", "learning_rate", "mutation_prob", "mutation_shift")
               if k in pb}
-        if run["solver"] == "pbil+ipopt":  # the shipped global search (PBIL.hybrid)
+        if run["solver"] != "pbil":  # the shipped global search (PBIL.hybrid)
             kw["log_search"] = 1e-3
+        if run["solver"] == "pbil+bfgs":
+            kw["polish_solver"] = "bfgs"
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
                     progress=progress, polish_options={"processes": run["processes"]},
                     refine=refine, **kw)
@@ -254,7 +264,7 @@ def cmd_tune(args) -> int:
             print(f"{'resuming' if resume else 'tuning'} {problem} with {run['solver']}",
                   file=sys.stderr)
         ck = _Checkpointer(out, args.checkpoint_every, run, protect, args.force, args.quiet)
-        resumable = run["solver"] in ("ipopt", "pbil", "pbil+ipopt")
+        resumable = run["solver"] in RESUMABLE
         with interrupts.handling(sigterm=True):
             try:
                 if resumable:

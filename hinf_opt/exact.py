@@ -241,9 +241,18 @@ class Oracle:
     Built once per problem (`oracle`); evaluating is thread-unsafe (buffers), so each
     process or thread uses its own (forked workers get a copy)."""
 
-    def __init__(self, problem, *, rows_per_term: int = ROWS_PER_TERM, refine: bool = False):
+    def __init__(self, problem, *, rows_per_term: int = ROWS_PER_TERM, refine: bool = False,
+                 method: str = "ab13dd"):
         self.problem = problem
         self.refine = refine  # polish each peak frequency (values exact to rounding)
+        if method not in ("level_set", "ab13dd"):
+            raise ValueError(f"method must be 'level_set' or 'ab13dd', got {method!r}")
+        # "ab13dd": slycot's every time (the default: faster than ours in Python on the
+        # thesis cases); "level_set": our level-set iteration warm-started at the piece's last
+        # peak (one Hamiltonian eigenvalue problem confirms an unchanged peak), ab13dd where it
+        # does not converge
+        self.method = method
+        self._hints: dict = {}
         pr = problem
         p = pr.n_params
         self.p = p
@@ -334,6 +343,11 @@ class Oracle:
         self.row_scale = self._row_scales()
         self.evaluations = 0
 
+    def reset(self):
+        """Forget the warm-start peak frequencies (each start begins from the same state, so a
+        start's path does not depend on which worker ran the starts before it)."""
+        self._hints.clear()
+
     # ----- row labels --------------------------------------------------------------------
     def _row_labels(self) -> list[str]:
         out = []
@@ -375,7 +389,16 @@ class Oracle:
         Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc)
         if Ad is None:
             return math.inf, math.nan, np.zeros(self.p)
-        val, w = exact_norm(Ad, Bd, Cd, Dc)
+        out = None
+        if self.method == "level_set":
+            h = self._hints.get(id(pc))
+            out = level_set_norm(Ad, Bd, Cd, Dc, () if h is None else (h,))
+        if out is None:
+            val, w = exact_norm(Ad, Bd, Cd, Dc)
+        else:
+            val, w = out[0], out[1]
+        if math.isfinite(w):
+            self._hints[id(pc)] = w
         if not math.isfinite(val):
             return math.inf, w, np.zeros(self.p)
         if self.refine and 0 < w < math.inf and A.shape[0]:

@@ -147,3 +147,43 @@ def test_bfgs_rejects_bad_settings():
         cases.load("smib").problem(exact=1)
     with pytest.raises(ho.ModelError, match="exact"):
         ho.Hinf(["w"], ["z"], grid="exactly")
+
+
+def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
+    """`hinf-opt tune --solver bfgs` and `--solver pbil+bfgs` write results whose designs
+    meet the floor; the resumable runs list names bfgs; options of other solvers are refused."""
+    import json
+
+    from hinf_opt.cli import main
+
+    out = tmp_path / "b.json"
+    assert main(["tune", "smib", "--solver", "bfgs", "--starts", "1", "--processes", "1",
+                 "--out", str(out), "--quiet"]) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    r = ho.Result.load(out)
+    assert line["solver"] == "bfgs" == r.solver and r.feasible and len(r.history) == 2
+    assert r.min_damping >= 0.274 - 1e-6
+    assert all("stationarity" in h for h in r.history)
+    assert r.hinf_exact == pytest.approx(r.objective, rel=1e-6)
+    out2 = tmp_path / "pb.json"
+    assert main(["tune", "smib", "--solver", "pbil+bfgs", "--population", "8",
+                 "--generations", "3", "--polish", "1", "--processes", "1", "--out", str(out2),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    r2 = ho.Result.load(out2)
+    assert r2.solver == "pbil+bfgs" and "BFGS polish of 1 candidates" in r2.message
+    assert r2.settings["solver"]["polish_solver"] == "bfgs"
+    assert main(["tune", "smib", "--solver", "bfgs", "--population", "8", "--out",
+                 str(tmp_path / "x.json")]) == 2
+    assert "not used by --solver bfgs" in capsys.readouterr().err
+
+
+def test_bench_runs_bfgs_within_its_budget():
+    from hinf_opt.bench import problems as P
+    from hinf_opt.bench.solvers import run_solver
+
+    name = "sof/n4m1p1/s0"
+    out = run_solver(P.build(name), P.get(name), "bfgs", 0, 300)
+    assert out["evaluations"] <= 300 and out["feasible"]
+    assert out["hinf_exact"] == pytest.approx(out["objective"], rel=1e-6)
+    assert out["trace"] and out["trace"][-1][1] == pytest.approx(out["objective"])

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from ..errors import HinfOptError
 from . import problems as P
-from .solvers import SOLVERS, run_solver
+from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
 
 __all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS",
            "claim_out_dir", "BenchOutputError", "MARKER"]
@@ -111,7 +111,7 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
          schedule: str | None = None) -> list[dict]:
     """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "tier"}`` in run
     order.  ``problems``: names or family names (see `problems.resolve`); ``solvers``: names in
-    `SOLVERS` (default all); ``budgets`` (``{problem: evaluations}``) or ``budget`` override
+    `SOLVERS` (default `DEFAULT_SOLVERS`); ``budgets`` (``{problem: evaluations}``) or ``budget`` override
     the problems' budgets, ``budget_scale`` multiplies the default ones.
 
     Order: tier by tier, within a tier seed by seed.  ``schedule`` ("TIER:FIRST-LAST,...")
@@ -119,7 +119,7 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
     the default order): e.g. "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then
     tier 1 with 10 seeds and tier 2 with 3 before the remaining seeds."""
     probs = P.resolve(problems)
-    solvers = list(SOLVERS) if solvers is None else \
+    solvers = list(DEFAULT_SOLVERS) if solvers is None else \
         ([s.strip() for s in solvers.split(",") if s.strip()] if isinstance(solvers, str)
          else list(solvers))
     bad = [s for s in solvers if s not in SOLVERS]

@@ -19,7 +19,11 @@ dropped.  ``pbil`` is the thesis PBIL
 ``generations = budget // population``.  ``pbil+ipopt`` is `PBIL.hybrid` with 60 % of the
 budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_evaluations``
 a third of the rest each); when the polish overshoots, PBIL's own best is the run's design.
-``cmaes`` and ``de`` take ``evaluations=budget``; CMA-ES starts from a seeded uniform point (not
+``bfgs`` runs seeded Sobol starts like ``ipopt``, each with ``max_evaluations`` the evaluations
+left; one evaluation is one call of the exact oracle (`hinf_opt.exact`: the exact norm, the
+constraint rows and all their gradients at one point; the spectral-abscissa phase counts the
+same way), so its gradients are free too and the wall time shows their cost.  ``pbil+bfgs``
+is ``pbil+ipopt`` with the BFGS polish.  ``cmaes`` and ``de`` take ``evaluations=budget``; CMA-ES starts from a seeded uniform point (not
 the problem's x0); DE's popsize (15 x n_params by default) shrinks when two generations would not
 fit the budget.
 
@@ -35,9 +39,11 @@ import time
 
 import numpy as np
 
-__all__ = ["SOLVERS", "run_solver", "MIN_START"]
+__all__ = ["SOLVERS", "DEFAULT_SOLVERS", "run_solver", "MIN_START"]
 
-SOLVERS = ["ipopt", "pbil", "pbil+ipopt", "cmaes", "de"]
+#: every solver the benchmark can run; DEFAULT_SOLVERS: the ones a plan without --solvers runs
+SOLVERS = ["ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"]
+DEFAULT_SOLVERS = ["ipopt", "pbil", "pbil+ipopt", "cmaes", "de"]
 MIN_START = 12
 POLISH_SHARE = 0.4
 
@@ -91,10 +97,11 @@ def run_solver(problem, bp, solver: str, seed: int, budget: int) -> dict:
     """Run ``solver`` on ``problem`` (the built `BenchProblem` ``bp``) with ``budget``
     evaluations; return the run's record fields (no problem/solver/seed keys)."""
     t0 = time.perf_counter()
-    if solver == "ipopt":
-        out = _ipopt(problem, seed, budget)
-    elif solver in ("pbil", "pbil+ipopt"):
-        out = _pbil(problem, bp, seed, budget, hybrid=solver == "pbil+ipopt")
+    if solver in ("ipopt", "bfgs"):
+        out = _ipopt(problem, seed, budget, local=solver)
+    elif solver in ("pbil", "pbil+ipopt", "pbil+bfgs"):
+        out = _pbil(problem, bp, seed, budget, hybrid=solver != "pbil",
+                    polish_solver="bfgs" if solver == "pbil+bfgs" else "ipopt")
     elif solver in ("cmaes", "de"):
         out = _population(problem, solver, seed, budget)
     else:
@@ -113,9 +120,10 @@ def _fields(res, trace, evaluations, budget, **extra) -> dict:
     return d
 
 
-def _ipopt(problem, seed, budget):
-    from ..solvers import IpoptMultistart
+def _ipopt(problem, seed, budget, local="ipopt"):
+    from ..solvers import BFGS, IpoptMultistart
 
+    cls = BFGS if local == "bfgs" else IpoptMultistart
     n_max = int(min(512, max(4, budget // MIN_START)))
     U0 = IpoptMultistart(starts=n_max, include_x0=False, seed=seed).start_points(problem)
     used, best, best_res, trace, starts, dropped = 0, math.inf, None, [], [], 0
@@ -124,8 +132,8 @@ def _ipopt(problem, seed, budget):
         left = budget - used
         if left < MIN_START:
             break
-        ms = IpoptMultistart(starts=0, include_x0=False, seed=seed, processes=1,
-                             max_evaluations=int(left))
+        ms = cls(starts=0, include_x0=False, seed=seed, processes=1,
+                 max_evaluations=int(left))
         r = ms.solve_from(problem, u0[None])
         if used + r.evaluations > budget:
             dropped += 1
@@ -142,7 +150,7 @@ def _ipopt(problem, seed, budget):
     res = best_res or fallback
     if res is None:  # the budget is below one start: the first start point, one evaluation
         used += 1
-        res = problem.make_result(problem.from_unit(U0[0]), solver="ipopt", status="budget",
+        res = problem.make_result(problem.from_unit(U0[0]), solver=local, status="budget",
                                   message="budget below one start", evaluations=used,
                                   wall_time_s=0.0, seed=seed)
         if res.feasible:
@@ -151,7 +159,7 @@ def _ipopt(problem, seed, budget):
                    start_outcomes=starts)
 
 
-def _pbil(problem, bp, seed, budget, hybrid):
+def _pbil(problem, bp, seed, budget, hybrid, polish_solver="ipopt"):
     from ..solvers import PBIL
 
     pop, kw = _pbil_kwargs(bp)
@@ -162,7 +170,7 @@ def _pbil(problem, bp, seed, budget, hybrid):
         solver = PBIL.hybrid(population=pop, generations=gens, seed=seed, progress=False,
                              polish_options={"processes": 1,
                                              "max_evaluations": max(MIN_START, int(share))},
-                             **kw)
+                             polish_solver=polish_solver, **kw)
     else:
         gens = max(1, budget // pop)
         solver = PBIL(population=pop, generations=gens, seed=seed, progress=False, **kw)

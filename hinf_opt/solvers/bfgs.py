@@ -112,6 +112,7 @@ class BFGS(Multistart):
         from ..exact import oracle
 
         orc = oracle(problem)
+        orc.reset()
         t0 = time.perf_counter()
         c0 = time.process_time()
         p = problem.n_params

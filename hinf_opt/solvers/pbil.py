@@ -127,6 +127,7 @@ class PBIL:
     seed: int | None = 0
     polish: int = 0
     polish_options: dict = field(default_factory=dict)
+    polish_solver: str = "ipopt"
     log_search: float | dict | None = None
     polish_in_search_space: bool = True
     progress: bool | None = None
@@ -143,7 +144,7 @@ class PBIL:
 
     @property
     def name(self) -> str:
-        return "pbil+ipopt" if self.polish else "pbil"
+        return f"pbil+{self.polish_solver}" if self.polish else "pbil"
 
     def settings(self) -> dict:
         d = {k: getattr(self, k) for k in (
@@ -151,6 +152,8 @@ class PBIL:
             "n_best", "mutation_prob", "mutation_shift", "elitism", "gray", "policy", "restarts",
             "restart_entropy", "restart_patience", "restart_keep_elite", "seed", "polish")}
         d["polish_options"] = dict(self.polish_options)
+        if self.polish_solver != "ipopt":
+            d["polish_solver"] = self.polish_solver
         d["log_search"] = (dict(self.log_search) if isinstance(self.log_search, dict)
                            else self.log_search)
         if self.log_search is not None:
@@ -180,6 +183,7 @@ class PBIL:
         self.restart_patience = check_int("restart_patience", self.restart_patience, 1,
                                           allow_none=True)
         self.polish = check_int("polish", self.polish, 0)
+        check_choice("polish_solver", self.polish_solver, ("ipopt", "bfgs"))
         if isinstance(self.policy, str):
             check_choice("policy", self.policy, tuple(SELECTION_POLICIES))
         if self.seed is not None:
@@ -240,11 +244,13 @@ class PBIL:
         if not (self.polish and pool.items):
             return build("budget", None)
 
-        # ---- the IPOPT polish of the best distinct candidates
+        # ---- the local polish (IPOPT or BFGS) of the best distinct candidates
+        from .bfgs import BFGS
         from .ipopt import IpoptMultistart, WorkerDiedError
 
         opts = {"processes": None, **self.polish_options}
-        ms = IpoptMultistart(starts=0, include_x0=False, seed=self.seed, **opts)
+        local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
+        ms = local(starts=0, include_x0=False, seed=self.seed, **opts)
         starts = to_problem(np.array([u for _, u in pool.items]))
         if log_idx.size and self.polish_in_search_space:
             pprob = _log_scaled_copy(problem, log_idx, log_floor)
@@ -275,9 +281,10 @@ class PBIL:
         n_c = len(pool.items)
         if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
             u_best = problem.to_unit(np.asarray(pol.theta))
-            more = f"; IPOPT polish of {n_c} candidates -> {pe.objective:.6g}"
+            more = f"; {self.polish_solver.upper()} polish of {n_c} candidates -> " \
+                f"{pe.objective:.6g}"
         else:
-            more = f"; IPOPT polish of {n_c} candidates did not improve"
+            more = f"; {self.polish_solver.upper()} polish of {n_c} candidates did not improve"
         if pol.status == "interrupted":
             extra_more.update({k: v for k, v in pol.extra.items()
                                if k in ("stop_reason", "error")})

@@ -1,0 +1,267 @@
+#!/usr/bin/env python3
+"""The nonsmooth solver (`ho.BFGS`, exact norm) against IPOPT (sampled grid), side by side.
+
+    python benchmarks/bench_bfgs.py thesis [--cases smib,wscc_3m9b] [--seed 1] [--starts 24]
+    python benchmarks/bench_bfgs.py sof [--sizes 4,8,12,20,30,60] [--seeds 10] [--starts 8]
+    python benchmarks/bench_bfgs.py power [--machines 4] [--seeds 3] [--floors 0.15,0.20]
+
+``thesis``: the same start points (x0 + ``--starts`` Sobol points of seed ``--seed``) one after
+another in one process per side, in fresh subprocesses, alternating: IPOPT at db0de74 (the old
+baseline of the speed work; a git worktree at $HINF_OPT_BASELINE, default /work/wt-db0de74),
+IPOPT of this checkout, BFGS of this checkout.  Per start: CPU seconds (``time.process_time``,
+setup excluded), the ending's exact H-infinity norm (every side's design evaluated by this
+checkout's `Problem.exact()`), feasibility.  Reported: median CPU per start and its ratio to
+the baseline, starts within 1 % of the best known value, the best exact norm.
+
+``sof``: `families.random_sof(seed, n, 2, 2)` problems (open-loop unstable by construction,
+Stable(1e-3)), 3 methods on each: ``bfgs`` (exact norm), ``ipopt`` (sampled, ``refine=3``) with
+the same starts, and ``cmaes`` (2000 evaluations); every ending measured by its exact norm.
+Reported per size: the share of instances where each method is within 1 % of the best value any
+method found, and the median wall seconds (one process) of each method's whole run.
+
+``power``: `families.power_system_problem` (PSS on every machine, band damping) at each floor,
+``bfgs`` and ``ipopt`` (same starts) and ``pbil+bfgs`` / ``pbil+ipopt`` (PBIL.hybrid, 30 x 60).
+
+Results are appended as JSON lines to ``--out`` (default benchmarks/results/bfgs_<part>.jsonl)
+and summarised on stdout; ``--summary-only`` re-prints a summary from that file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+os.environ.setdefault("HINF_OPT_BASELINE", "/work/wt-db0de74")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _baseline import HERE, load, run  # noqa: E402
+
+BEST = {"smib": 0.8892, "wscc_3m9b": 1.0525}
+VARIANT = {"smib": "thesis", "wscc_3m9b": "constrained"}
+
+THESIS_CODE = r'''
+import json, time, numpy as np, hinf_opt as ho
+p = ho.cases.load("{case}").problem("{variant}")
+U0 = np.array({U0})
+out = []
+if "{side}" == "bfgs":
+    from hinf_opt.exact import oracle
+    s = ho.BFGS(starts=0, include_x0=False, processes=1)
+    pe = s.prepare(p)
+    t = time.process_time(); oracle(pe); setup = time.process_time() - t
+    for i, u0 in enumerate(U0):
+        t = time.process_time(); o = s.run_start(pe, u0, i)
+        out.append([time.process_time() - t, o["theta"], o["status"], o["evaluations"]])
+else:
+    from hinf_opt.solvers.ipopt import _Solver, IpoptMultistart
+    ms = IpoptMultistart(starts=0, processes=1)
+    t = time.process_time(); s = _Solver(p, ms); setup = time.process_time() - t
+    for i, u0 in enumerate(U0):
+        t = time.process_time(); o = s.run(u0, i)
+        out.append([time.process_time() - t, list(map(float, o["theta"])), o["status"],
+                    int(o.get("evaluations", 0))])
+print(json.dumps({{"setup": setup, "starts": out}}))
+'''
+
+
+def _write(out, rec):
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    with open(out, "a") as fh:
+        fh.write(json.dumps(rec) + "\n")
+
+
+def thesis(args):
+    import hinf_opt as ho
+    from hinf_opt.solvers.multistart import start_points
+
+    print(load())
+    for case in args.cases.split(","):
+        p = ho.cases.load(case).problem(VARIANT[case])
+        pe = p.exact()
+        U0 = start_points(p, args.starts, args.seed, "sobol", True)
+        res = {}
+        for side in ("base", "bfgs", "ipopt"):
+            which = "base" if side == "base" else "new"
+            r = run(which, THESIS_CODE.format(case=case, variant=VARIANT[case], side=side,
+                                              U0=json.dumps(U0.tolist())))
+            ends = []
+            for cpu, theta, status, evals in r["starts"]:
+                ev = pe.evaluate(np.asarray(theta, float))
+                ends.append({"cpu": cpu, "exact": float(ev.objective) if ev.feasible else
+                             float("inf"), "feasible": bool(ev.feasible),
+                             "min_damping": float(ev.min_damping), "status": status,
+                             "evaluations": evals})
+            res[side] = {"setup": r["setup"], "ends": ends}
+            _write(args.out, {"part": "thesis", "case": case, "side": side, "seed": args.seed,
+                              "starts": len(U0), "setup": r["setup"], "ends": ends,
+                              "load": os.getloadavg()[0], "date": time.strftime("%Y-%m-%d")})
+        _thesis_summary(case, res)
+    print(load())
+
+
+def _thesis_summary(case, res):
+    best = BEST[case]
+    base_cpu = np.median([e["cpu"] for e in res["base"]["ends"]])
+    print(f"{case} (best known {best}):")
+    for side, r in res.items():
+        cpu = np.median([e["cpu"] for e in r["ends"]])
+        ex = np.array([e["exact"] for e in r["ends"]])
+        within = int(np.sum(ex <= best * 1.01))
+        print(f"  {side:6s} median CPU/start {cpu:.3f} s ({cpu / base_cpu:.2f}x db0de74), "
+              f"within 1 % {within}/{ex.size}, best exact {np.min(ex):.5f}, "
+              f"feasible {sum(e['feasible'] for e in r['ends'])}/{ex.size}")
+
+
+def _sof_problem(seed, n):
+    import hinf_opt as ho
+    from hinf_opt.families import random_sof
+
+    sof = random_sof(seed, n, 2, 2)
+    gp = sof.plant
+    return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
+                                                        grid=sof.grid),
+                      constraints=[ho.Stable(1e-3)], name=f"sof n{n} s{seed}")
+
+
+def _ending(pe, res, t):
+    ev = pe.evaluate(np.asarray(res.theta, float))
+    return {"exact": float(ev.objective) if ev.feasible else float("inf"),
+            "feasible": bool(ev.feasible), "seconds": t, "evaluations": int(res.evaluations)}
+
+
+def sof(args):
+    import hinf_opt as ho
+
+    print(load())
+    done = _done(args.out, "sof")
+    for seed in range(args.seeds):  # every size for a seed, then the next seed
+        for n in [int(x) for x in args.sizes.split(",")]:
+            if (n, seed) in done:
+                continue
+            p = _sof_problem(seed, n)
+            pe = p.exact()
+            rec = {"part": "sof", "n": n, "seed": seed, "load": os.getloadavg()[0]}
+            for name, solver in (("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1)),
+                                 ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
+                                                              processes=1, refine=3)),
+                                 ("cmaes", ho.CMAES(evaluations=2000, seed=seed))):
+                t = time.perf_counter()
+                try:
+                    res = solver.solve(p)
+                    rec[name] = _ending(pe, res, time.perf_counter() - t)
+                except Exception as exc:  # a crash is a result too
+                    rec[name] = {"exact": float("inf"), "feasible": False,
+                                 "seconds": time.perf_counter() - t, "error": str(exc)[:200]}
+            _write(args.out, rec)
+            print(f"n={n:2d} seed={seed}: " + ", ".join(
+                f"{k} {rec[k]['exact']:.5g} ({rec[k]['seconds']:.1f} s)"
+                for k in ("bfgs", "ipopt", "cmaes")), flush=True)
+    _sof_summary(args.out)
+
+
+def _done(out, part):
+    if not os.path.exists(out):
+        return set()
+    recs = [json.loads(x) for x in open(out) if x.strip()]
+    return {(r["n"], r["seed"]) for r in recs if r.get("part") == part}
+
+
+def _sof_summary(out):
+    recs = [json.loads(x) for x in open(out) if x.strip()]
+    recs = [r for r in recs if r.get("part") == "sof"]
+    methods = ("bfgs", "ipopt", "cmaes")
+    print(f"{'states':>6s} {'n':>3s} " + " ".join(f"{m + ' ok':>9s} {m + ' s':>9s}"
+                                                  for m in methods) + "  bfgs/ipopt time")
+    allok = {m: [] for m in methods}
+    ratios = []
+    for n in sorted({r["n"] for r in recs}):
+        rs = [r for r in recs if r["n"] == n]
+        line = f"{n:6d} {len(rs):3d} "
+        for m in methods:
+            ok = [r[m]["exact"] <= 1.01 * min(r[k]["exact"] for k in methods) for r in rs]
+            allok[m] += ok
+            line += f"{np.mean(ok) * 100:8.0f}% {np.median([r[m]['seconds'] for r in rs]):9.2f} "
+        rt = [r["bfgs"]["seconds"] / r["ipopt"]["seconds"] for r in rs]
+        ratios += rt
+        line += f" {np.median(rt):.2f}x"
+        print(line)
+    print("all    " + f"{len(allok['bfgs']):3d} " + " ".join(
+        f"{np.mean(allok[m]) * 100:8.0f}% {'':9s}" for m in methods) +
+        f"  {np.median(ratios):.2f}x")
+
+
+def power(args):
+    import hinf_opt as ho
+    from hinf_opt.families import power_system_problem
+
+    print(load())
+    for machines in [int(x) for x in args.machines.split(",")]:
+        for seed in range(args.seeds):
+            for zeta in [float(z) for z in args.floors.split(",")]:
+                d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
+                                         grid_points=200, zeta_min=zeta)
+                ch, dm = d["channel"], d["damping"]
+                p = ho.Problem(d["plants"], d["loops"],
+                               objective=ho.Hinf(ch["inputs"], ch["outputs"], grid=d["grid"]),
+                               constraints=[ho.Damping(dm["zeta_min"], band=dm["band"],
+                                                       exclude_fixed=True),
+                                            ho.Stable(1e-4, exclude_fixed=True)],
+                               name=f"power {machines}m s{seed} z{zeta}")
+                pe = p.exact()
+                rec = {"part": "power", "machines": machines, "seed": seed, "zeta": zeta,
+                       "load": os.getloadavg()[0]}
+                for name, solver in (
+                        ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1)),
+                        ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
+                                                     processes=1)),
+                        ("pbil+bfgs", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
+                                                     polish_solver="bfgs", progress=False,
+                                                     polish_options={"processes": 1})),
+                        ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
+                                                      progress=False,
+                                                      polish_options={"processes": 1}))):
+                    t = time.perf_counter()
+                    try:
+                        res = solver.solve(p)
+                        rec[name] = _ending(pe, res, time.perf_counter() - t)
+                        rec[name]["theta"] = [float(x) for x in res.theta]
+                    except Exception as exc:
+                        rec[name] = {"exact": float("inf"), "feasible": False,
+                                     "seconds": time.perf_counter() - t,
+                                     "error": str(exc)[:200]}
+                _write(args.out, rec)
+                print(f"{machines}m seed={seed} zeta={zeta}: " + ", ".join(
+                    f"{k} {rec[k]['exact']:.5g} ({rec[k]['seconds']:.0f} s)"
+                    for k in ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt")), flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("part", choices=("thesis", "sof", "power"))
+    ap.add_argument("--cases", default="smib,wscc_3m9b")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--starts", type=int, default=None)
+    ap.add_argument("--sizes", default="4,8,12,20,30,60")
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--machines", default="4")
+    ap.add_argument("--floors", default="0.15,0.20")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--summary-only", action="store_true")
+    args = ap.parse_args(argv)
+    args.out = args.out or str(HERE / "benchmarks" / "results" / f"bfgs_{args.part}.jsonl")
+    if args.starts is None:
+        args.starts = {"thesis": 24, "sof": 8, "power": 8}[args.part]
+    if args.summary_only:
+        if args.part == "sof":
+            _sof_summary(args.out)
+        return
+    {"thesis": thesis, "sof": sof, "power": power}[args.part](args)
+
+
+if __name__ == "__main__":
+    main()
