@@ -187,3 +187,18 @@ def test_bench_runs_bfgs_within_its_budget():
     assert out["evaluations"] <= 300 and out["feasible"]
     assert out["hinf_exact"] == pytest.approx(out["objective"], rel=1e-6)
     assert out["trace"] and out["trace"][-1][1] == pytest.approx(out["objective"])
+
+
+def test_log_sampler_spreads_starts_over_the_decades():
+    from hinf_opt.solvers.multistart import start_points
+
+    p = cases.load("smib").problem()
+    U = start_points(p, 64, 0, "log", include_x0=False)
+    th = np.array([p.from_unit(u) for u in U])
+    k = th[:, 0]  # pss.k in [0, 20]: log-uniform over [0.02, 20]
+    assert np.all((k >= 0.02 * (1 - 1e-9)) & (k <= 20))
+    assert np.mean(k < 0.63) == pytest.approx(0.5, abs=0.1)  # the geometric mid-point
+    U2 = start_points(p, 64, 0, "sobol", include_x0=False)
+    assert np.mean(np.array([p.from_unit(u) for u in U2])[:, 0] < 0.63) < 0.1
+    r = ho.BFGS(starts=2, seed=0, sampler="log", processes=1).solve(p)
+    assert r.feasible and r.settings["solver"]["sampler"] == "log"

@@ -2,9 +2,10 @@
 
 From each start (the problem's x0 and seeded Sobol/LHS points, in worker processes):
 
-1. **Stabilise** (if the closed loop is not stable there): BFGS with a weak Wolfe line search on
-   the spectral abscissa of the loop modes (max over models of max Re(l)), as HIFOO does, until
-   every loop mode has real part below the stability margins;
+1. **Reach the constraints** (if the start does not meet them): BFGS with a weak Wolfe line
+   search on the largest scaled constraint row (the damping and spectral abscissae first), until
+   every row is met; where that ends at a stationary point short of them, on the spectral
+   abscissa from the start point until the loop is stable, as HIFOO does (``reach=``);
 2. **Minimise** the objective (the exact norm of every exact term, see `hinf_opt.exact`; +inf
    where the loop is unstable, which the line search avoids) subject to the damping floors,
    stability margins, controller pole conditions and norm bounds, by BFGS-SQP with steering
@@ -33,11 +34,13 @@ import numpy as np
 
 from ..errors import ModelError
 from ..problem import FEAS_TOL
-from ..validation import check_int, check_real
+from ..validation import check_choice, check_int, check_real
 from . import nonsmooth
 from .multistart import Multistart
 
 __all__ = ["BFGS"]
+
+_NO_RESTART = ("converged", "iteration_limit", "evaluation_limit")
 
 @dataclass
 class BFGS(Multistart):
@@ -47,17 +50,25 @@ class BFGS(Multistart):
     ----------
     starts : random starts besides x0 (when ``include_x0``)
     seed : seed of the numpy Generator that draws the start points
-    sampler : "sobol" (scrambled), "lhs" or "uniform"
+    sampler : "sobol" (scrambled), "log" (the Sobol points log-uniform over [max(lo, 1e-3 hi),
+        hi] for nonnegative linearly scaled parameters: for time constants and gains whose good
+        values lie decades below their upper bounds), "lhs" or "uniform"
     processes : worker processes (default: the machine's cores, at most 2, at most the starts)
     max_iter : BFGS iterations per start (over its phases and restarts)
     max_evaluations : evaluations per start (each is the objective, the constraints and their
         gradients at one point)
-    tol : stationarity measure below which a feasible start has converged
+    tol : stationarity measure below which a feasible start has converged (gradients in unit
+        coordinates of the objective divided by its value where the phase began, so 1e-4 is
+        scale-free; HANSO's and HIFOO's ``normtol`` play this part)
     restarts : restarts of a start that stalled or failed its line search while not stationary
     gradient_sampling : gradient-sampling rounds at the end of each start (0: the measure from
         the BFGS iterates only)
     exact : solve ``problem.exact()`` (every Hinf term the exact norm); False: the problem as
         given (a sampled term is then the maximum over its grid, also a nonsmooth function)
+    reach : the first phase from a start that does not meet the constraints: "constraints"
+        (minimise the largest constraint row until all are met; where that ends at a stationary
+        point short of them, "stability" from the start point) or "stability" (minimise the
+        spectral abscissa until the loop is stable, as HIFOO; the penalty phase does the rest)
     verbose : one line per start on stderr
     """
 
@@ -68,11 +79,12 @@ class BFGS(Multistart):
     processes: int | None = None
     max_iter: int = 400
     max_evaluations: int | None = None
-    tol: float = 1e-6
+    tol: float = 1e-4
     restarts: int = 1
     gradient_sampling: int = 0
     exact: bool = True
     stall: int = 40
+    reach: str = "constraints"
     verbose: bool = False
 
     name = "bfgs"
@@ -88,6 +100,7 @@ class BFGS(Multistart):
         self.restarts = check_int("restarts", self.restarts, 0)
         self.gradient_sampling = check_int("gradient_sampling", self.gradient_sampling, 0)
         self.stall = check_int("stall", self.stall, 1)
+        check_choice("reach", self.reach, ("constraints", "stability"))
         if not isinstance(self.exact, bool):
             raise ModelError(f"exact must be True or False, got {self.exact!r}")
 
@@ -97,7 +110,7 @@ class BFGS(Multistart):
                 "max_iter": self.max_iter, "max_evaluations": self.max_evaluations,
                 "tol": self.tol, "restarts": self.restarts,
                 "gradient_sampling": self.gradient_sampling, "exact": self.exact,
-                "stall": self.stall}
+                "stall": self.stall, "reach": self.reach}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -134,27 +147,48 @@ class BFGS(Multistart):
         x = u0
         status = "feasible_start"
         # ---- phase 1: reach the constraints (and with them stability) ----------------------
-        # minimise the largest constraint row (the damping and spectral abscissae, the
-        # controller pole conditions, the norm bounds; scaled) until every row is negative,
-        # as HIFOO first minimises the spectral abscissa until the loop is stable
-        def worst(q):
-            return float(np.max(q.c * scale)) if q.c.size else -math.inf
+        # "constraints": minimise the largest constraint row (the damping and spectral
+        # abscissae, the controller pole conditions, the norm bounds; scaled) until every row
+        # is negative; "stability": minimise the spectral abscissa until the loop is stable, as
+        # HIFOO does (the penalty phase then meets the other rows).  A "constraints" phase that
+        # ends at a stationary point of the largest row without meeting it (e.g. a zero gain on
+        # the box's face, where the open loop is stable but under-damped) is done again from the
+        # start point in the "stability" form.
+        margin = max([c.margin for c in problem.constraints.stable], default=0.0)
 
-        if not (pt.stable and math.isfinite(pt.f) and worst(pt) < 0):
+        def reached(q, mode):
+            if not (q.stable and math.isfinite(q.f)):
+                return False
+            return mode == "stability" or not q.c.size or float(np.max(q.c * scale)) < 0
+
+        def phase1(xs, mode):
             def fun1(xx):
                 q = orc.evaluate(xx, objective=False)
+                if mode == "stability":
+                    return nonsmooth.Iterate(xx, q.max_real + 2 * margin + 1e-9, q.g_max_real,
+                                             np.zeros(0), np.zeros((0, p)), q)
                 return _worst_row(xx, q, scale)
 
             o1 = nonsmooth.minimise(
-                fun1, x, lo, hi, nonsmooth.Options(max_iter=left[0], max_evaluations=cap(),
-                                                   stall=self.stall,
-                                                   stop=lambda it: it.f < 0),
-                first=fun1(x))
+                fun1, xs, lo, hi, nonsmooth.Options(max_iter=max(1, left[0]),
+                                                    max_evaluations=cap(), stall=self.stall,
+                                                    stop=lambda it: it.f < 0),
+                first=fun1(xs))
             left[0] -= o1.iterations
-            phases.append({"phase": "reach_constraints", "status": o1.status,
+            phases.append({"phase": "reach_" + mode, "status": o1.status,
                            "iterations": o1.iterations, "worst_row": float(o1.point.f)})
+            return o1
+
+        if not reached(pt, self.reach):
+            o1 = phase1(x, self.reach)
             x = o1.x
             pt = orc.evaluate(x)
+            if (self.reach == "constraints" and o1.point.f >= 0 and left[0] > 0 and
+                    o1.status in ("converged", "stalled", "line_search_failed") and
+                    (budget is None or used() < budget)):
+                o1 = phase1(u0, "stability")
+                x = o1.x
+                pt = orc.evaluate(x)
             if not (pt.stable and math.isfinite(pt.f)):
                 status = "not_stabilised"
         # ---- phase 2: the objective under the constraints ------------------------------------
@@ -186,7 +220,7 @@ class BFGS(Multistart):
                                "iterations": o2.iterations, "objective": float(pt.f),
                                "violation": float(o2.point.violation), "rho": float(rho),
                                "stationarity": float(stat)})
-                if (status in ("converged", "iteration_limit", "evaluation_limit") or
+                if (status in _NO_RESTART or
                         restarts <= 0 or left[0] <= 0 or (budget is not None and
                                                           used() >= budget)):
                     break

@@ -37,7 +37,10 @@ class WorkerDiedError(HinfOptError, RuntimeError):
 def start_points(problem, starts: int, seed, sampler: str = "sobol",
                  include_x0: bool = True) -> np.ndarray:
     """Unit-coordinate start points: x0 first (if included), then ``starts`` seeded samples
-    (scrambled Sobol, Latin hypercube or uniform)."""
+    (scrambled Sobol, Latin hypercube or uniform).  ``sampler="log"``: the scrambled Sobol points
+    mapped log-uniformly onto [max(lo, 1e-3 hi), hi] for every parameter with lo >= 0 that the
+    problem scales linearly (uniformly for the others): starts spread over the decades of
+    time constants and gains instead of crowding their upper decade."""
     from scipy.stats import qmc
 
     p = problem.n_params
@@ -46,18 +49,37 @@ def start_points(problem, starts: int, seed, sampler: str = "sobol",
     if include_x0:
         pts.append(problem.to_unit(problem.x0))
     if starts:
-        if sampler == "sobol":
+        if sampler in ("sobol", "log"):
             eng = qmc.Sobol(d=p, scramble=True, seed=rng)
             m = int(np.ceil(np.log2(max(starts, 1))))
             sample = eng.random_base2(m)[:starts]
+            if sampler == "log":
+                sample = _log_map(problem, sample)
         elif sampler == "lhs":
             sample = qmc.LatinHypercube(d=p, seed=rng).random(starts)
         elif sampler == "uniform":
             sample = rng.uniform(size=(starts, p))
         else:
-            raise ModelError(f"unknown sampler '{sampler}' (sobol, lhs, uniform)")
+            raise ModelError(f"unknown sampler '{sampler}' (sobol, log, lhs, uniform)")
         pts.extend(sample)
     return np.array(pts, float).reshape(-1, p)
+
+
+LOG_FLOOR = 1e-3  # the "log" sampler's lowest value, relative to the upper bound
+
+
+def _log_map(problem, sample: np.ndarray) -> np.ndarray:
+    lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
+    a = np.maximum(lo, LOG_FLOOR * hi)
+    idx = np.flatnonzero((lo >= 0) & (hi > 0) & (a < hi) &
+                         ~np.asarray(problem.log_scale, bool))
+    if idx.size == 0:
+        return sample
+    theta = problem.from_unit(np.clip(sample, 0, 1)) if sample.ndim == 1 else \
+        np.array([problem.from_unit(np.clip(u, 0, 1)) for u in sample])
+    la, lh = np.log(a[idx]), np.log(hi[idx])
+    theta[:, idx] = np.exp(la + sample[:, idx] * (lh - la))
+    return np.array([problem.to_unit(t) for t in theta])
 
 
 def init_worker(parent_pid: int):
@@ -101,7 +123,7 @@ class Multistart:
     def _check_common(self):
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
         self.processes = check_int("processes", self.processes, 1, allow_none=True)
-        check_choice("sampler", self.sampler, ("sobol", "lhs", "uniform"))
+        check_choice("sampler", self.sampler, ("sobol", "log", "lhs", "uniform"))
         if isinstance(self.seed, (numbers.Real, bool)):
             self.seed = check_int("seed", self.seed, 0)
 
