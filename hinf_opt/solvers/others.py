@@ -19,6 +19,7 @@ BIG = 1e12
 
 
 def _penalised(problem, U, counter, best):
+    U = U[:, :problem.n_params]  # CMA-ES pads one-parameter problems with a dummy coordinate
     r = problem.evaluate_unit_batch(U)
     counter["n"] += U.shape[0]
     f, v = r["objective"], r["violation"]
@@ -32,7 +33,12 @@ def _penalised(problem, U, counter, best):
 @refinable
 @dataclass
 class CMAES:
-    """CMA-ES from the ``cma`` package with IPOP restarts (population doubled each restart)."""
+    """CMA-ES from the ``cma`` package with IPOP restarts (population doubled each restart).
+
+    ``cma`` does not run in one dimension (its bound handling fails there: "not yet initialized
+    (dimension needed)"), so a one-parameter problem is searched in two: the parameter and a
+    dummy coordinate that the objective ignores (started at 0.5, kept in [0, 1] like the
+    parameter).  The population size is still that of the real problem (4 + 3 ln p)."""
 
     evaluations: int = 3000
     population: int | None = None
@@ -67,7 +73,8 @@ class CMAES:
             raise SettingError("evaluations", f"an integer >= the population ({popsize}) for "
                                f"this {p}-parameter problem", self.evaluations)
         history, interrupted = [], False
-        x0 = problem.to_unit(problem.x0)
+        pad = 1 if p == 1 else 0  # cma needs two dimensions: a dummy the objective ignores
+        x0 = np.concatenate([problem.to_unit(problem.x0), np.full(pad, 0.5)])
         try:
             for k in range(self.restarts + 1):
                 left = self.evaluations - counter["n"]
@@ -82,7 +89,7 @@ class CMAES:
                     es.tell(list(X), list(_penalised(problem, X, counter, best)))
                     history.append({"restart": k, "evaluations": counter["n"],
                                     "best": best["val"]})
-                x0 = rng.uniform(size=p)
+                x0 = rng.uniform(size=p + pad)
                 popsize *= 2
         except KeyboardInterrupt:
             interrupted = True
