@@ -157,6 +157,10 @@ class Case:
                                                                     where + "."))[0]]
             except SignalError as exc:
                 raise ModelError(str(exc), source=src, field=where) from None
+            except ModelError as exc:
+                if exc.source:
+                    raise
+                raise ModelError(exc.problem, source=src, field=where) from None
             loops.append(Loop((meas,), (ctrl,), lname))
         case = cls(name=name, title=doc.get("title", name), plant=plant, generalized=gp,
                    loops=loops, weights=w, problems=doc.get("problems", {}),
@@ -325,24 +329,38 @@ class Case:
 def _wire_measurement(gp: GeneralizedPlant, plant: Plant, spec: dict, lname: str):
     """Turn a loop's plant-side description into a measurement of the generalised plant.
 
-    ``from_output`` with ``sign`` -1 (negative feedback on y) is the augw measurement e_k = w_k -
-    y_k; ``measurement`` (e.g. ``"w1 - y2"``) overrides it.  Plant outputs may be written y<k>
-    or by name; with e = w - y they become w_k - e_k.
+    One meaning, two ways to write it:
+
+    * ``from_output`` with ``sign`` (default -1): the loop ``u += sign K y[from_output]``, the
+      reference w entering as augw's e = w - y: sign -1 feeds the controller e_k = w_k - y_k,
+      sign +1 feeds it y_k - w_k = -e_k.
+    * ``measurement`` (e.g. ``"w1 - y2"``): any combination of plant outputs (``y<k>`` or by
+      name; y_k = w_k - e_k), the augw measurements ``e<k>`` and exogenous inputs ``w<k>``.
+      Given with it, ``from_output`` and ``sign`` must say the same: the measurement's only
+      plant-output term is ``sign * y[from_output]`` (an ``e<k>`` term counts as ``-y_k``).
+      A contradiction is an error; ``sign`` without ``from_output`` is one too.
     """
     if "from_output" not in spec and "measurement" not in spec:
         raise ModelError(f"loop '{lname}' needs 'from_output' (or 'measurement')")
-    if "measurement" in spec:
-        expr = spec["measurement"]
-    else:
-        k = plant.output_index(spec["from_output"])[0] + 1
-        sign = spec.get("sign", -1)
-        if sign not in (-1, 1):
-            raise ModelError(f"loop '{lname}': sign must be -1 or +1, got {sign}")
+    k_out = None
+    if "from_output" in spec:
+        k_out = plant.output_index(spec["from_output"])[0] + 1
+    sign = spec.get("sign", -1)
+    if isinstance(sign, bool) or sign not in (-1, 1):
+        raise ModelError(f"loop '{lname}': sign must be -1 or +1, got {sign!r}")
+    if "measurement" not in spec:
         if sign == -1:
-            return gp, f"e{k}"
-        expr = f"y{k} - w{k}"
+            return gp, f"e{k_out}"
+        expr = f"y{k_out} - w{k_out}"
+    else:
+        expr = spec["measurement"]
+        if "sign" in spec and k_out is None:
+            raise ModelError(f"loop '{lname}': 'sign' is the sign of the 'from_output' term; "
+                             "with only a 'measurement', write the sign into it (e.g. "
+                             "\"w1 - y2\") and drop 'sign'")
     terms = parse_linear_combination(expr) if isinstance(expr, str) else dict(expr)
     combo: dict[str, float] = {}
+    on_y: dict[int, float] = {}  # coefficient of each plant output y_k in the measurement
     for sig, c in terms.items():
         k = None
         if sig in plant.output_names:
@@ -358,6 +376,19 @@ def _wire_measurement(gp: GeneralizedPlant, plant: Plant, spec: dict, lname: str
         else:
             combo[sig] = combo.get(sig, 0.0) + c
     combo = {k: v for k, v in combo.items() if v != 0.0}
+    for sig, c in combo.items():
+        if sig.startswith("e") and sig[1:].isdigit() and sig in gp.measurements:
+            on_y[int(sig[1:])] = -c
+    if "measurement" in spec and k_out is not None and on_y != {k_out: float(sign)}:
+        def term(k, c):
+            return f"{'+' if c > 0 else '-'}{'' if abs(c) == 1 else f'{abs(c):g} '}y{k}"
+
+        said = " ".join(term(k, c) for k, c in sorted(on_y.items())) or "no plant output"
+        raise ModelError(
+            f"loop '{lname}': 'measurement' {expr!r} has {said} but 'from_output' "
+            f"{spec['from_output']!r} (y{k_out}) with sign {sign:+d}"
+            f"{'' if 'sign' in spec else ' (the default)'} says {term(k_out, sign)}; make them "
+            "agree or give only one of the two")
     if len(combo) == 1 and next(iter(combo.values())) == 1.0 and next(iter(combo)) in \
             gp.measurements:
         return gp, next(iter(combo))

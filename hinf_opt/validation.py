@@ -147,6 +147,11 @@ def _describe(err) -> tuple[str, str]:
         return field, f"expected {desc or 'another form'}, got {_show(inst)}"
     if v == "contains":
         return field, f"expected {desc or 'another list'}, got {_show(inst)}"
+    if v == "dependentRequired":
+        needs = [(k, d) for k, deps in err.validator_value.items() if k in inst for d in deps
+                 if d not in inst]
+        key, dep = needs[0] if needs else ("?", "?")
+        return _path(path + [key]), f"given without '{dep}', which it needs"
     if v == "minItems":
         return field, f"expected at least {err.validator_value} item(s), got {len(inst)}"
     if v == "maxItems":
