@@ -269,6 +269,9 @@ def _mode_numbers(lam: np.ndarray, specs):
     """From a (N, n) eigenvalue stack: min damping, max real part, mode violation (see module
     docstring) and an ill-posed/non-finite flag."""
     N = lam.shape[0]
+    mask = getattr(specs, "mask", None)  # held modes (hinf_opt.structural_modes)
+    if mask is not None:
+        lam = mask.neutral(lam)
     bad = ~np.all(np.isfinite(lam), axis=1)
     if lam.shape[1] == 0:
         z = np.zeros(N)

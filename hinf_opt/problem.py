@@ -47,6 +47,8 @@ from .closed_loop import Loop
 from .errors import ModelError, SignalError
 from .modes import ModeBlock, ModeRows, ModeSpec, damping_of
 from .parameters import ParameterSpace
+from .structural_modes import (MaskedEigCache, MaskedSpecs, find_held_modes, listed, mask_of,
+                               named_by)
 from .symbolic import Symbolic, build_models, numeric_loop_blocks
 from .systems import GeneralizedPlant
 from .terms import (Constraints, ControllerStable, Damping, Hinf, NormBound, Stable,
@@ -149,11 +151,16 @@ class Problem:
             raise ModelError("nothing to tune: every loop is fixed (give at least one loop a "
                              "structure with free parameters)")
         # models: fixed modes split off (numerically only where a term excludes them)
-        deflate = {m: any(c.exclude_fixed and (c.models is None or m in c.models)
+        deflate = {m: any((c.exclude_fixed or c.exclude is not None) and
+                          (c.models is None or m in c.models)
                           for c in self.constraints.damping + self.constraints.stable)
                    for m in self.plants}
         self.models = build_models(self.plants, self.loops, deflate=deflate, tol=self.fixed_tol)
         self.excluded_fixed = self._check_fixed_modes()
+        # modes no controller of the loops' structures moves, which the plant-only test above
+        # cannot see (hinf_opt.structural_modes): left out by their value where a term asks
+        self.held_modes = find_held_modes(self)
+        self.excluded_fixed += listed(self.held_modes)
         self.controller_margin = self.constraints.controller.margin
         self._check_fixed_controllers()
         self.symbolic = Symbolic(self.space, self.loops, self.models, self.terms)
@@ -225,6 +232,8 @@ class Problem:
         excluded = []
         for m in self.models:
             d_terms, s_terms = self._terms_on(m.name)
+            every = np.concatenate([np.linalg.eigvals(m.loop.A) if m.loop.n else [],
+                                    [f.eigenvalue for f in m.loop.fixed]]).astype(complex)
             for f in m.loop.fixed:
                 lam = f.eigenvalue
                 where = (f"model '{m.name}': fixed mode {lam.real:.6g}{lam.imag:+.6g}j "
@@ -236,7 +245,7 @@ class Problem:
                     inband = c.band is None or c.band[0] <= abs(lam.imag) <= c.band[1]
                     if not inband or damping_of(lam) >= c.zeta - FEAS_TOL:
                         continue
-                    if c.exclude_fixed:
+                    if c.exclude_fixed or named_by(c, lam, every):
                         excl_by.append(c)
                     else:
                         raise ModelError(
@@ -247,7 +256,7 @@ class Problem:
                 for c in s_terms:
                     if lam.real <= -c.margin:
                         continue
-                    if c.exclude_fixed:
+                    if c.exclude_fixed or named_by(c, lam, every):
                         excl_by.append(c)
                     else:
                         raise ModelError(
@@ -259,7 +268,10 @@ class Problem:
                                "pass Stable(exclude_fixed=True) to leave fixed modes out (they "
                                "are then listed in the result)"))
                 if excl_by:
-                    excluded.append({"model": m.name, **f.as_dict(),
+                    why = (f"on states the loops do not reach or see ({', '.join(f.states[:4])}"
+                           f"{'...' if len(f.states) > 4 else ''})" if f.kind == "structural"
+                           else f"{f.kind} from the loops (PBH measure {f.measure:.2g})")
+                    excluded.append({"model": m.name, **f.as_dict(), "why": why,
                                      "excluded_from": [c.describe() for c in excl_by]})
         return excluded
 
@@ -312,8 +324,10 @@ class Problem:
 
     def mode_specs_batch(self, model: str):
         d_terms, s_terms = self._terms_on(model)
-        return [("damping", c.zeta, c.band) for c in d_terms] + \
+        specs = [("damping", c.zeta, c.band) for c in d_terms] + \
             [("stable", c.margin, None) for c in s_terms]
+        mask = mask_of(self, model)
+        return MaskedSpecs(specs, mask) if mask else specs
 
     def mode_specs_nlp(self, model: str, *, ratio: bool = False) -> list[ModeSpec]:
         """The mode constraints IPOPT sees for a model.  Stability margins are left out where a
@@ -415,7 +429,8 @@ class Problem:
         return self.evaluate_unit_batch(self.to_unit(thetas))
 
     def loop_eigenvalues(self, theta, model=None) -> np.ndarray:
-        """Eigenvalues of a model's loop matrix (the modes the constraints see)."""
+        """Eigenvalues of a model's loop matrix (the modes the constraints see: without the
+        held modes of `hinf_opt.structural_modes`)."""
         m = self._model(model)
         a = np.asarray(self.a_loop[m.name](self.to_unit(self.check_theta(theta)))).ravel()
         n = int(round(np.sqrt(a.size)))
@@ -423,7 +438,9 @@ class Problem:
             return np.zeros(0, complex)
         if not np.all(np.isfinite(a)):  # an ill-posed loop: no modes to speak of
             return np.full(n, np.nan + 0j)
-        return np.linalg.eigvals(a.reshape(n, n, order="F"))
+        lam = np.linalg.eigvals(a.reshape(n, n, order="F"))
+        mask = mask_of(self, m.name)
+        return mask.drop(lam) if mask else lam
 
     def evaluate(self, theta) -> Evaluation:
         theta = self.check_theta(theta)
@@ -457,6 +474,9 @@ class Problem:
             fun = self.a_loop[m.name]
             n = int(round(np.sqrt(fun.size1_out(0))))
             cb = ModeRows(f"modes_{m.name}", n, specs, fd_hessian)
+            mask = mask_of(self, m.name)
+            if mask:  # held modes: constant rows
+                cb.cache = MaskedEigCache(mask)
             parts.callbacks.append(cb)
             parts.constraints.append((cb(fun(u)), f"modes of {m.name}", False))
         rows_f = {}
@@ -490,7 +510,11 @@ class Problem:
             self._a_jac[m.name] = ca.Function(f"{fun.name()}_jac", [uu],
                                               [ca.jacobian(fun(uu), uu)])
         n = int(round(np.sqrt(fun.size1_out(0))))
-        return ModeBlock(f"modes_{m.name}", fun, self._a_jac[m.name], n, specs, fd_hessian)
+        block = ModeBlock(f"modes_{m.name}", fun, self._a_jac[m.name], n, specs, fd_hessian)
+        mask = mask_of(self, m.name)
+        if mask:  # held modes: constant rows
+            block.cache = MaskedEigCache(mask)
+        return block
 
     def mode_constraint(self, which: str = "loop", zeta: float | None = None, *,
                         ratio: bool = False, fd_hessian: bool = True, model=None):
@@ -595,6 +619,9 @@ class Problem:
                 if f.kind != "structural":
                     lines.append(f"  model {m.name}: fixed mode {f.eigenvalue:.4g} ({f.kind}, "
                                  f"PBH {f.measure:.2g})")
+            for h in self.held_modes.get(m.name, ()):
+                lines.append(f"  model {m.name}: held mode {h.eigenvalue:.4g} ({h.kind}, "
+                             f"left out of: {'; '.join(h.excluded_from)})")
         return "\n".join(lines)
 
     def __repr__(self):

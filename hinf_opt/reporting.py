@@ -116,7 +116,8 @@ def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict
     """Sampled vs exact (weighted) norms of every objective term on every model."""
     theta = problem.check_theta(theta)
     out = []
-    cls = {m.name: problem.numeric_closed_loop(theta, m.name) for m in problem.models}
+    cls = {m.name: _without_held(problem, problem.numeric_closed_loop(theta, m.name), m.name)
+           for m in problem.models}
     ks = None
     for t in problem.objective_terms:
         for mname in t.models or problem.model_names:
@@ -131,6 +132,8 @@ def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict
                    "exact": exact, "peak_frequency": peak, "band": band,
                    "band_peak_frequency": bpeak,
                    "grid": [float(w[0]), float(w[-1]), int(w.size)]}
+            if hasattr(cl, "split_off_size"):  # held modes split off: their part's size
+                row["held_part"] = max(cl.split_off_size.values(), default=0.0) * t.weight
             if not math.isfinite(exact):
                 row.update(status="unstable", reason="the closed loop is unstable: the exact "
                            "norm is infinite")
@@ -171,15 +174,26 @@ def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict
     return out
 
 
+def _without_held(problem, cl, model):
+    """The closed loop, with the held modes split off its channels (structural_modes)."""
+    from .structural_modes import HeldClosedLoop, mask_of
+
+    mask = mask_of(problem, model)
+    return HeldClosedLoop(cl, mask) if mask else cl
+
+
 def _max_real_excluding(A, excluded, tol=1e-6):
-    """Largest real part of A's eigenvalues after removing (by value) the excluded ones."""
+    """Largest real part of A's eigenvalues after removing (by value) the excluded ones
+    (``(eigenvalue, radius)`` pairs: the nearest eigenvalue within the radius, by default
+    1e-5 relative)."""
     lam = list(np.linalg.eigvals(A)) if A.size else []
     for mu in excluded:
+        mu, radius = mu if isinstance(mu, tuple) else (mu, None)
         if not lam:
             break
         d = np.abs(np.array(lam) - mu)
         j = int(np.argmin(d))
-        if d[j] <= 1e-5 * max(1.0, abs(mu)):
+        if d[j] <= (1e-5 * max(1.0, abs(mu)) if radius is None else radius):
             lam.pop(j)
     return max((x.real for x in lam), default=-math.inf)
 
@@ -204,8 +218,9 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
     full_max_real = -math.inf
     for m in problem.models:
         cl = problem.numeric_closed_loop(theta, m.name)
-        excluded = [complex(*f["eigenvalue"]) for f in problem.excluded_fixed
+        excluded = [(complex(*f["eigenvalue"]), f.get("radius")) for f in problem.excluded_fixed
                     if f["model"] == m.name]
+        excluded += [(x.conjugate(), r) for x, r in excluded if x.imag != 0 and r is not None]
         mr = _max_real_excluding(cl.A, excluded)
         full_max_real = max(full_max_real, mr)
         lam = problem.loop_eigenvalues(theta, m.name)

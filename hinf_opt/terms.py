@@ -9,6 +9,7 @@ over every model they apply to) and a list of constraints:
 ``Hinf(...) <= gamma``             a norm constraint (multi-objective designs); ``>= gamma`` too
 ``Damping(zeta, band=)``           damping ratio >= zeta for the closed-loop modes, or only those
                                    whose |imaginary part| lies in ``band`` (rad/s)
+                                   (``exclude=``: modes you name as fixed, see below)
 ``Stable(margin=)``                every closed-loop mode has real part <= -margin
 ``ControllerStable(margin=)``      every controller pole has real part <= -margin
 =================================  =================================================================
@@ -19,6 +20,14 @@ can move (see `hinf_opt.modes`) are left out of a `Damping` or `Stable` term onl
 ``exclude_fixed=True``, and then listed in the result; otherwise they are checked once when the
 problem is built, and a fixed mode that violates a term makes the problem infeasible, reported as
 an error there rather than as a run whose every candidate fails.
+
+With ``exclude_fixed=True`` a term also leaves out modes that the plant-only test cannot see but
+no controller of the loops' structures moves (nearly uncontrollable or unobservable modes, and
+modes at a zero of every controller, such as a washout's at s = 0: `hinf_opt.structural_modes`).
+Where that automatic test cannot decide, name them: ``exclude=`` a predicate of the open-loop
+eigenvalue (``lambda l: abs(l) < 0.01``) or a list of approximate open-loop eigenvalues
+(``exclude=[0.0]``: the mode nearest 0); each is left out where it violates the term, if its
+closed-loop eigenvalue stays apart from the others, and listed in the result.
 """
 
 from __future__ import annotations
@@ -162,6 +171,7 @@ class Damping:
     band: tuple | None = None
     models: tuple | None = None
     exclude_fixed: bool = False
+    exclude: object = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -169,12 +179,14 @@ class Damping:
         set_(self, "band", _band(self.band))
         set_(self, "models", _models(self.models))
         set_(self, "exclude_fixed", _flag(self.exclude_fixed, "Damping exclude_fixed"))
+        set_(self, "exclude", _exclude(self.exclude, "Damping exclude"))
 
     def describe(self) -> str:
         b = "" if self.band is None else f" for modes with {self.band[0]:g} <= |Im| <= " \
                                          f"{self.band[1]:g} rad/s"
         return (f"damping >= {self.zeta:g}{b}" + (" (fixed modes excluded)" if
-                                                   self.exclude_fixed else ""))
+                                                   self.exclude_fixed else "") +
+                _describe_exclude(self.exclude))
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,16 +197,19 @@ class Stable:
     margin: float = 1e-6
     models: tuple | None = None
     exclude_fixed: bool = False
+    exclude: object = None
 
     def __post_init__(self):
         set_ = object.__setattr__
         set_(self, "margin", _number(self.margin, "Stable margin", lo=0, lo_open=True))
         set_(self, "models", _models(self.models))
         set_(self, "exclude_fixed", _flag(self.exclude_fixed, "Stable exclude_fixed"))
+        set_(self, "exclude", _exclude(self.exclude, "Stable exclude"))
 
     def describe(self) -> str:
         return (f"closed loop stable, Re <= -{self.margin:g}" +
-                (" (fixed modes excluded)" if self.exclude_fixed else ""))
+                (" (fixed modes excluded)" if self.exclude_fixed else "") +
+                _describe_exclude(self.exclude))
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,6 +229,42 @@ class ControllerStable:
     def describe(self) -> str:
         return "controllers unrestricted" if self.margin is None else \
             f"controller poles Re <= -{self.margin:g}"
+
+
+def _exclude(v, what):
+    """None, a predicate of a complex eigenvalue, or a non-empty list of approximate
+    eigenvalues (numbers, complex allowed) -> a tuple of complex."""
+    if v is None or callable(v):
+        return v
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        raise ModelError(f"{what} must be a predicate of an eigenvalue or a list of "
+                         f"eigenvalues, got {v!r}")
+    items = [v] if isinstance(v, (int, float, complex, np.number)) else v
+    try:
+        items = list(items)
+    except TypeError:
+        raise ModelError(f"{what} must be a predicate of an eigenvalue or a list of "
+                         f"eigenvalues, got {type(v).__name__}") from None
+    out = []
+    for x in items:
+        if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, complex, np.number)):
+            raise ModelError(f"{what}: expected numbers (approximate eigenvalues), got {x!r}")
+        x = complex(x)
+        if not (math.isfinite(x.real) and math.isfinite(x.imag)):
+            raise ModelError(f"{what}: eigenvalues must be finite, got {x!r}")
+        out.append(x)
+    if not out:
+        raise ModelError(f"{what}: give at least one eigenvalue (or None)")
+    return tuple(out)
+
+
+def _describe_exclude(v) -> str:
+    if v is None:
+        return ""
+    if callable(v):
+        return f" (modes named by {getattr(v, '__name__', 'a predicate')} excluded)"
+    return " (modes near " + ", ".join(f"{x.real:g}" if x.imag == 0 else f"{x:g}"
+                                       for x in v) + " excluded)"
 
 
 def _flag(v, what):
