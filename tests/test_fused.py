@@ -195,11 +195,12 @@ def test_large_plant_response_by_schur_form():
 
 def test_a_hanging_or_failing_compiler_ends_in_the_mx_rows_once(tmp_path, monkeypatch):
     """A compiler that hangs is stopped after COMPILE_TIMEOUT and the problem keeps the MX rows
-    (no second attempt for that problem); a failing one likewise; results are the MX route's."""
-    import time
-
+    (no second attempt for that problem); a failing one likewise; results are the MX route's.
+    No clock: the hanging compiler sleeps 30 s, so "TimeoutExpired" in the status (not the
+    "failed" of a compiler that ended without output) says the timeout stopped it."""
+    started = tmp_path / "started"
     hang = tmp_path / "hang-cc"
-    hang.write_text("#!/bin/sh\nsleep 30\n")
+    hang.write_text(f"#!/bin/sh\necho $$ >> '{started}'\nsleep 30\n")
     hang.chmod(0o755)
     monkeypatch.setenv("HINF_OPT_JIT", "1")
     monkeypatch.setattr(fused, "COMPILE_TIMEOUT", 1)
@@ -208,11 +209,10 @@ def test_a_hanging_or_failing_compiler_ends_in_the_mx_rows_once(tmp_path, monkey
         monkeypatch.setenv("CC", cc)
         prob = ho.Problem(gp, loops, objective=[ho.Hinf(["w1"], ["z1"], grid=W)])
         U = np.random.default_rng(4).uniform(0.2, 0.8, size=(8, prob.n_params))
-        t0 = time.perf_counter()
         assert fused.get(prob) is None and why in fused.status()
         assert fused.get(prob) is None  # remembered: no second attempt
-        assert time.perf_counter() - t0 < 20
         ref = ho.Problem(gp, loops, objective=[ho.Hinf(["w1"], ["z1"], grid=W)])
         fused.disable(ref)
         np.testing.assert_array_equal(prob.evaluate_unit_batch(U)["objective"],
                                       ref.evaluate_unit_batch(U)["objective"])
+    assert len(started.read_text().split()) == 1  # the hanging compiler ran, once

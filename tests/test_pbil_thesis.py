@@ -63,26 +63,42 @@ def test_competitors_share_the_result_type(wscc, solver):
     assert r.feasible and r.objective < 10
 
 
+def _thesis_and_open_loop(case):
+    """The thesis design's and the open loop's (K = 0) objective and damping on the case's
+    thesis variant, computed here from the controllers in the model file."""
+    c = ho.cases.load(case)
+    return c.analyse("thesis", "thesis"), c.analyse("none", "thesis")
+
+
 @pytest.mark.slow
 def test_eskom_2pss_meets_the_thesis_design():
     """Two PSS tuned together at the thesis bounds and budget (80 x 80): damping at least the
-    thesis design's 0.2342 with an objective no worse than its 1017.45."""
+    thesis design's (0.2342) and an objective that removes at least 15 % of the thesis design's
+    excess over the open loop (1017.45 vs 999.79: the objective's floor is the open loop's DC
+    value, which no PSS moves, so a bound at the thesis value alone says little; measured:
+    1013.27, 24 % removed)."""
+    thesis, open_loop = _thesis_and_open_loop("eskom_2pss")
     p = ho.cases.load("eskom_2pss").problem("thesis")
     r = PBIL(population=80, generations=80, seed=0, progress=False).solve(p)
-    assert r.feasible and r.min_damping >= 0.2342 - 1e-6
-    assert r.objective <= 1017.45
+    assert r.feasible and r.min_damping >= thesis["min_damping"] - 1e-6
+    excess = thesis["objective"] - open_loop["objective"]
+    assert excess > 10  # (the premise: 17.66)
+    assert r.objective <= thesis["objective"] - 0.15 * excess
     assert len(r.controllers) == 2 and [c["loop"] for c in r.controllers] == ["pss1", "pss2"]
 
 
 @pytest.mark.slow
 def test_eskom_pss_governor_meets_the_thesis_design():
-    """PSS and governor together: damping >= 0.2141 with objective <= 999.79 (the thesis
-    design's 999.7933)."""
+    """PSS and governor together: damping at least the thesis design's (0.2141) with an
+    objective no larger than the open loop's own (999.7932927, the floor no controller moves
+    at DC; the thesis design is 1.2e-8 above it, measured: 2e-10 below it)."""
+    thesis, open_loop = _thesis_and_open_loop("eskom_pss_gov")
+    assert thesis["objective"] > open_loop["objective"]  # (the premise)
     p = ho.cases.load("eskom_pss_gov").problem("thesis")
     r = PBIL(population=80, generations=80, seed=0, polish=2, progress=False,
              polish_options={"processes": 1}).solve(p)
-    assert r.feasible and r.min_damping >= 0.2141 - 1e-6
-    assert r.objective <= 999.7933047725458
+    assert r.feasible and r.min_damping >= thesis["min_damping"] - 1e-6
+    assert r.objective <= open_loop["objective"]
 
 
 def test_eskom_thesis_damping_policy_maximises_damping():

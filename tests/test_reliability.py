@@ -4,11 +4,11 @@ Each test is named after the finding it covers (the attack that broke the old co
 
 import json
 import os
+import select
 import signal
 import stat
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
@@ -126,14 +126,18 @@ def test_out_that_is_not_a_regular_file_is_refused_before_the_run(capsys, tmp_pa
         assert (tmp_path / "real.json").read_text() == "{}"
 
 
-def test_out_in_a_folder_that_cannot_be_written_fails_before_the_run(capsys, tmp_path):
-    t0 = time.perf_counter()
+def test_out_in_a_folder_that_cannot_be_written_fails_before_the_run(capsys, tmp_path,
+                                                                   monkeypatch):
+    from hinf_opt.solvers import pbil
+
+    started = []  # the run must not start at all (it would take minutes)
+    monkeypatch.setattr(pbil.PBIL, "solve", lambda self, *a, **k: started.append(1))
     for bad, needle in (("/proc/r.json", "cannot create a file in /proc"),
                         (tmp_path / "no_such_dir" / "r.json", "does not exist")):
         code, out, err = run(capsys, "tune", "smib", "--solver", "pbil", "--generations",
                              "100000", "--quiet", "--out", bad)
         assert code == 2 and needle in err and out == ""
-    assert time.perf_counter() - t0 < 60  # (a 100000-generation run would take minutes)
+    assert started == []
 
 
 def test_temporary_file_is_unique_and_a_planted_symlink_is_never_followed(tmp_path, monkeypatch,
@@ -309,27 +313,40 @@ def test_resume_refuses_a_finished_run_a_changed_model_and_conflicting_settings(
     assert json.loads(f.read_text()) == d
 
 
-def _interrupt_after(solve, seconds):
-    """Run ``solve()`` and deliver SIGINT to this process after ``seconds`` (a real signal,
-    as Ctrl+C sends it)."""
-    t = threading.Timer(seconds, lambda: os.kill(os.getpid(), signal.SIGINT))
-    t.start()
-    try:
-        return solve()
-    finally:
-        t.cancel()
-
-
-def test_ctrl_c_during_a_serial_multistart_ends_it_and_is_not_reported_as_a_failed_start(wscc):
+def test_ctrl_c_during_a_serial_multistart_ends_it_and_is_not_reported_as_a_failed_start(
+        wscc, monkeypatch):
     """Before: the KeyboardInterrupt raised inside a CasADi callback became IPOPT's
-    NonIpopt_Exception_Thrown, the start was reported as failed and the run went on."""
+    NonIpopt_Exception_Thrown, the start was reported as failed and the run went on.
+
+    Driven by events, not a clock: after start 2 has finished (the multistart's checkpoint
+    callback), a real SIGINT (as Ctrl+C sends it) is delivered from inside the third call of
+    the NLP's mode-constraint callback, i.e. inside IPOPT, during start 3."""
+    from hinf_opt.modes import ModeRows
+
+    k = 2
+    state = {"finished": 0, "calls": 0, "sent": False}
+    eval_rows = ModeRows.eval
+
+    def eval_then_interrupt(self, arg):
+        if state["finished"] == k and not state["sent"]:
+            state["calls"] += 1
+            if state["calls"] == 3:
+                state["sent"] = True
+                os.kill(os.getpid(), signal.SIGINT)
+        return eval_rows(self, arg)
+
+    def finished(build):
+        state["finished"] += 1
+
+    monkeypatch.setattr(ModeRows, "eval", eval_then_interrupt)
     ms = IpoptMultistart(starts=30, seed=0, processes=1)
     with interrupts.handling():
-        r = _interrupt_after(lambda: ms.solve(wscc), 4.0)
+        r = ms.solve(wscc, checkpoint=finished)
+    assert state["sent"] and state["finished"] == k  # the signal came during start k + 1
     assert r.status == "interrupted" and r.extra["stop_reason"] == "interrupted"
-    assert 1 <= len(r.history) < 31
+    assert len(r.history) == k and [h["start"] for h in r.history] == list(range(k))
     assert not any(h["ipopt_status"] == "NonIpopt_Exception_Thrown" for h in r.history)
-    assert r.checkpoint["kind"] == "ipopt" and len(r.checkpoint["outcomes"]) == len(r.history)
+    assert r.checkpoint["kind"] == "ipopt" and len(r.checkpoint["outcomes"]) == k
 
 
 def test_ipopt_resume_skips_the_finished_starts_and_gives_the_same_result(smib_problem):
@@ -427,6 +444,21 @@ def test_multistart_sigterm_with_worker_processes_then_resume_is_identical(tmp_p
     assert strip_timing(json.loads(out.read_text())) == strip_timing(json.loads(ref.read_text()))
 
 
+def _wait_ended(fds, timeout):
+    """Those of the pidfds ``fds`` whose process ended within ``timeout`` seconds: `select`
+    wakes at each end (an event, not a pause; the timeout is only a deadline)."""
+    ended, left = set(), set(fds)
+    deadline = time.monotonic() + timeout
+    while left:
+        rest = deadline - time.monotonic()
+        if rest <= 0:
+            break
+        ready, _, _ = select.select(list(left), [], [], rest)
+        ended |= set(ready)
+        left -= set(ready)
+    return ended
+
+
 def _children(pid):
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as f:
@@ -459,11 +491,15 @@ def test_killing_the_parent_leaves_no_workers_and_no_broken_pipe_tracebacks(tmp_
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_for(lambda: (read_status(out) or {}).get("status") == "running", proc=p)
     workers = wait_for(lambda: _children(p.pid), proc=p)
-    p.kill()
-    _, err = _communicate(p, 60)
-    time.sleep(1.0)
-    alive = [w for w in workers if os.path.exists(f"/proc/{w}")
-             and "Z" not in open(f"/proc/{w}/stat").read().split()[2]]
+    fds = [os.pidfd_open(w) for w in workers]  # readable once the process has ended
+    try:
+        p.kill()
+        _, err = _communicate(p, 60)
+        ended = _wait_ended(fds, 60)
+        alive = [w for w, fd in zip(workers, fds) if fd not in ended]
+    finally:
+        for fd in fds:
+            os.close(fd)
     assert alive == [] and "BrokenPipeError" not in err and "Traceback" not in err
     # the periodic checkpoint survives the crash and the run resumes from it
     assert Result.load(out).status == "running"
