@@ -22,10 +22,12 @@ held (a *held mode*) when a term with ``exclude_fixed=True`` covers it and
 1. at its open-loop place it violates a `Damping` or `Stable` term of its model,
 2. its shift bound is at most `MOVE_TOL` (1e-3) of the median mode's: scale-free, since both
    are shifts of the same loop plant under the same controllers,
-3. the shift bound, and the largest displacement seen in sampled closed loops (``x0``, 64
-   random designs, every parameter at each bound), are less than the distance the term needs
-   it to move (its real part past ``-margin``, or to the damping floor's line or out of the
-   band): no design within the bounds meets the term, and
+3. the largest displacement seen in sampled closed loops (``x0``, 64 random designs, every
+   parameter at each bound) is less than the distance the term needs it to move (its real
+   part past ``-margin``, or to the damping floor's line or out of the band): no sampled
+   design meets the term (the first-order bound, a sum of per-loop maxima, is larger: on the
+   perturbed reference modes of generated 2..6-machine models it is 1.4..7 times the sampled
+   displacement, which is 0.08..0.6 of the need), and
 4. it stays apart from every other closed-loop mode in those sampled designs (the closest
    other mode at least twice as far as its own displacement): its closed-loop eigenvalue is
    the one nearest its open-loop place, within a radius (`HeldMode.radius`: `SAFETY` (4)
@@ -410,7 +412,7 @@ def find_held_modes(problem) -> dict[str, list[HeldMode]]:
             ratio = ana.shift[i] / ana.median_shift if ana.median_shift > 0 else \
                 (0.0 if ana.shift[i] == 0 else math.inf)
             need = min(needs[id(c)] for c in violated)
-            unmovable = ratio <= MOVE_TOL and ana.shift[i] < need  # tests 2 and 3
+            unmovable = ratio <= MOVE_TOL  # test 2 (test 3 on the sampled designs below)
             if not naming and not unmovable:
                 continue
             if samples is None:
@@ -445,9 +447,9 @@ def find_held_modes(problem) -> dict[str, list[HeldMode]]:
                 raise ModelError(
                     f"model '{m.name}': the mode {lam:.6g} (damping {damping_of(lam):.4g}) "
                     f"violates {c.describe()} and no controller of the loops' structures "
-                    f"moves it enough (at most {_fmt(ana.shift[i])} within the bounds, "
-                    f"{_fmt(need)} needed); pass exclude_fixed=True (or exclude=) to leave it "
-                    "out (it is then listed in the result)")
+                    f"moves it enough (by {_fmt(d_max)} at most in {len(samples)} sampled "
+                    f"designs, {_fmt(need)} needed); pass exclude_fixed=True (or exclude=) to "
+                    "leave it out (it is then listed in the result)")
             if naming:
                 kind = "named"
             elif ana.gain[i] <= 1e-9 * ana.gain_scale:
@@ -463,9 +465,10 @@ def find_held_modes(problem) -> dict[str, list[HeldMode]]:
 
 
 def _why(kind, lam, ana, i, ratio, d_max, n_samples, need, naming) -> str:
-    move = (f"within the parameter bounds the loops move it by at most {_fmt(ana.shift[i])} "
-            f"(first order; {_fmt(d_max)} in {n_samples} sampled designs), {_fmt(ratio)} of "
-            f"the median mode's {_fmt(ana.median_shift)}, and the term needs {_fmt(need)}")
+    move = (f"the loops move it by {_fmt(d_max)} at most in {n_samples} sampled designs (the "
+            f"term needs {_fmt(need)}); its first-order shift over the parameter bounds, "
+            f"{_fmt(ana.shift[i])}, is {_fmt(ratio)} of the median mode's "
+            f"{_fmt(ana.median_shift)}")
     rel_res = ana.residue[i] / max(np.max(ana.residue[np.isfinite(ana.residue)]), 1e-300)
     rel_gain = ana.gain[i] / max(ana.gain_scale, 1e-300)
     if kind == "named":
@@ -474,7 +477,7 @@ def _why(kind, lam, ana, i, ratio, d_max, n_samples, need, naming) -> str:
         return (f"every controller of the loops' structures has a zero at s = {lam:.3g} "
                 f"(K(s) = 0 there for all parameters, e.g. a washout's zero at s = 0), so the "
                 f"closed loop keeps this eigenvalue; " + move)
-    return (f"no controller of the loops' structures moves it: " + move +
+    return ("no controller of the loops' structures moves it: " + move +
             f"; its residue in the loops is {_fmt(rel_res)} of the largest and the "
             f"controllers' gain there {_fmt(rel_gain)} of their largest at a mode")
 

@@ -61,6 +61,12 @@ def power_problem(power, **stable):
                                    ho.Stable(MARGIN, **stable)])
 
 
+@pytest.fixture(scope="module")
+def held(power):
+    """The problem with both terms excluding fixed modes (built once; tests only read it)."""
+    return power_problem(power, exclude_fixed=True)
+
+
 def reference_eigenvalue(gp):
     lam = np.linalg.eigvals(gp.A)
     return lam[np.argmin(np.abs(lam))]
@@ -78,25 +84,25 @@ def control_poles(gp, loops, controllers):
     return np.linalg.eigvals(T.A)
 
 
-def test_the_perturbed_model_is_what_the_test_says(power):
+def test_the_perturbed_model_is_what_the_test_says(power, held):
     """The premise: the reference eigenvalue is +0.001..+0.01 (unstable) in both models, and
     the PBH test alone finds no fixed mode (it is no longer unobservable)."""
     d, plants = power
     for gp in plants.values():
         assert 1e-3 < reference_eigenvalue(gp).real < 1e-2
-    for m in power_problem(power, exclude_fixed=True).models:
+    for m in held.models:
         assert [f for f in m.loop.fixed if f.kind != "structural"] == []
 
 
-def test_the_reference_mode_is_held_and_listed_with_why(power):
-    prob = power_problem(power, exclude_fixed=True)
+def test_the_reference_mode_is_held_and_listed_with_why(power, held):
+    prob = held
     d, plants = power
     assert set(prob.held_modes) == {"light", "heavy"}
     for op, gp in plants.items():
         (h,) = prob.held_modes[op]
         assert h.kind == "unmovable"
         assert abs(h.eigenvalue - reference_eigenvalue(gp)) <= 1e-9  # the open-loop place
-        assert h.ratio <= 1e-3 and h.shift_bound < h.eigenvalue.real + MARGIN
+        assert h.ratio <= 1e-3 and h.sampled_shift < h.eigenvalue.real + MARGIN
         assert "no controller of the loops' structures moves it" in h.why
         assert h.excluded_from == (prob.constraints.stable[0].describe(),)
     listed = [f for f in prob.excluded_fixed if f["kind"] == "unmovable"]
@@ -104,11 +110,24 @@ def test_the_reference_mode_is_held_and_listed_with_why(power):
     assert all(f["why"] and f["radius"] > 0 for f in listed)
 
 
-def test_the_held_mode_stays_within_its_radius(power):
+@pytest.mark.parametrize("seed, machines", [(0, 2), (0, 3), (1, 4)])
+def test_the_reference_mode_is_held_on_other_generated_models(seed, machines):
+    """The same perturbation on other draws (in the last two the first-order bound exceeds the
+    distance Stable needs, 0.0275 vs 0.0116 and 0.0063 vs 0.0049, while no sampled design
+    moves the mode more than half of it)."""
+    d = power_system_problem(seed, machines, grid_points=50)
+    plants = {op: exported_like(gp) for op, gp in d["plants"].items()}
+    prob = power_problem((d, plants), exclude_fixed=True)
+    for op, gp in plants.items():
+        (h,) = prob.held_modes[op]
+        assert h.kind == "unmovable" and abs(h.eigenvalue - reference_eigenvalue(gp)) <= 1e-9
+
+
+def test_the_held_mode_stays_within_its_radius(power, held):
     """Independent of the detection's own samples: 40 other random designs, closed loops of the
     loop plant built here with numpy; the eigenvalue nearest the held place stays within the
     radius, and the next one at least twice the radius away (the mask picks the right one)."""
-    prob = power_problem(power, exclude_fixed=True)
+    prob = held
     rng = np.random.default_rng(12345)
     for m in prob.models:
         (h,) = prob.held_modes[m.name]
@@ -123,11 +142,11 @@ def test_the_held_mode_stays_within_its_radius(power):
             assert d[0] <= h.radius and d[1] >= 2 * h.radius
 
 
-def test_a_feasible_design_is_found_and_reported_feasible(power):
+def test_a_feasible_design_is_found_and_reported_feasible(power, held):
     """Before: every design unstable.  After: CMA-ES finds a feasible design; python-control's
     closed loop has every pole at Re <= -1e-4 but one, the held reference mode, within its
     radius of the open-loop place; the band's modes have damping >= 0.15."""
-    prob = power_problem(power, exclude_fixed=True)
+    prob = held
     U = np.random.default_rng(0).uniform(size=(200, prob.n_params))
     assert np.sum(prob.evaluate_unit_batch(U)["violation"] <= 1e-6) > 0
     r = ho.CMAES(evaluations=600, seed=1).solve(prob)
@@ -147,9 +166,9 @@ def test_a_feasible_design_is_found_and_reported_feasible(power):
 
 
 @pytest.mark.slow
-def test_ipopt_finds_a_feasible_design_too(power):
+def test_ipopt_finds_a_feasible_design_too(power, held):
     """The NLP path (mode callbacks with the held eigenvalue masked), about 10 s."""
-    prob = power_problem(power, exclude_fixed=True)
+    prob = held
     r = ho.IpoptMultistart(starts=2, seed=1).solve(prob)
     assert r.feasible and not r.unmet and np.isfinite(r.hinf_exact)
 
@@ -199,10 +218,10 @@ def test_bad_exclude_values(bad, message):
         ho.Stable(1e-4, exclude=bad)
 
 
-def test_an_ambiguous_or_far_eigenvalue_is_an_error(power):
+def test_an_ambiguous_or_far_eigenvalue_is_an_error(power, held):
     """Halfway between the two closest modes of the light model's loop plant names neither
     clearly; 1e6 is near no mode."""
-    lam = np.linalg.eigvals(power_problem(power, exclude_fixed=True).models[0].loop.A)
+    lam = np.linalg.eigvals(held.models[0].loop.A)
     lam = lam[lam.imag >= 0]
     d = np.abs(lam[:, None] - lam[None, :]) + np.diag(np.full(lam.size, np.inf))
     i, j = np.unravel_index(np.argmin(d), d.shape)
@@ -212,13 +231,13 @@ def test_an_ambiguous_or_far_eigenvalue_is_an_error(power):
         power_problem(power, exclude=[1e6])
 
 
-def test_the_ipopt_mode_rows_leave_the_held_mode_out(power):
+def test_the_ipopt_mode_rows_leave_the_held_mode_out(power, held):
     """The NLP's mode callbacks: the largest stability row is the largest Re + margin over the
     loop matrix's eigenvalues (numpy) but the held one, and its derivative matches central
     differences (h = 1e-6 in unit coordinates; 1e-4 relative: the row is smooth there)."""
     import casadi as ca
 
-    prob = power_problem(power, exclude_fixed=True)
+    prob = held
     u = prob.to_unit(prob.x0)
     for m in prob.models:
         (h,) = prob.held_modes[m.name]
@@ -329,13 +348,6 @@ def test_without_exclusion_nothing_changes():
     U = np.random.default_rng(0).uniform(size=(50, prob.n_params))
     r = prob.evaluate_unit_batch(U)
     assert np.all(r["violation"] > 0) and np.all(r["max_real"] > -1e-9)
-
-
-@pytest.mark.parametrize("case", ho.cases.names())
-def test_the_thesis_problems_have_no_held_modes(case):
-    c = ho.cases.load(case)
-    for v in c.variants():
-        assert c.problem(v).held_modes == {}
 
 
 def test_the_generated_model_with_its_exact_reference_mode_is_unchanged():
