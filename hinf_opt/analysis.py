@@ -179,6 +179,8 @@ def hinf_norm(A, B, C, D, band: tuple[float, float] | None = None, *, tol: float
     n = A.shape[0] if A.size else 0
     if n and check_stable:
         _check_stable(np.linalg.eigvals(A))
+    if n:
+        A, B, C = balance_ss(A, B, C)
     if band is None:
         if n == 0:
             s = np.linalg.svd(D, compute_uv=False)
@@ -192,6 +194,21 @@ def hinf_norm(A, B, C, D, band: tuple[float, float] | None = None, *, tol: float
     if not (0 <= w1 < w2):
         raise ModelError(f"band must satisfy 0 <= w1 < w2, got {band}")
     return _band_norm(A, B, C, D, w1, w2, tol)
+
+
+def balance_ss(A, B, C):
+    """``(D^-1 A D, D^-1 B, C D)`` with D diagonal (powers of 2: exact) balancing A, the same
+    transfer function: a companion-form controller makes ||A|| of a closed loop 1e15 where
+    the balanced one is 1e3, and ab13dd (called without its own equilibration) and the
+    Hamiltonian iteration lose digits on the unbalanced form."""
+    import scipy.linalg
+
+    A = np.asarray(A, float)
+    if A.shape[0] == 0:
+        return A, B, C
+    _, (sc, _perm) = scipy.linalg.matrix_balance(A, permute=False, separate=True)
+    return (A * (1.0 / sc)[:, None] * sc[None, :], np.asarray(B, float) / sc[:, None],
+            np.asarray(C, float) * sc[None, :])
 
 
 def _svmax_at(A, B, C, D, w):

@@ -228,9 +228,10 @@ class Problem:
             for f in m.loop.fixed:
                 lam = f.eigenvalue
                 where = (f"model '{m.name}': fixed mode {lam.real:.6g}{lam.imag:+.6g}j "
-                         f"({f.kind}" + (f", states {', '.join(f.states[:4])}"
-                                         f"{'...' if len(f.states) > 4 else ''}" if f.states else
-                                         f", PBH measure {f.measure:.2g}") + ")")
+                         + (f"(x{f.multiplicity}) " if f.multiplicity > 1 else "")
+                         + f"({f.kind}" + (f", states {', '.join(f.states[:4])}"
+                                           f"{'...' if len(f.states) > 4 else ''}" if f.states
+                                           else f", PBH measure {f.measure:.2g}") + ")")
                 excl_by = []  # terms the mode would violate, had they not excluded it
                 for c in d_terms:
                     inband = c.band is None or c.band[0] <= abs(lam.imag) <= c.band[1]
@@ -593,8 +594,9 @@ class Problem:
         for m in self.models:
             for f in m.loop.fixed:
                 if f.kind != "structural":
-                    lines.append(f"  model {m.name}: fixed mode {f.eigenvalue:.4g} ({f.kind}, "
-                                 f"PBH {f.measure:.2g})")
+                    lines.append(f"  model {m.name}: fixed mode {f.eigenvalue:.4g} "
+                                 + (f"x{f.multiplicity} " if f.multiplicity > 1 else "")
+                                 + f"({f.kind}, PBH {f.measure:.2g})")
         return "\n".join(lines)
 
     def __repr__(self):

@@ -22,10 +22,10 @@ import numpy as np
 
 from .analysis import hinf_norm
 from .errors import UnstableClosedLoopError
-from .modes import _deflate, _pbh, damping_of
+from .modes import _balance, damping_of, split_hidden
 
 __all__ = ["report", "make_result", "unmet_constraints", "controller_dicts",
-           "problem_settings", "CERTIFY_TOL"]
+           "problem_settings", "damping_rows", "CERTIFY_TOL"]
 
 CERTIFY_TOL = 1e-3
 
@@ -53,36 +53,55 @@ def controller_dicts(problem, theta) -> list[dict]:
 
 def _axis_tol(A, lam):
     """How close to the imaginary axis an eigenvalue counts as on it: 1e-9 relative to its
-    modulus, or 100 eps ||A|| (the accuracy of a computed eigenvalue), whichever is larger."""
+    modulus, or 100 eps ||A_b||_1 (the accuracy of a computed eigenvalue), whichever is
+    larger, where A_b is A balanced by a diagonal similarity, as LAPACK balances it before
+    computing eigenvalues: the raw norm of a closed loop with a companion-form controller can
+    be 1e15 (a pole at -0.1 would count as on the axis) where the balanced one is 1e3."""
+    Ab = _balance(np.asarray(A, float), np.zeros((A.shape[0], 0)), np.zeros((0, A.shape[0])))[0]
     return np.maximum(1e-9 * np.maximum(1.0, np.abs(lam)),
-                      100 * np.finfo(float).eps * np.linalg.norm(A, 1))
+                      100 * np.finfo(float).eps * np.linalg.norm(Ab, 1))
 
 
-def _channel_norm(cl, term, band=None, tol=1e-6):
-    """Exact norm of a closed-loop channel.  Unstable modes that are uncontrollable from the
-    channel's input or unobservable from its output (e.g. an excluded fixed reference mode) do
-    not appear in its transfer function: they are split off first; any other unstable mode
-    makes the norm infinite."""
+def _take(pool, mu):
+    """Remove from ``pool`` (a list of eigenvalues) the one that matches ``mu``; False if none
+    does (1e-5 relative, as `_max_real_excluding`)."""
+    if not pool:
+        return False
+    d = np.abs(np.array(pool) - mu)
+    j = int(np.argmin(d))
+    if d[j] <= 1e-5 * max(1.0, abs(mu)):
+        pool.pop(j)
+        return True
+    return False
+
+
+def _excluded_eigenvalues(problem, model) -> list:
+    """The excluded fixed modes of a model, one entry per copy."""
+    return [complex(*f["eigenvalue"]) for f in problem.excluded_fixed if f["model"] == model
+            for _ in range(int(f.get("multiplicity", 1)))]
+
+
+def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
+    """Exact norm of a closed-loop channel; infinite unless every closed-loop mode on or right
+    of the imaginary axis (weights' states included) is one of the fixed modes a term
+    ``excluded`` (the design is otherwise internally unstable, whatever the channel's transfer
+    function) and those do not appear in the channel's transfer function: the modes
+    uncontrollable from its inputs or unobservable from its outputs are split off first
+    (`hinf_opt.modes.split_hidden`, scale-free), the rest must be stable."""
     ch = cl.channel((term.inputs, term.outputs))
     A, B, C, D = ch.A, ch.B, ch.C, ch.D
     if A.size:
         lam = np.linalg.eigvals(A)
         bad = lam[lam.real >= -_axis_tol(A, lam)]  # on (numerically at) the axis, or beyond
         if bad.size:
-            unobs, unctrl = [], []
-            for mu, (c, o) in zip(bad, _pbh(A, B, C, bad)):
-                if o <= tol:
-                    unobs.append(complex(mu))
-                elif c <= tol:
-                    unctrl.append(complex(mu))
-                else:
-                    return math.inf, None
-            A, B, C = _deflate(A, B, C, unobs, left=False)
-            A, B, C = _deflate(A, B, C, unctrl, left=True)
+            pool = list(excluded)
+            if not all(_take(pool, mu) for mu in bad):
+                return math.inf, None  # an unstable mode no term excludes
+            A, B, C, _ = split_hidden(A, B, C, tol)
             if A.size:
                 lam = np.linalg.eigvals(A)
                 if np.any(lam.real >= -_axis_tol(A, lam)):
-                    return math.inf, None
+                    return math.inf, None  # an excluded fixed mode the channel sees
     try:
         r = hinf_norm(A, B, C, D, band)
     except UnstableClosedLoopError:
@@ -123,9 +142,10 @@ def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict
             cl = cls[mname]
             w = t.grid
             sampled = float(np.max(cl.sigma_max(w, (t.inputs, t.outputs)))) * t.weight
-            exact, peak = _channel_norm(cl, t)
+            excl = _excluded_eigenvalues(problem, mname)
+            exact, peak = _channel_norm(cl, t, excluded=excl)
             exact = exact * t.weight if math.isfinite(exact) else math.inf
-            band, bpeak = _channel_norm(cl, t, (float(w[0]), float(w[-1])))
+            band, bpeak = _channel_norm(cl, t, (float(w[0]), float(w[-1])), excluded=excl)
             band = band * t.weight if math.isfinite(band) else math.inf
             row = {"term": t.name, "model": mname, "weight": t.weight, "sampled": sampled,
                    "exact": exact, "peak_frequency": peak, "band": band,
@@ -172,15 +192,11 @@ def term_norms(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> list[dict
 
 
 def _max_real_excluding(A, excluded, tol=1e-6):
-    """Largest real part of A's eigenvalues after removing (by value) the excluded ones."""
+    """Largest real part of A's eigenvalues after removing (by value) the excluded ones (one
+    entry per copy)."""
     lam = list(np.linalg.eigvals(A)) if A.size else []
     for mu in excluded:
-        if not lam:
-            break
-        d = np.abs(np.array(lam) - mu)
-        j = int(np.argmin(d))
-        if d[j] <= 1e-5 * max(1.0, abs(mu)):
-            lam.pop(j)
+        _take(lam, mu)
     return max((x.real for x in lam), default=-math.inf)
 
 
@@ -192,6 +208,7 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
         msg = ("the loop is ill-posed: I - P22(inf) K(inf) is singular (no unique loop "
                "solution at infinite frequency)")
         return {"objective": ev.objective, "min_damping": ev.min_damping,
+                "min_damping_all_modes": ev.min_damping, "damping": [],
                 "controller_max_real": ev.controller_max_real, "violation": ev.violation,
                 "feasible": False, "worst_mode": None, "hinf_exact": math.inf,
                 "peak_frequency": None, "hinf_band": math.inf, "band_peak_frequency": None,
@@ -204,9 +221,7 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
     full_max_real = -math.inf
     for m in problem.models:
         cl = problem.numeric_closed_loop(theta, m.name)
-        excluded = [complex(*f["eigenvalue"]) for f in problem.excluded_fixed
-                    if f["model"] == m.name]
-        mr = _max_real_excluding(cl.A, excluded)
+        mr = _max_real_excluding(cl.A, _excluded_eigenvalues(problem, m.name))
         full_max_real = max(full_max_real, mr)
         lam = problem.loop_eigenvalues(theta, m.name)
         z = damping_of(lam) if lam.size else np.ones(0)
@@ -231,12 +246,14 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
                      f"part {full_max_real:.4g}")
     if not finite and stable:
         unmet.append("an objective term has an infinite exact norm")
+    damping = damping_rows(problem, theta)
     certified = feasible and all(r["status"] == "ok" for r in norms)
     reasons = [f"{r['term']} on {r['model']}: {r['reason']}" for r in norms
                if r["status"] != "ok"]
     if not feasible:
         reasons.insert(0, "not feasible" + (": " + "; ".join(unmet) if unmet else ""))
     return {"objective": ev.objective, "min_damping": ev.min_damping,
+            "min_damping_all_modes": ev.min_damping, "damping": damping,
             "controller_max_real": ev.controller_max_real, "violation": ev.violation,
             "feasible": feasible,
             "worst_mode": None if ev.worst_mode is None else [ev.worst_mode.real,
@@ -247,6 +264,33 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
             "certified": bool(certified),
             "certification": {"tolerance": certify_tol, "certified": bool(certified),
                               "terms": norms, "reason": "; ".join(reasons)}}
+
+
+def damping_rows(problem, theta) -> list[dict]:
+    """Per damping constraint and model, the damping it constrains: the smallest damping ratio
+    of the loop modes it sees (those with |Im| in its band; fixed modes it excludes left out),
+    ``{"constraint", "model", "floor", "band", "min_damping" (None: no mode in the band),
+    "mode" ([re, im] of that mode), "met"}``.  `report`'s ``min_damping_all_modes`` is the
+    smallest over every loop mode, whatever the constraints."""
+    rows = []
+    for c in problem.constraints.damping:
+        for m in problem.models:
+            if c.models is not None and m.name not in c.models:
+                continue
+            lam = problem.loop_eigenvalues(theta, m.name)
+            if c.band is not None:
+                lam = lam[(np.abs(lam.imag) >= c.band[0]) & (np.abs(lam.imag) <= c.band[1])]
+            z = damping_of(lam) if lam.size else np.zeros(0)
+            ok = np.isfinite(z)
+            i = int(np.argmin(np.where(ok, z, np.inf))) if ok.any() else None
+            zmin = None if i is None else float(z[i])
+            rows.append({"constraint": c.describe(), "model": m.name, "floor": float(c.zeta),
+                         "band": None if c.band is None else [float(b) for b in c.band],
+                         "min_damping": zmin,
+                         "mode": None if i is None else [float(lam[i].real),
+                                                         abs(float(lam[i].imag))],
+                         "met": bool(zmin is None or zmin >= c.zeta - 1e-6)})
+    return rows
 
 
 def unmet_constraints(problem, theta, ev=None) -> list[str]:
@@ -362,7 +406,8 @@ def make_result(problem, theta, *, solver: str, status: str, message: str, evalu
         controllers=controller_dicts(problem, theta), objective=rep["objective"],
         hinf_exact=rep["hinf_exact"], peak_frequency=rep["peak_frequency"],
         hinf_band=rep["hinf_band"], band_peak_frequency=rep["band_peak_frequency"],
-        min_damping=rep["min_damping"], feasible=bool(rep["feasible"]),
+        min_damping=rep["min_damping"], min_damping_all_modes=rep["min_damping_all_modes"],
+        damping=rep["damping"], feasible=bool(rep["feasible"]),
         violation=rep["violation"], unmet=rep["unmet"], evaluations=int(evaluations),
         wall_time_s=float(wall_time_s), seed=seed,
         settings={"problem": problem_settings(problem), "solver": settings or {}},

@@ -93,6 +93,22 @@ class Result:
     #: fixed modes (no loop moves them) left out of a constraint on request
     fixed_modes: list = field(default_factory=list)
     checkpoint: dict | None = None
+    #: per damping constraint and model, the damping it constrains (the loop modes in its
+    #: band): ``{"constraint", "model", "floor", "band", "min_damping", "mode", "met"}``
+    damping: list = field(default_factory=list)
+    #: the smallest damping ratio over every loop mode (plant + controller states), whatever
+    #: the constraints' bands; ``min_damping`` is the same number (its older name)
+    min_damping_all_modes: float | None = None
+
+    def __post_init__(self):
+        if self.min_damping_all_modes is None:  # an older file: min_damping meant all modes
+            self.min_damping_all_modes = self.min_damping
+
+    def constrained_damping(self) -> dict | None:
+        """The damping row (see ``damping``) closest to its floor, or None without damping
+        constraints."""
+        rows = [d for d in self.damping if d.get("min_damping") is not None]
+        return min(rows, key=lambda d: d["min_damping"] - d["floor"]) if rows else None
 
     @property
     def x(self) -> np.ndarray:
@@ -156,13 +172,23 @@ class Result:
 
         return cls.from_dict(load_json(path, what="result file"), source=str(path))
 
+    def _damping_text(self) -> str:
+        d = self.constrained_damping()
+        allm = f"min damping (all loop modes) {self.min_damping_all_modes:.4f}"
+        if d is None:
+            return allm
+        band = "" if d.get("band") is None else \
+            f" in {d['band'][0]:.3g}..{d['band'][1]:.3g} rad/s"
+        return (f"damping{band} {d['min_damping']:.4f} (floor {d['floor']:g}"
+                f"{'' if d.get('met', True) else ', NOT MET'}); {allm}")
+
     def summary(self) -> str:
         lines = [f"{self.solver} on {self.problem}{'/' + self.variant if self.variant else ''}: "
                  f"{self.status} ({self.message})",
                  f"  objective {self.objective:.6g}   exact H-inf {self.hinf_exact:.6g}"
                  + (f" at {self.peak_frequency:.4g} rad/s" if self.peak_frequency is not None
                     else "")
-                 + f"   min damping {self.min_damping:.4f}   feasible {self.feasible}",
+                 + "   " + self._damping_text() + f"   feasible {self.feasible}",
                  f"  {self.evaluations} evaluations, {self.wall_time_s:.2f} s, seed {self.seed}"]
         for c in self.controllers:
             lines.append(f"  {c['loop']}: {c.get('text', c.get('structure'))}")
@@ -179,10 +205,12 @@ class Result:
 def compare(results) -> str:
     """A table of results side by side."""
     rows = [f"{'solver':18s} {'status':16s} {'objective':>11s} {'H-inf':>11s} {'peak w':>8s} "
-            f"{'min zeta':>9s} {'feas':>5s} {'evals':>8s} {'time s':>8s}"]
+            f"{'zeta/floor':>15s} {'zeta all':>9s} {'feas':>5s} {'evals':>8s} {'time s':>8s}"]
     for r in results:
         pw = "" if r.peak_frequency is None else f"{r.peak_frequency:.3g}"
+        d = r.constrained_damping()
+        zc = "-" if d is None else f"{d['min_damping']:.4f}/{d['floor']:g}"
         rows.append(f"{r.solver:18s} {r.status:16s} {r.objective:11.5g} {r.hinf_exact:11.5g} "
-                    f"{pw:>8s} {r.min_damping:9.4f} {str(r.feasible):>5s} {r.evaluations:8d} "
-                    f"{r.wall_time_s:8.2f}")
+                    f"{pw:>8s} {zc:>15s} {r.min_damping_all_modes:9.4f} {str(r.feasible):>5s} "
+                    f"{r.evaluations:8d} {r.wall_time_s:8.2f}")
     return "\n".join(rows)

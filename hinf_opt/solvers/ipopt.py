@@ -374,6 +374,14 @@ class IpoptMultistart:
                                 message=msg, evaluations=evals, wall_time_s=wall,
                                 seed=self.seed, settings=self.settings(), history=history,
                                 extra=extra)
+        if not r.feasible and (status in ("success", "acceptable") or
+                               status.startswith("feasible_")):
+            # the starts' feasibility is the compiled (sampled) check's; the Result's verdict
+            # (exact closed loop, every state) has the last word: no status may claim more
+            r.status = "infeasible"
+            r.message += (f"; the start ended {best['status']} feasible by the sampled "
+                          "constraints, but the verdict finds the design infeasible"
+                          + (f" ({r.unmet[0]})" if r.unmet else ""))
         r.checkpoint = checkpoint
         return r
 
