@@ -179,7 +179,7 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
     exact H-infinity peak of that channel (`ClosedLoop.hinf_norm`, slycot ab13dd) marked by a
     star and given in the legend (a peak at DC is drawn at the left edge with a '<').  The
     sampling grid of the tuning objective is shaded, with a rug of its points.  ``bound``
-    (e.g. `hinf_opt.reference.full_order_bound`'s verified level) is a horizontal line.
+    (a verified lower bound, e.g. `hinf_opt.reference.lower_bound`'s) is a horizontal line.
 
     ``weights``: ``{name: weight TF}`` draws ``1/|W(j w)|`` on each panel; a key that is one of
     the channel's performance outputs (as `weights_by_output` gives, values ``TF`` or
@@ -235,7 +235,7 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
             ax.loglog(omega, 1.0 / wr, color="k", ls=":", lw=1.4, label=f"1/|{lab}|")
         if bound is not None:
             ax.axhline(bound, color="k", lw=1.0, ls="-.", zorder=1.5,
-                       label=f"full-order bound {bound:.4g}")
+                       label=f"lower bound {bound:.4g} (any controller)")
         _grid_marks(ax, grid)
         ax.set_title(f"channel {ch.name}: singular values")
         ax.set_xlabel("frequency (rad/s)")

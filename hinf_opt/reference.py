@@ -3,7 +3,14 @@
 - `lead_lag_pss`: the classical phase-compensation (lead-lag) PSS of the thesis' App. A, designed
   at the dominant (least-damped electromechanical) mode of one loop;
 - `full_order_bound`: the full-order H-infinity controller of `control.hinfsyn` (SLICOT sb10ad)
-  on chosen channels, always verified by the closed-loop norm its own controller reaches;
+  on chosen channels, always verified by the closed-loop norm its own controller reaches.
+  That level is what one (centralised, full-order) controller demonstrably reaches: an
+  estimate *from above* of the full-order optimum, and so no bound on anything a
+  fixed-structure design reaches (sb10ad's gamma iteration, the regularisation and the
+  residualised fast poles can leave it far above the optimum);
+- `lower_bound`: a verified lower bound on every controller's sampled objective and exact
+  norm (any structure, any order): at each frequency, the part of P11 that no P12 X P21
+  can cancel (Parrott);
 - `loop_plant`: the plant one loop sees (its controls -> its measurements) with the other loops
   closed, the transfer function both designs (and `hinf_opt.plots.loop_plots`) start from.
 
@@ -27,7 +34,8 @@ from .modes import structural_loop_states
 from .errors import ModelError, UnstableClosedLoopError
 from .systems import GeneralizedPlant, Plant
 
-__all__ = ["loop_plant", "mode_residues", "lead_lag_pss", "full_order_bound"]
+__all__ = ["loop_plant", "mode_residues", "lead_lag_pss", "full_order_bound", "lower_bound",
+           "channel_lower_bound"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -658,8 +666,10 @@ def full_order_bound(system, channels=None, loops=None, *, eps: float = 1e-3,
     *unregularised* channel, and when it exceeds the claim by more than ``rtol``, single
     syntheses at fixed gamma (sb10ad job 4) are bisected between the claim and the verified
     level, keeping the controller with the smallest verified norm.  ``verified`` is what a
-    full-order controller demonstrably reaches (an upper estimate of the full-order optimum,
-    itself a lower bound for any fixed-structure controller on that channel).
+    full-order controller demonstrably reaches: an upper estimate of the full-order optimum
+    (which is itself a lower bound for any fixed-structure controller on that channel), so
+    ``verified`` bounds nothing a fixed-structure design reaches; for a verified lower bound
+    see `lower_bound`.
 
     When D12 lacks column rank (a control reaching no performance output directly) or D21
     lacks row rank, ``eps`` * u is added to the performance outputs / ``eps`` * v noise to the
@@ -709,3 +719,80 @@ def _single(channels) -> bool:
     from .analysis import _is_single
 
     return _is_single(channels)
+
+
+def lower_bound(problem, grid=None) -> dict:
+    """A lower bound on the objective of ``problem`` (a `hinf_opt.Problem`) that holds for
+    every controller from the loops' measurements to their controls, whatever its structure
+    or order (centralised too), and so for every design's sampled objective on ``grid``
+    (default: each objective term's own grid) and its exact norm.
+
+    At each frequency the closed loop is ``T = P11 + P12 X P21`` with ``X = K (I - P22
+    K)^-1`` (the loops' controls and measurements only), and ``min over X of ||P11 + P12 X
+    P21|| = max(||N12^H P11||, ||P11 N21||)`` (Parrott), N12 spanning the left null space of
+    P12 (the performance directions no control reaches: at least nz - nu of them) and N21 the
+    right null space of P21 (the disturbance directions no measurement sees).  Only those
+    structural null spaces are used (the nz - nu smallest left singular vectors of P12, the
+    nw - ny smallest right ones of P21), so the bound does not rest on a rank decision; it is
+    0 where the loops have as many controls as performance outputs and as many measurements
+    as disturbances.  Times each term's weight, maximised over the grid, the terms and the
+    models.
+
+    Returns ``{"value", "term", "model", "frequency"}`` (``value`` 0 and the rest None when
+    no term has a structural null space)."""
+    best = {"value": 0.0, "term": None, "model": None, "frequency": None}
+    for m in problem.models:
+        for t in problem.objective_terms:
+            if t.models is not None and m.name not in t.models:
+                continue
+            v, wk = _parrott(m.plant, m.P, t.inputs, t.outputs,
+                             t.grid if grid is None else grid)
+            if v * t.weight > best["value"]:
+                best = {"value": float(v * t.weight), "term": t.name, "model": m.name,
+                        "frequency": wk}
+    return best
+
+
+def channel_lower_bound(gp, loops, channels, grid) -> float:
+    """`lower_bound` of the channels (max over them) of a generalised plant with loops, on
+    ``grid`` (rad/s)."""
+    from .closed_loop import reduced_blocks
+
+    P = reduced_blocks(gp, list(loops))
+    chs = [channels] if isinstance(channels, (Channel, dict)) or _single(channels) else channels
+    return max((_parrott(gp, P, c.inputs, c.outputs, grid)[0]
+                for c in map(Channel.coerce, chs)), default=0.0)
+
+
+def _parrott(gp, P, inputs, outputs, grid) -> tuple[float, float | None]:
+    """max over ``grid`` of Parrott's bound (see `lower_bound`) on inputs -> outputs of the
+    reduced blocks ``P``, and its frequency."""
+    from .systems import _freqresp
+
+    A, B1, B2, C1, C2, D11, D12, D21, _ = (np.asarray(x, float) for x in P)
+    iw = gp.exogenous_index(inputs)
+    iz = gp.performance_index(outputs)
+    nw, nz, nu, ny = len(iw), len(iz), B2.shape[1], C2.shape[0]
+    if nz <= nu and nw <= ny:
+        return 0.0, None
+    w = np.asarray(grid, float).ravel()
+    H = _freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
+                  np.block([[D11[np.ix_(iz, iw)], D12[iz]],
+                            [D21[:, iw], np.zeros((ny, nu))]]), w)
+    ok = np.all(np.isfinite(H), axis=(1, 2))  # not on a pole of the plant
+    H, w = H[ok], w[ok]
+    if not w.size:
+        return 0.0, None
+    P11, P12, P21 = H[:, :nz, :nw], H[:, :nz, nw:], H[:, nz:, :nw]
+    v = np.zeros(w.size)
+    if nz > nu:
+        N12 = (np.linalg.svd(P12, full_matrices=True)[0][:, :, nu:] if nu else
+               np.broadcast_to(np.eye(nz), (w.size, nz, nz)))
+        v = np.maximum(v, np.linalg.svd(np.conj(np.swapaxes(N12, 1, 2)) @ P11,
+                                        compute_uv=False)[:, 0])
+    if nw > ny:
+        N21 = (np.conj(np.swapaxes(np.linalg.svd(P21, full_matrices=True)[2][:, ny:, :], 1, 2))
+               if ny else np.broadcast_to(np.eye(nw), (w.size, nw, nw)))
+        v = np.maximum(v, np.linalg.svd(P11 @ N21, compute_uv=False)[:, 0])
+    k = int(np.argmax(v))
+    return float(v[k]), float(w[k])

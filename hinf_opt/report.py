@@ -316,7 +316,9 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
     ``grid`` (rad/s).  ``results_or_designs``: a list of `Result` or ``{label: [controller per
     loop] or Result}``.  ``thesis=True`` (or a list of names) adds the case's thesis controller
     sets; ``bound`` (a number or `hinf_opt.reference.full_order_bound`'s dict) is shown as the
-    full-order level.  ``min_damping`` overrides the variant's floor (None: no floor).
+    level a full-order controller reaches (a reference, never drawn as a bound: it estimates
+    the full-order optimum from above).  The line drawn on the singular values is the verified
+    lower bound for any controller (`hinf_opt.reference.lower_bound`), when positive.  ``min_damping`` overrides the variant's floor (None: no floor).
     ``figures``: True (all), False (tables only) or a list of names from `FIGURES`.
 
     Per design: the objective on the grid, the exact H-infinity norm with its peak frequency
@@ -371,7 +373,16 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
         d.damp = d.row["eigenvalues"]
     open_rows = design_rows(gp, loops, {hp.OPEN_LOOP: hp._zero_controllers(loops)}, chs, w,
                             floor)[hp.OPEN_LOOP]
-    bound_v = bound.get("verified") if isinstance(bound, dict) else bound
+    # the full-order level is what one centralised full-order controller reaches (an upper
+    # estimate of the full-order optimum): shown as a number, never drawn as a bound; the line
+    # drawn is the verified lower bound for any controller (hinf_opt.reference.lower_bound)
+    full_v = bound.get("verified") if isinstance(bound, dict) else bound
+    from .reference import channel_lower_bound
+
+    try:
+        lower_v = channel_lower_bound(gp, loops, chs, w)
+    except (ModelError, np.linalg.LinAlgError):
+        lower_v = 0.0
 
     figs = {}
     weights = None
@@ -382,7 +393,7 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
             weights = None
     if "sigma" in fig_names:
         figs["sigma"] = hp.sigma_plot(gp, loops, ctrl, chs, grid=w, weights=weights,
-                                      bound=bound_v)
+                                      bound=lower_v if lower_v > 0 else None)
     if "eigenvalues" in fig_names:
         figs["eigenvalues"] = hp.eig_map(gp, loops, ctrl, zeta_min=floor)
     if "loops" in fig_names:
@@ -421,8 +432,12 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
         f"no controller: objective {_num(open_rows['objective'])}, min damping "
         f"{_num(open_rows['min_damping'], 5)}",
     ]
-    if bound_v is not None:
-        setting.append(f"full-order H-infinity level (verified): {_num(bound_v)}")
+    if lower_v > 0:
+        setting.append(f"lower bound for any controller on the grid (verified, Parrott): "
+                       f"{_num(lower_v)}")
+    if full_v is not None:
+        setting.append(f"a full-order H-infinity controller (hinfsyn, centralised, no damping "
+                       f"floor) reaches {_num(full_v)}: a reference design, not a bound")
     notes = [
         "objective (grid): max over the channels of the largest singular value on the grid;",
         "H-inf exact: slycot ab13dd on the closed loop, with its peak frequency; H-inf band: "

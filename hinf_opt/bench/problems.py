@@ -225,7 +225,9 @@ def references(name: str) -> list[dict]:
     """Reference values to draw beside the benchmark's results: for a thesis case, each of the
     case's thesis controllers (``case.analyse(controller, variant)["objective"]`` on the
     variant's grid, with its minimum damping and whether it meets the variant's damping floor),
-    and the verified full-order bound where `full_order_reference` has one.  ``meets_floor``
+    the level a full-order hinfsyn controller reaches where `full_order_reference` has one
+    (kind "full_order": a reference design, not a bound), and the verified lower bound of
+    `hinf_opt.reference.lower_bound` where it is positive (kind "lower_bound").  ``meets_floor``
     allows 5e-4 below the floor: the thesis prints its floors and dampings to 3-4 digits."""
     out = []
     if get(name).family == "thesis":
@@ -247,17 +249,26 @@ def references(name: str) -> list[dict]:
                         "meets_floor": None if floor is None else bool(md >= floor - 5e-4)})
     bound = full_order_reference(name)
     if bound is not None:
-        out.append({"kind": "full_order_bound", "name": "full-order H-inf (verified; no damping floor)",
-                    "objective": bound})
+        out.append({"kind": "full_order", "name": "full-order hinfsyn controller (one "
+                    "centralised controller, no damping floor; not a bound)", "objective": bound})
+    try:
+        from ..reference import lower_bound
+
+        lb = lower_bound(build(name))["value"]
+    except Exception:  # noqa: BLE001 - the bound is optional
+        lb = 0.0
+    if lb > 0:
+        out.append({"kind": "lower_bound", "name": "lower bound (any controller, verified)",
+                    "objective": lb})
     return out
 
 
 def full_order_reference(name: str) -> float | None:
-    """The verified full-order H-infinity level on the objective channel, from
+    """The level a full-order H-infinity controller reaches on the objective channel, from
     `hinf_opt.reference.full_order_bound` (the norm its controller demonstrably reaches: an
-    estimate from above of the full-order optimum, which bounds any fixed-structure design on
-    that channel from below; damping floors are not part of it); None where it cannot bound
-    this problem (several operating points, a failed synthesis)."""
+    estimate from above of the full-order optimum, so no bound on what a fixed-structure
+    design reaches; damping floors are not part of it); None where there is none (several
+    operating points, a failed synthesis)."""
     try:
         from ..reference import full_order_bound
     except ImportError:

@@ -208,13 +208,15 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
             if rel and yv > max(8.0, 3 * top):
                 hidden += 1  # far above every run: in the table, not on the axis
                 continue
-            if ref["kind"] == "full_order_bound":
+            if ref["kind"] == "full_order":
+                continue  # one centralised controller's level, no bound: in the table only
+            if ref["kind"] == "lower_bound":
                 if rel and yv < 0.98:  # below the axis: said in the corner, not drawn
-                    notes.append(f"full-order level {yv:.3g} f* (no damping floor)")
+                    notes.append(f"lower bound {yv:.3g} f* (any controller)")
                     continue
                 ax.axhline(yv, color="k", lw=1.2, zorder=2)
-                ax.text(len(solvers) - 0.5, yv, "full-order bound", fontsize=7, ha="right",
-                        va="top")
+                ax.text(len(solvers) - 0.5, yv, "lower bound (any controller)", fontsize=7,
+                        ha="right", va="top")
                 continue
             ok = ref.get("meets_floor")
             ax.axhline(yv, color="0.2", ls="-.", lw=0.9, zorder=2)
@@ -249,6 +251,7 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
     _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: final objective per run relative to the best "
            "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
            + ("dash-dot: thesis designs; " if fam == "thesis" else "")
+           + "solid: the verified lower bound for any controller, where positive; "
            + "n/N under each solver: feasible runs / runs; infeasible runs are not drawn)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
