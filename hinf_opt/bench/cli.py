@@ -88,6 +88,10 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-report", action="store_true", help="run only, write no report")
     p.add_argument("--report-only", action="store_true",
                    help="write the report from OUT/runs.jsonl without running anything")
+    p.add_argument("--reverdict", action="store_true",
+                   help="recompute the verdicts (feasible, certified, exact norm) of every run "
+                        "in OUT/runs.jsonl from its stored design with this version's checks, "
+                        "rewrite the file, then write the report; nothing is rerun")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
     return p
@@ -117,7 +121,19 @@ def run(args) -> int:
 
     out = Path(args.out)
     tasks = _tasks(args)
-    if args.report_only:
+    if args.reverdict:
+        from .reverdict import reverdict_file
+        from .runner import claim_out_dir
+
+        claim_out_dir(out)
+        _, summary = reverdict_file(out / "runs.jsonl")
+        flips = ", ".join(f"{p}: {n} {'infeasible -> feasible' if b else 'feasible -> infeasible'}"
+                          for (p, a, b), n in sorted(summary["flips"].items()) if a != b)
+        print(f"[bench] re-verdict: {summary['recomputed']} of {summary['runs']} runs "
+              f"recomputed, {summary['changed']} changed" + (f" ({flips})" if flips else "")
+              + "".join(f"; skipped {p}: {why}" for p, why in summary["skipped"][:3]),
+              file=sys.stderr)
+    if args.report_only or args.reverdict:
         from .runner import claim_out_dir
 
         claim_out_dir(out)
