@@ -158,3 +158,56 @@ def hinf_reference(sys) -> tuple[float, float | None]:
     b = bisection_norm(A, B, C, D, lower=v)
     assert abs(b - v) <= 1e-7 * b, (v, b)
     return max(v, b), wpk
+
+
+def band_norm(A, B, C, D, lo, hi) -> tuple[float, float]:
+    """max of sigma_max over lo <= w <= hi: a dense log sweep (80 a decade, the ends and the
+    poles' frequencies in the band) refined around its best local maxima."""
+    A, B, C = _balanced(A, B, C)
+    lam = np.linalg.eigvals(A) if A.size else np.zeros(0)
+    f = np.abs(lam.imag)
+    w = np.unique(np.concatenate([np.geomspace(lo, hi, int(80 * np.log10(hi / lo)) + 2),
+                                  f[(f > lo) & (f < hi)]]))
+    s = sigma(A, B, C, D, w)
+    k = int(np.argmax(s))
+    best, wbest = float(s[k]), float(w[k])
+    peaks = [i for i in range(1, len(w) - 1) if s[i] >= s[i - 1] and s[i] >= s[i + 1]]
+    for i in sorted(peaks, key=lambda i: -s[i])[:5]:
+        res = scipy.optimize.minimize_scalar(lambda x: -sigma(A, B, C, D, [np.exp(x)])[0],
+                                             bounds=(np.log(w[i - 1]), np.log(w[i + 1])),
+                                             method="bounded", options={"xatol": 1e-12})
+        if -res.fun > best:
+            best, wbest = float(-res.fun), float(np.exp(res.x))
+    return best, wbest
+
+
+def channel_norms(gp, loops, controllers, channels, grid=None) -> dict:
+    """Max over the channels of: the exact norm (`hinf_reference`) with its peak, sigma_max
+    sampled on ``grid`` and the norm on the grid's band; from python-control's closed loops."""
+    out = {"exact": -1.0, "peak": None, "sampled": -1.0, "band": -1.0}
+    for ch in channels:
+        T = closed_loop(gp, loops, controllers, ch.inputs, ch.outputs)
+        v, pk = hinf_reference(T)
+        if v > out["exact"]:
+            out["exact"], out["peak"] = v, pk
+        if grid is not None and math.isfinite(v):
+            A, B, C, D = _mats(T)
+            out["sampled"] = max(out["sampled"], float(sigma(A, B, C, D, grid).max()))
+            out["band"] = max(out["band"], band_norm(A, B, C, D, grid[0], grid[-1])[0])
+    return out
+
+
+def loop_min_damping(gp, loops, controllers) -> float:
+    """The smallest damping ratio of python-control's closed loop (all channels) without the
+    weights' modes: the eigenvalues of A on the states outside ``gp.damping_states``
+    (cascaded weights: block triangular, so they are closed-loop eigenvalues too) removed by
+    nearest match."""
+    lam = list(poles(closed_loop(gp, loops, controllers)))
+    if gp.damping_states is not None:
+        keep = set(gp.damping_states)
+        wmask = np.array([s not in keep for s in gp.state_names])
+        if wmask.any():
+            for mu in np.linalg.eigvals(np.asarray(gp.A)[np.ix_(wmask, wmask)]):
+                lam.pop(int(np.argmin(np.abs(np.array(lam) - mu))))
+    lam = np.array(lam)
+    return float(np.min(-lam.real / np.abs(lam)))

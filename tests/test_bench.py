@@ -162,14 +162,28 @@ def test_problem_names_and_families():
 
 
 def test_thesis_references():
+    """The thesis designs' reference values against python-control's closed loop of the
+    case's matrices (tests/independent.py), not against the analysis they are made by."""
+    from independent import channel_norms, loop_min_damping
+
     refs = P.references("wscc_3m9b/constrained")
     case = ho.cases.load("wscc_3m9b")
     names = [r["name"] for r in refs if r["kind"] == "thesis"]
     assert names == list(case.controllers)
+    chs, w = case.channels("constrained"), case.grid("constrained")
+    floor = case.problem_spec("constrained")["min_damping"]
     for r in refs:
         if r["kind"] == "thesis":
-            assert r["objective"] == pytest.approx(
-                case.analyse(r["name"], "constrained")["objective"], rel=1e-12)
+            ctrls = case.reference(r["name"])
+            ref = channel_norms(case.generalized, case.loops, ctrls, chs, w)
+            assert r["objective"] == pytest.approx(ref["sampled"], rel=1e-9)
+            assert r["hinf_exact"] == pytest.approx(ref["exact"], rel=1e-6)
+            z = loop_min_damping(case.generalized, case.loops, ctrls)
+            assert r["min_damping"] == pytest.approx(z, abs=1e-9)
+            assert r["meets_floor"] == bool(z >= floor - 5e-4)
+    sqp = next(r for r in refs if r["name"] == "sqp")
+    assert sqp["objective"] == pytest.approx(1.38945, rel=1e-4)  # CASES.md
+    assert not any(r["kind"] == "full_order_bound" for r in refs)  # never called a bound
 
 
 def test_compleib_source(tmp_path):

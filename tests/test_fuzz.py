@@ -16,8 +16,10 @@ so both the closed-form and the compiled-SVD sigma-max paths run).  For each:
 * the objective gradient vs central differences (h = 1e-6 in unit coordinates): 1e-4 relative,
   where the sampled maximum is unique (gap to the second largest sample > 1e-3 relative).
 
-The quick tier runs 100 examples; the slow tier 1000 (`HINF_OPT_FUZZ` overrides).  The largest
-discrepancies are kept in ``WORST`` and printed at the end of the module (``-s``).
+The quick tier runs 100 examples; the slow tier 1000 (`HINF_OPT_FUZZ` overrides); each asserts
+that at least 90 % of its examples were compared and prints the skipped ones by reason (a
+"fixed mode" model error is checked by an independent rank test before it counts as a skip).
+The largest discrepancies are kept in ``WORST`` and printed at the end of the module (``-s``).
 """
 
 import os
@@ -31,6 +33,34 @@ import hinf_opt as ho
 from hinf_opt.structures import GainZerosPoles, StateSpaceFixedOrder, StaticGain
 
 WORST = {"sigma": 0.0, "damping": 0.0, "gradient": 0.0, "cases": 0}
+SKIPPED: dict = {}  # reason -> count of cases not compared
+
+
+def _skip(reason):
+    SKIPPED[reason] = SKIPPED.get(reason, 0) + 1
+
+
+def _check_fixed_mode_claim(gp, loops, msg):
+    """The mode a "fixed mode" error names is one, by an independent rank test: [A - l I, B2]
+    or [A - l I; C2] of the loops' controls / measurements loses rank at it (numpy SVD,
+    1e-8 relative after scaling B2's columns and C2's rows to unit length)."""
+    import re
+
+    m = re.search(r"fixed mode ([-+0-9.e]+)([-+][0-9.e]+)j", msg)
+    assert m, msg
+    lam = complex(float(m.group(1)), float(m.group(2)))
+    ctrls = [u for lp in loops for u in lp.controls]
+    meas = [y for lp in loops for y in lp.measurements]
+    B2 = gp.B[:, [gp.n_w + gp.controls.index(u) for u in ctrls]]
+    C2 = gp.C[[gp.n_z + gp.measurements.index(y) for y in meas]]
+    B2 = B2 / np.maximum(np.linalg.norm(B2, axis=0), 1e-300)
+    C2 = C2 / np.maximum(np.linalg.norm(C2, axis=1), 1e-300)[:, None]
+    n = gp.A.shape[0]
+    M = gp.A - lam * np.eye(n)
+    s = np.linalg.norm(gp.A, 2)
+    sc = np.linalg.svd(np.hstack([M / s, B2]), compute_uv=False)[-1]
+    so = np.linalg.svd(np.vstack([M / s, C2]), compute_uv=False)[-1]
+    assert min(sc, so) < 1e-8, (msg, sc, so)
 GRID = np.logspace(-1.5, 1.5, 30)
 
 
@@ -91,8 +121,10 @@ def check(seed, n, nw, nz, nu, ny, unstable, d22, kind, cw, cz):
     try:
         prob = ho.Problem(gp, loops, objective=ho.Hinf(ins, outs, grid=GRID),
                           constraints=[ho.Stable(1e-6), ho.ControllerStable(None)])
-    except ho.ModelError as exc:  # a structurally fixed unstable mode: a stated model error
+    except ho.ModelError as exc:  # a fixed unstable mode: a stated model error, checked
         assert "fixed mode" in str(exc)
+        _check_fixed_mode_claim(gp, loops, str(exc))
+        _skip("a fixed unstable mode (confirmed by the rank test)")
         return
     u = rng.uniform(0.05, 0.95, prob.n_params)
     theta = prob.from_unit(u)
@@ -100,7 +132,8 @@ def check(seed, n, nw, nz, nu, ny, unstable, d22, kind, cw, cz):
     ref, Acl = reference(gp, loops, Ks, ins, outs)
     ours = prob.sigma_rows(theta)[0]
     if not np.all(np.isfinite(ref)) or np.max(ref) > 1e8:
-        return  # a near-singular loop: nothing meaningful to compare
+        _skip("a near-singular loop (sigma > 1e8)")
+        return  # nothing meaningful to compare
     err = np.max(np.abs(ours - ref) / np.maximum(ref, 1e-12 * ref.max()))
     WORST["sigma"] = max(WORST["sigma"], err)
     assert err < 1e-8
@@ -148,19 +181,54 @@ QUICK = int(os.environ.get("HINF_OPT_FUZZ", "100"))
 FULL = int(os.environ.get("HINF_OPT_FUZZ", "1000"))
 
 
-@settings(max_examples=QUICK, deadline=None, suppress_health_check=list(HealthCheck))
-@given(**CASE)
-def test_evaluator_against_python_control(**kw):
-    _run(**kw)
+def _fuzz(n_examples):
+    """Run ``n_examples`` hypothesis examples; assert that at least 90 % were compared (a
+    detector that flags too much would otherwise empty the test silently) and report the
+    skipped ones by reason."""
+    before, skipped0 = WORST["cases"], dict(SKIPPED)
+
+    @settings(max_examples=n_examples, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(**CASE)
+    def run(**kw):
+        _run(**kw)
+
+    run()
+    compared = WORST["cases"] - before
+    skipped = {k: v - skipped0.get(k, 0) for k, v in SKIPPED.items() if v > skipped0.get(k, 0)}
+    print(f"\nfuzz: {compared} of {compared + sum(skipped.values())} cases compared; skipped: "
+          + (", ".join(f"{v} {k}" for k, v in skipped.items()) or "none"))
+    assert compared >= 0.9 * n_examples, (compared, skipped)
+
+
+def test_evaluator_against_python_control():
+    _fuzz(QUICK)
 
 
 @pytest.mark.slow
-@settings(max_examples=FULL, deadline=None, suppress_health_check=list(HealthCheck))
-@given(**CASE)
-def test_evaluator_against_python_control_1000(**kw):
-    _run(**kw)
+def test_evaluator_against_python_control_1000():
+    _fuzz(FULL)
 
 
 def teardown_module(module):
     print(f"\nfuzz: {WORST['cases']} cases compared; largest discrepancies: sigma "
-          f"{WORST['sigma']:.2e}, modes {WORST['damping']:.2e}, gradient {WORST['gradient']:.2e}")
+          f"{WORST['sigma']:.2e}, modes {WORST['damping']:.2e}, gradient {WORST['gradient']:.2e}"
+          f"; skipped: {SKIPPED or 'none'}")
+
+
+def test_a_fixed_mode_error_is_checked_not_taken_on_trust():
+    """The skip path: a plant with an unstable mode the control cannot reach (rotated, so no
+    sparsity shows it) is refused with a "fixed mode" error, which the rank test confirms; a
+    message naming a mode that is not fixed fails the check."""
+    c, s = np.cos(0.7), np.sin(0.7)
+    Q = np.array([[c, -s], [s, c]])
+    A = Q @ np.diag([0.4, -1.0]) @ Q.T
+    B = Q @ np.array([[1.0, 0.0], [0.0, 1.0]])  # [w, u]: u reaches only the stable mode
+    C = np.array([[1.0, 0.0], [1.0, 1.0]]) @ Q.T
+    gp = ho.GeneralizedPlant(A, B, C, np.zeros((2, 2)), 1, 1)
+    loops = [ho.Loop(gp.measurements, gp.controls, "K", StaticGain(1, 1, D=(-1, 1)))]
+    with pytest.raises(ho.ModelError, match="fixed mode") as exc:
+        ho.Problem(gp, loops, objective=ho.Hinf(["w1"], ["z1"], grid=GRID),
+                   constraints=[ho.Stable(1e-6)])
+    _check_fixed_mode_claim(gp, loops, str(exc.value))
+    with pytest.raises(AssertionError):
+        _check_fixed_mode_claim(gp, loops, "model 'nominal': fixed mode -1+0j (unobservable)")

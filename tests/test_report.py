@@ -11,6 +11,7 @@ import pytest
 import hinf_opt as ho
 from hinf_opt.report import GENERATOR, ReportOverwriteError, write_report
 from hinf_opt.solvers import PBIL
+from independent import channel_norms, loop_min_damping
 
 FILES = ["report.md", "report.html", "sigma.png", "eigenvalues.png", "loops.png", "step.png",
          "convergence.png", "tradeoff.png"]
@@ -67,31 +68,35 @@ def test_files_and_self_contained_html(report):
     assert set(info["figures"]) == {f[:-4] for f in FILES[2:]}
 
 
-def test_table_numbers_equal_the_analysis(smib, run, report):
+def test_table_numbers_equal_independent_references(smib, run, report):
+    """Every number of the Designs table against python-control's closed loop of the case's
+    matrices with norms of our own (tests/independent.py), not against hinf_opt's analysis,
+    which the report itself uses; table cells carry 5-6 digits."""
     out, info = report
     rows = _table((out / "report.md").read_text())
     assert list(rows) == ["pbil", "thesis conventional", "thesis sqp"]
-    for lab, name in [("thesis conventional", "conventional"), ("thesis sqp", "sqp")]:
-        a = smib.analyse(name)  # the case's own analysis: objective, exact and band norms
+    gp, loops, chs, w = smib.generalized, smib.loops, smib.channels(), smib.grid()
+    designs = {"thesis conventional": smib.reference("conventional"),
+               "thesis sqp": smib.reference("sqp"), "pbil": run.transfer_functions()}
+    for lab, ctrls in designs.items():
+        ref = channel_norms(gp, loops, ctrls, chs, w)
         r = rows[lab]
-        np.testing.assert_allclose(float(r["objective (grid)"]), a["objective"], rtol=1e-5)
-        np.testing.assert_allclose(float(r["H-inf exact"]), a["hinf_exact"], rtol=1e-5)
-        np.testing.assert_allclose(float(r["peak (rad/s)"]), a["peak_frequency"], rtol=5e-4)
-        np.testing.assert_allclose(float(r["H-inf band"]), a["hinf_band"], rtol=1e-5)
-        np.testing.assert_allclose(float(r["min damping"]), a["min_damping"], rtol=5e-5)
-        assert r["feasible"] == "no"  # both miss the 0.274 floor (CASES.md: 0.2712, 0.2717)
-        assert r["certified"] == "n/a" and r["certification"] == "n/a"
+        np.testing.assert_allclose(float(r["objective (grid)"]), ref["sampled"], rtol=1e-5)
+        np.testing.assert_allclose(float(r["H-inf exact"]), ref["exact"], rtol=1e-5)
+        np.testing.assert_allclose(float(r["peak (rad/s)"]), ref["peak"], rtol=5e-4)
+        np.testing.assert_allclose(float(r["H-inf band"]), ref["band"], rtol=1e-5)
+        np.testing.assert_allclose(float(r["min damping"]), loop_min_damping(gp, loops, ctrls),
+                                   rtol=5e-5)
+        np.testing.assert_allclose(info["rows"][lab]["hinf_exact"], ref["exact"], rtol=1e-6)
+    for lab in ("thesis conventional", "thesis sqp"):
+        assert rows[lab]["feasible"] == "no"  # both miss the 0.274 floor (CASES.md: 0.2712, 0.2717)
+        assert rows[lab]["certified"] == "n/a" and rows[lab]["certification"] == "n/a"
     # CASES.md: sqp 3.2139 on the grid, 3.2141 exact at 2.28 rad/s, zeta 0.2717
     assert rows["thesis sqp"]["objective (grid)"].startswith("3.2139")
-    cl = ho.ClosedLoop(smib.generalized, smib.loops, run.controllers)
+    assert rows["thesis sqp"]["H-inf exact"].startswith("3.214")
     r = rows["pbil"]
-    np.testing.assert_allclose(float(r["objective (grid)"]),
-                               cl.objective(smib.grid(), smib.channels()), rtol=1e-5)
     np.testing.assert_allclose(float(r["objective (grid)"]), run.objective, rtol=1e-5)
-    np.testing.assert_allclose(float(r["min damping"]), cl.min_damping(), rtol=5e-5)
     assert r["evaluations"] == str(run.evaluations)
-    np.testing.assert_allclose(info["rows"]["pbil"]["hinf_exact"],
-                               cl.hinf_norm(smib.channels()).value, rtol=1e-12)
 
 
 def test_eigenvalue_tables(smib, report):
