@@ -7,7 +7,6 @@ thesis controllers, eigenvalue tables and reference values.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,11 +19,11 @@ from .closed_loop import Loop
 from .errors import ModelError, SignalError
 from .systems import GeneralizedPlant, Plant, parse_linear_combination
 from .safeio import RESULT_FORMAT
-from .validation import load_json, validate_document
+from .validation import load_json, parse_json_bytes, read_json_bytes, validate_document
 from .weights import augment
 from . import thesis as _thesis  # noqa: F401  (registers the thesis' structures and policies)
 
-__all__ = ["names", "load", "Case", "model_path"]
+__all__ = ["names", "load", "load_with_digest", "model_digest", "Case", "model_path"]
 
 FORMAT = "hinf_opt.model/1"
 
@@ -80,20 +79,34 @@ def model_path(name_or_path) -> Path:
 def title(name_or_path) -> str:
     """A case's title, read from its model file without building the case (no python-control:
     what ``hinf-opt cases`` lists)."""
-    path = model_path(name_or_path)
-    try:
-        return str(json.loads(path.read_text()).get("title", ""))
-    except json.JSONDecodeError as exc:
-        raise ModelError(f"not valid JSON ({exc})", source=str(path)) from None
+    doc = load_json(model_path(name_or_path), what="model file")
+    return str(doc.get("title", "")) if isinstance(doc, dict) else ""
 
 
 def load(name_or_path) -> "Case":
     """A shipped case by NAME (``"smib"``), or a model file by PATH (``"my_system.json"``,
     ``"models/x.json"``, a `pathlib.Path`).  The file is checked against the model schema
     (hinf_opt/schema/model.schema.json) before it is built."""
+    return load_with_digest(name_or_path)[0]
+
+
+def load_with_digest(name_or_path) -> tuple["Case", str]:
+    """`load`, and the SHA-256 of the very bytes the case was built from (what a result
+    records, so that a changed model file is noticed)."""
+    import hashlib
+
     path = model_path(name_or_path)
-    doc = load_json(path, what="model file")
-    return Case.from_dict(doc, source=str(path))
+    data = read_json_bytes(path, what="model file")
+    doc = parse_json_bytes(data, str(path), what="model file")
+    return Case.from_dict(doc, source=str(path)), hashlib.sha256(data).hexdigest()
+
+
+def model_digest(name_or_path) -> str:
+    """The SHA-256 of a case's model file (read as `load` reads it: a regular file only)."""
+    import hashlib
+
+    return hashlib.sha256(read_json_bytes(model_path(name_or_path), what="model file")
+                          ).hexdigest()
 
 
 def _require(d: dict, key: str, src: str, where: str = ""):

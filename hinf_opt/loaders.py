@@ -31,17 +31,79 @@ __all__ = ["load_pst", "PSTModel", "load_compleib", "PST_STATE_KINDS"]
 # ---------------------------------------------------------------------------------------------
 
 
-def _read_mat(path) -> tuple[dict[str, Any], str]:
+#: the largest .mat file read, and the most bytes its compressed variables may expand to (a
+#: few-MB "zlib bomb" would otherwise take GBs of memory); far above any real model
+MAX_MAT_BYTES = 256 << 20
+MAX_MAT_EXPANDED = 256 << 20
+_MI_COMPRESSED = 15
+
+
+def _mat_expanded_size(data: bytes, src: str, limit: int) -> int:
+    """The bytes a MATLAB v5 file's variables take once decompressed, counted without keeping
+    them (stops with a `ModelError` past ``limit``)."""
+    import struct
+    import zlib
+
+    if len(data) < 128 or data[126:128] not in (b"IM", b"MI"):
+        return len(data)  # v4 (never compressed) or not a .mat file at all: scipy decides
+    end = "<" if data[126:128] == b"IM" else ">"
+    pos, total = 128, 0
+    while pos + 8 <= len(data):
+        mtype, nbytes = struct.unpack(end + "II", data[pos:pos + 8])
+        if mtype >> 16:  # a small data element: 4 bytes of data in the tag
+            pos += 8
+            total += 8
+            continue
+        pos += 8
+        if mtype == _MI_COMPRESSED:
+            d = zlib.decompressobj()
+            buf = data[pos:pos + nbytes]
+            while True:
+                try:
+                    piece = d.decompress(buf, max(1, min(limit - total + 1, 1 << 22)))
+                except zlib.error:
+                    return total  # corrupt: scipy says so
+                total += len(piece)
+                if total > limit:
+                    raise ModelError(f"its compressed variables expand to more than {limit} "
+                                     "bytes; not a model this loader reads (a damaged or "
+                                     "hostile file?)", source=src)
+                buf = d.unconsumed_tail
+                if not piece and not buf:
+                    break
+            pos += nbytes
+        else:
+            total += nbytes
+            pos += nbytes + (-nbytes) % 8
+    return total
+
+
+def _read_mat(path, data: bytes | None = None) -> tuple[dict[str, Any], str]:
+    import io
+
     import scipy.io
 
+    from .safeio import InputFileError, read_regular
+
     src = os.fspath(path)
-    if not os.path.exists(src):
-        raise ModelError("file does not exist", source=src)
+    if data is None:
+        if not os.path.lexists(src):
+            raise ModelError("file does not exist", source=src)
+        if os.path.isdir(src):
+            raise ModelError("is a folder, not a .mat file", source=src)
+        try:  # a regular file only (a FIFO or a device is refused without blocking), bounded
+            data = read_regular(src, limit=MAX_MAT_BYTES, what=".mat file")
+        except InputFileError as exc:
+            raise ModelError(exc.reason, source=src) from None
+    _mat_expanded_size(data, src, MAX_MAT_EXPANDED)
     try:
-        data = scipy.io.loadmat(src, squeeze_me=False, struct_as_record=True)
+        data = scipy.io.loadmat(io.BytesIO(data), squeeze_me=False, struct_as_record=True)
     except NotImplementedError as exc:  # scipy: "Please use HDF reader for matlab v7.3 files"
         raise ModelError(f"MATLAB v7.3 (HDF5) files are not supported ({exc}); save the "
                          "variables with save(..., '-v7')", source=src) from None
+    except MemoryError:
+        raise ModelError("its variables do not fit in memory; not a model this loader reads",
+                         source=src) from None
     except Exception as exc:  # scipy raises ValueError/TypeError/... on files it cannot read
         raise ModelError(f"not a readable MATLAB .mat file ({type(exc).__name__}: {exc})",
                          source=src) from None
@@ -392,7 +454,8 @@ def load_pst(path, *, name: str | None = None, inputs: Sequence[str] | None = No
 # ---------------------------------------------------------------------------------------------
 
 
-def load_compleib(path, *, name: str | None = None) -> GeneralizedPlant:
+def load_compleib(path, *, name: str | None = None, data: bytes | None = None
+                  ) -> GeneralizedPlant:
     """Load a COMPleib problem (Leibfritz, COMPleib: COnstrained Matrix-optimization Problem
     library) saved from MATLAB: ``[A,B1,B,C1,C,D11,D12,D21,nx,nw,nu,nz,ny] = COMPleib('AC1')``
     then ``save ac1.mat A B1 B C1 C D11 D12 D21`` (``nx``, ``nw``, ``nu``, ``nz``, ``ny`` may be
@@ -403,9 +466,13 @@ def load_compleib(path, *, name: str | None = None) -> GeneralizedPlant:
     ``||T_zw||_inf``. That is hinf_opt's standard form (``u = K y``, positive), so the
     generalised plant takes the blocks as they are: B2 = B, C2 = C and D22 = the file's ``D22``
     if present, else zero. Signals: exogenous ``w1..``, controls ``u1..``, performance
-    ``z1..``, measurements ``y1..``.
+    ``z1..``, measurements ``y1..``.  ``data``: the file's bytes when they were read already
+    (``path`` then only names the source).
+
+    The file must be a regular file of at most `MAX_MAT_BYTES` whose compressed variables
+    expand to at most `MAX_MAT_EXPANDED` bytes (`ModelError` otherwise).
     """
-    data, src = _read_mat(path)
+    data, src = _read_mat(path, data)
     A = _matrix(data, "A", src)
     if A.shape[0] != A.shape[1]:
         raise ModelError(f"must be square, got {A.shape[0]}x{A.shape[1]}", source=src,

@@ -189,30 +189,47 @@ def _no_duplicates(pairs):
     return d
 
 
-def load_json(path, what: str = "file") -> object:
-    """Parse a JSON file strictly (UTF-8, no duplicate keys); errors are `ModelError`s that name
-    the file and, for syntax errors, the line and column."""
+#: the largest JSON file (model, result) read: far above any real one, below what would
+#: exhaust memory
+MAX_JSON_BYTES = 256 << 20
+
+
+def read_json_bytes(path, what: str = "file") -> bytes:
+    """The bytes of a JSON input file: a regular file only (a FIFO or a device is refused
+    without blocking), at most `MAX_JSON_BYTES`; errors are `ModelError`s naming the file."""
     from pathlib import Path
 
+    from .safeio import InputFileError, read_regular
+
     p = Path(path)
+    if p.is_dir():
+        raise ModelError(f"is a folder, not a {what}", source=str(p))
     try:
-        data = p.read_bytes()
-    except IsADirectoryError:
-        raise ModelError(f"is a folder, not a {what}", source=str(p)) from None
-    except OSError as exc:
-        raise ModelError(f"cannot read it ({exc.strerror or exc})", source=str(p)) from None
+        return read_regular(p, limit=MAX_JSON_BYTES, what=what)
+    except InputFileError as exc:
+        raise ModelError(exc.reason, source=str(p)) from None
+
+
+def parse_json_bytes(data: bytes, source: str, what: str = "file") -> object:
+    """Parse JSON strictly (UTF-8, no duplicate keys); errors are `ModelError`s that name
+    the source and, for syntax errors, the line and column."""
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise ModelError(f"not UTF-8 text (byte {exc.start})", source=str(p)) from None
+        raise ModelError(f"not UTF-8 text (byte {exc.start})", source=source) from None
     if not text.strip():
-        raise ModelError("empty (no JSON document)", source=str(p))
+        raise ModelError("empty (no JSON document)", source=source)
     try:
         return json.loads(text, object_pairs_hook=_no_duplicates)
     except json.JSONDecodeError as exc:
         raise ModelError(f"not valid JSON ({exc.msg} at line {exc.lineno} column {exc.colno})",
-                         source=str(p)) from None
+                         source=source) from None
     except ValueError as exc:  # duplicate key
-        raise ModelError(f"not valid JSON ({exc})", source=str(p)) from None
+        raise ModelError(f"not valid JSON ({exc})", source=source) from None
     except RecursionError:
-        raise ModelError("not valid JSON (nested too deeply)", source=str(p)) from None
+        raise ModelError("not valid JSON (nested too deeply)", source=source) from None
+
+
+def load_json(path, what: str = "file") -> object:
+    """Parse a JSON file strictly (see `read_json_bytes` and `parse_json_bytes`)."""
+    return parse_json_bytes(read_json_bytes(path, what), str(path), what)

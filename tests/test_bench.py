@@ -315,6 +315,7 @@ def test_the_output_folder_must_be_ours(tmp_path):
         sweep(plan(["smib/thesis"], "pbil", 1, budget=40), other, progress=False)
     old = tmp_path / "older"  # a folder an earlier version wrote: runs.jsonl of ours, no marker
     old.mkdir()
-    (old / "runs.jsonl").write_text('{"problem": "smib/thesis", "solver": "pbil", "seed": 5}\n')
+    (old / "runs.jsonl").write_text('{"problem": "smib/thesis", "solver": "pbil", "seed": 5, '
+                                    '"budget": 40}\n')
     (old / "sweep.log").write_text("")
     assert claim_out_dir(old) == old and (old / MARKER).is_file()

@@ -11,6 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from .runner import MAX_BUDGET
+
 __all__ = ["add_bench_parser", "run", "main", "QUICK_BUDGETS"]
 
 #: ``--quick``: three thesis cases, the small generated SOF instances, IPOPT and PBIL, 3 seeds
@@ -51,6 +53,36 @@ FULL_RUN_NOTES = (
     "has.")
 
 
+MAX_WORKERS = 1024
+
+
+def _int_arg(minimum: int, maximum: int | None = None):
+    def parse(text: str) -> int:
+        try:
+            v = int(text, 10)
+        except ValueError:
+            v = None
+        if v is None or v < minimum or (maximum is not None and v > maximum):
+            raise argparse.ArgumentTypeError(
+                f"expected an integer >= {minimum}" + (f" and <= {maximum}" if maximum else "")
+                + f", got {text!r}")
+        return v
+    parse.__name__ = f"integer >= {minimum}"
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``bench`` sub-command to an argparse ``subparsers`` object; return its parser."""
     p = subparsers.add_parser(
@@ -68,12 +100,12 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                         "(power/m16/s3)")
     p.add_argument("--solvers", default=None,
                    help="comma-separated: ipopt, pbil, pbil+ipopt, cmaes, de (default all)")
-    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 (default 20)")
-    p.add_argument("--first-seed", type=int, default=0)
-    p.add_argument("--budget", type=int, default=None,
+    p.add_argument("--seeds", type=_int_arg(1), default=None, help="seeds 0..N-1 (default 20)")
+    p.add_argument("--first-seed", type=_int_arg(0), default=0)
+    p.add_argument("--budget", type=_int_arg(1, MAX_BUDGET), default=None,
                    help="evaluations per run for every problem (default: each problem's own)")
-    p.add_argument("--budget-scale", type=float, default=1.0,
-                   help="multiply every problem's default budget")
+    p.add_argument("--budget-scale", type=_positive_float, default=1.0,
+                   help="multiply every problem's default budget (a number > 0)")
     p.add_argument("--schedule", default=None,
                    help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
                         f"default for the full run: {FULL_SCHEDULE}")
@@ -83,8 +115,9 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default="local",
                    help="'local' (processes on this machine) or a Dask scheduler address "
                         "(tcp://host:8786; needs the extra hinf-opt[dask])")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local worker processes (default: the machine's cores, at most 2)")
+    p.add_argument("--workers", type=_int_arg(1, MAX_WORKERS), default=None,
+                   help="local worker processes (default: the machine's cores, at most 2; "
+                        "never more than the cores or the runs to do)")
     p.add_argument("--no-report", action="store_true", help="run only, write no report")
     p.add_argument("--report-only", action="store_true",
                    help="write the report from OUT/runs.jsonl without running anything")
@@ -96,51 +129,107 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
 def _tasks(args):
     from .runner import plan
 
+    seeds = args.seeds
     if args.quick:
-        problems = args.problems or ",".join(QUICK_BUDGETS)
-        return plan(problems, args.solvers or QUICK_SOLVERS,
-                    args.seeds or QUICK_SEEDS, first_seed=args.first_seed,
+        problems = args.problems if args.problems is not None else ",".join(QUICK_BUDGETS)
+        return plan(problems, args.solvers if args.solvers is not None else QUICK_SOLVERS,
+                    seeds if seeds is not None else QUICK_SEEDS, first_seed=args.first_seed,
                     budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
                     budget_scale=args.budget_scale)
-    return plan(args.problems or _full_problems(), args.solvers, args.seeds or 20,
+    return plan(args.problems if args.problems is not None else _full_problems(),
+                args.solvers, seeds if seeds is not None else 20,
                 first_seed=args.first_seed, budget=args.budget, budget_scale=args.budget_scale,
                 schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE)
+
+
+def _say(text: str) -> None:
+    """A line on stderr; a reader that left (``2>&1 | head``) never stops the sweep."""
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        from .runner import _quiet_stderr
+
+        _quiet_stderr(sys.stderr)
 
 
 def run(args) -> int:
     import os
 
-    from .runner import RunStore, sweep
+    from .. import interrupts
+    from ..errors import HinfOptError
+    from . import problems as P
+    from .runner import (RUNS, RunStore, check_targets, lock_out_dir, open_out_dir, sweep,
+                         task_key)
 
     os.environ.setdefault("HINF_OPT_THREADS", "1")
-    from .runner import task_key
-
     out = Path(args.out)
     tasks = _tasks(args)
-    if args.report_only:
-        from .runner import claim_out_dir
+    keys = {task_key(t) for t in tasks}
+    with open_out_dir(out) as folder:
+        lock = lock_out_dir(folder)
+        try:
+            if not args.no_report:
+                check_targets(folder)
+            if args.report_only:
+                stored = RunStore(folder.path / RUNS, folder).load(repair=False)
+                records = [r for r in stored if task_key(r) in keys]
+                if not records:
+                    raise HinfOptError(
+                        f"{out / RUNS} holds no run of this plan ({len(stored)} runs of other "
+                        "plans): give the run's own options again (--quick for a quick run's "
+                        "report; --problems, --solvers, --seeds for a selection)")
+                stale = {}
+                for name in dict.fromkeys(r["problem"] for r in records):
+                    try:
+                        d = P.data_digest(name)
+                    except Exception:  # noqa: BLE001 - its runs stand as they are
+                        continue
+                    n = sum(1 for r in records if r["problem"] == name
+                            and r.get("data_sha256") not in (None, d))
+                    if n:
+                        stale[name] = n
+                if stale:
+                    name, n = next(iter(stale.items()))
+                    raise HinfOptError(
+                        f"{out / RUNS}: {n} run(s) of {name} were made on other data (its "
+                        "file changed since; SHA-256 differs"
+                        + (f"; and {len(stale) - 1} more problem(s)" if len(stale) > 1 else "")
+                        + "): run the sweep again with the same options to redo them")
+            else:
+                workers = args.workers or min(os.cpu_count() or 1, 2)
+                with interrupts.handling(sigterm=True):
+                    try:
+                        records = sweep(tasks, folder, scheduler=args.scheduler,
+                                        workers=workers, progress=not args.quiet, lock=False)
+                    except KeyboardInterrupt:
+                        sig = interrupts.last_signal() or 2
+                        n = len([r for r in RunStore(folder.path / RUNS, folder).load(
+                            repair=False) if task_key(r) in keys and r.get("status") != "error"])
+                        _say(f"hinf-opt: interrupted ({interrupts.signal_name(sig)}); {n} of "
+                             f"{len(tasks)} runs are saved in {out / RUNS}: run the same "
+                             "command again to continue")
+                        return 128 + sig
+            if not args.no_report:
+                from .report import write_report
 
-        claim_out_dir(out)
-        keys = {task_key(t) for t in tasks}
-        stored = RunStore(out / "runs.jsonl").load(repair=False)
-        records = [r for r in stored if task_key(r) in keys]
-        if not records:
-            from ..errors import HinfOptError
-
-            raise HinfOptError(
-                f"{out / 'runs.jsonl'} holds no run of this plan ({len(stored)} runs of other "
-                "plans): give the run's own options again (--quick for a quick run's report; "
-                "--problems, --solvers, --seeds for a selection)")
-    else:
-        workers = args.workers or min(os.cpu_count() or 1, 2)
-        records = sweep(tasks, out, scheduler=args.scheduler, workers=workers,
-                        progress=not args.quiet)
-    if not args.no_report:
-        from .report import write_report
-
-        paths = write_report(records, out, quick=args.quick, planned=len(tasks),
-                             notes=None if args.quick else [FULL_RUN_NOTES])
-        print(f"report: {paths['markdown']} and {paths['html']}", file=sys.stderr)
+                paths = write_report(records, folder, quick=args.quick, planned=len(tasks),
+                                     notes=None if args.quick else [FULL_RUN_NOTES])
+                _say(f"report: {paths['markdown']} and {paths['html']}")
+        finally:
+            lock.release()
+    errs = [r for r in records if r.get("status") == "error"]
+    if errs:
+        e = errs[0]
+        head = (f"{len(errs)} of {len(records)} runs failed (first: {e['problem']} "
+                f"{e['solver']} seed {e['seed']}: {str(e.get('error', ''))[:200]})")
+        if args.report_only:
+            _say(f"hinf-opt: warning: {head}; `hinf-opt bench` with the same options runs "
+                 "them again")
+            return 0
+        _say(f"hinf-opt: error: {head}; they are listed in the report"
+             f"{'' if not args.no_report else ' (when written)'} and run again by the same "
+             "command")
+        return 2
     return 0
 
 

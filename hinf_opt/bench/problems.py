@@ -33,7 +33,7 @@ import numpy as np
 from ..errors import ModelError
 
 __all__ = ["BenchProblem", "THESIS", "SOF", "POWER", "FAMILIES", "resolve", "get", "build",
-           "references", "full_order_reference"]
+           "build_with_digest", "data_digest", "references", "full_order_reference"]
 
 
 @dataclass(frozen=True)
@@ -126,7 +126,9 @@ def get(name: str) -> BenchProblem:
     if name.startswith("compleib:"):
         path = name[len("compleib:"):]
         if not os.path.isfile(path):
-            raise ModelError(f"problem '{name}': no such file '{path}'")
+            raise ModelError(f"problem '{name}': " + (
+                f"'{path}' is not a regular file" if os.path.exists(path) else
+                f"no such file '{path}'"))
         return BenchProblem(name, "compleib", 1000, 1)
     raise ModelError(f"unknown benchmark problem '{name}': expected a family ({', '.join(FAMILIES)}"
                      f", compleib:<path or dir>), a thesis case/variant ({', '.join(THESIS)}), "
@@ -162,9 +164,71 @@ def resolve(names) -> list[BenchProblem]:
 
 
 # ------------------------------------------------------------------------------------------------
+def _sha256_arrays(*arrays) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a, float))
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _plant_arrays(gp) -> list:
+    return [gp.A, gp.B, gp.C, gp.D]
+
+
+def _read_compleib(path: str) -> bytes:
+    from ..loaders import MAX_MAT_BYTES
+    from ..safeio import InputFileError, read_regular
+
+    try:
+        return read_regular(path, limit=MAX_MAT_BYTES, what=".mat file")
+    except InputFileError as exc:
+        raise ModelError(exc.reason, source=path) from None
+
+
+def data_digest(name: str) -> str:
+    """The SHA-256 of the data problem ``name`` is built from: the model file of a thesis
+    case, the bytes of a COMPleib file, the generated matrices of a ``sof/`` or ``power/``
+    instance.  A sweep records it with every run and runs again what was made on other
+    data."""
+    import hashlib
+
+    get(name)
+    if name.startswith("compleib:"):
+        return hashlib.sha256(_read_compleib(name[len("compleib:"):])).hexdigest()
+    m = _SOF_RE.match(name)
+    if m:
+        from ..families import random_sof
+
+        n, mi, pi, seed = (int(g) for g in m.groups())
+        sof = random_sof(seed, n, mi, pi)
+        return _sha256_arrays(*_plant_arrays(sof.plant), sof.grid)
+    m = _POWER_RE.match(name)
+    if m:
+        return _power_data(int(m.group(1)), int(m.group(2)))[1]
+    from .. import cases
+
+    return cases.model_digest(name.split("/", 1)[0])
+
+
+def _power_data(machines: int, seed: int):
+    from ..families import power_system_problem
+
+    d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
+                             grid_points=200)
+    arrays = [a for k in sorted(d["plants"]) for a in _plant_arrays(d["plants"][k])]
+    return d, _sha256_arrays(*arrays, d["grid"])
+
+
 @functools.lru_cache(maxsize=8)
-def build(name: str):
-    """The `hinf_opt.Problem` of a benchmark problem name (cached per process)."""
+def build_with_digest(name: str):
+    """(the `hinf_opt.Problem` of a benchmark problem name, `data_digest` of the very data it
+    was built from); cached per process."""
+    import hashlib
+
     import hinf_opt as ho
 
     get(name)  # validates
@@ -177,37 +241,42 @@ def build(name: str):
         gp = sof.plant
         return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
                                                             grid=sof.grid),
-                          constraints=[ho.Stable(1e-3)], name=name)
+                          constraints=[ho.Stable(1e-3)], name=name), \
+            _sha256_arrays(*_plant_arrays(gp), sof.grid)
     m = _POWER_RE.match(name)
     if m:
-        from ..families import power_system_problem
-
-        machines, seed = int(m.group(1)), int(m.group(2))
-        d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
-                                 grid_points=200)
+        d, digest = _power_data(int(m.group(1)), int(m.group(2)))
         ch, dm = d["channel"], d["damping"]
         return ho.Problem(d["plants"], d["loops"],
                           objective=ho.Hinf(ch["inputs"], ch["outputs"], grid=d["grid"]),
                           constraints=[ho.Damping(dm["zeta_min"], band=dm["band"],
                                                   exclude_fixed=True),
-                                       ho.Stable(1e-4, exclude_fixed=True)], name=name)
+                                       ho.Stable(1e-4, exclude_fixed=True)], name=name), digest
     if name.startswith("compleib:"):
-        return compleib_problem(name[len("compleib:"):], name=name)
+        path = name[len("compleib:"):]
+        data = _read_compleib(path)
+        return compleib_problem(path, name=name, data=data), hashlib.sha256(data).hexdigest()
     case, variant = name.split("/", 1)
-    prob = ho.cases.load(case).problem(variant)
-    return prob
+    c, digest = ho.cases.load_with_digest(case)
+    return c.problem(variant), digest
 
 
-def compleib_problem(path, *, name=None, gain_bound: float = 10.0, margin: float = 1e-3):
+def build(name: str):
+    """The `hinf_opt.Problem` of a benchmark problem name (cached per process)."""
+    return build_with_digest(name)[0]
+
+
+def compleib_problem(path, *, name=None, gain_bound: float = 10.0, margin: float = 1e-3,
+                     data: bytes | None = None):
     """Static output feedback on a COMPleib-format file: gains in [-gain_bound, gain_bound],
     minimise the sampled norm of w -> z on 300 log-spaced frequencies from a tenth of the
     slowest plant pole (at least 1e-3 rad/s) to ten times the fastest (at least 10 rad/s),
-    subject to ``Stable(margin)``."""
+    subject to ``Stable(margin)``.  ``data``: the file's bytes, when read already."""
     import hinf_opt as ho
     from ..loaders import load_compleib
     from ..structures import StaticGain
 
-    gp = load_compleib(path)
+    gp = load_compleib(path, data=data)
     lam = np.abs(np.linalg.eigvals(gp.A))
     lam = lam[lam > 1e-9]
     lo = max(1e-3, 0.1 * float(lam.min())) if lam.size else 1e-2

@@ -86,7 +86,7 @@ class _Doc:
             out.append("")
         return "\n".join(out)
 
-    def html(self, root: Path, title: str) -> str:
+    def html(self, pngs: dict, title: str) -> str:
         def inline(t):  # `code` and **bold** only
             t = html.escape(t)
             parts = t.split("`")
@@ -112,7 +112,7 @@ class _Doc:
                 body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody>"
                             "</table>")
             elif b[0] == "img":
-                data = base64.b64encode((root / b[1]).read_bytes()).decode()
+                data = base64.b64encode(pngs[b[1]].getvalue()).decode()
                 body.append(f'<figure><img src="data:image/png;base64,{data}" '
                             f'alt="{html.escape(b[2])}"><figcaption>{inline(b[2])}'
                             "</figcaption></figure>")
@@ -250,7 +250,7 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
            "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
            + ("dash-dot: thesis designs; " if fam == "thesis" else "")
            + "n/N under each solver: feasible runs / runs; infeasible runs are not drawn)")
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -281,7 +281,7 @@ def _fig_ecdf(plt, fam, recs, path, solvers):
                ncol=min(len(labels), 2 if axes.shape[1] == 1 else (3 if axes.shape[1] == 2 else 5)), fontsize=8)
     _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDFs, targets f* (1 + eps) for eps in "
            f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)} (dotted: budget)", legend=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -318,7 +318,7 @@ def _fig_family_ecdf(plt, fams, path, solvers):
     axes.flat[0].legend(fontsize=7, loc="upper left")
     _title(fig, "Runtime ECDFs aggregated over each family (targets f* (1 + eps), eps = "
            f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)})")
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -339,7 +339,7 @@ def _fig_wall(plt, rows, path, solvers):
                  "machine)", fontsize=9)
     fig.legend(fontsize=7, loc="outside lower center", ncol=5)
     ax.grid(True, axis="y", which="both", alpha=0.25)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
@@ -358,9 +358,33 @@ def write_report(records, out, *, references=None, planned: int | None = None,
 
     from . import problems as P
 
-    out = Path(out)
-    figs = out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
+    from .runner import REPORT_MARK, OutputFolder, check_targets, lock_out_dir, open_out_dir
+
+    if isinstance(out, OutputFolder):  # opened (and locked) by the caller
+        return _write_report(plt, P, out, records, references, planned, quick, notes, title,
+                             REPORT_MARK, check_targets)
+    with open_out_dir(out) as folder:
+        lock = lock_out_dir(folder)
+        try:
+            return _write_report(plt, P, folder, records, references, planned, quick, notes,
+                                 title, REPORT_MARK, check_targets)
+        finally:
+            lock.release()
+
+
+def _write_report(plt, P, folder, records, references, planned, quick, notes, title, mark,
+                  check_targets):
+    import io
+
+    check_targets(folder)  # a planted link is refused before the figures are drawn
+    out = folder.path
+    pngs: dict[str, io.BytesIO] = {}
+
+    class _Figs:  # figures/NAME.png -> the PNG's bytes, written at the end with the rest
+        def __truediv__(self, name):
+            return pngs.setdefault(f"figures/{name}", io.BytesIO())
+
+    figs = _Figs()
     records = [r for r in records if r.get("status") != "error"] + \
         [r for r in records if r.get("status") == "error"]
     solvers = _solvers_in(records)
@@ -497,14 +521,18 @@ def write_report(records, out, *, references=None, planned: int | None = None,
                   [[r["problem"], r["solver"], r["seed"], r.get("error", "")[:200]]
                    for r in errs])
 
-    md = doc.markdown()
-    (out / "report.md").write_text(md)
-    (out / "report.html").write_text(doc.html(out, title))
-    (out / "summary.json").write_text(json.dumps(
-        {"problems": _clean(rows),
-         "families": _clean(frows), "references": _clean(references)}, indent=1))
+    md = mark + "\n" + doc.markdown()
+    page = doc.html(pngs, title).replace("<!DOCTYPE html>", "<!DOCTYPE html>" + mark, 1)
+    summary = json.dumps({"problems": _clean(rows), "families": _clean(frows),
+                          "references": _clean(references)}, indent=1)
+    with folder.sub("figures") as fdir:
+        for name, buf in pngs.items():
+            fdir.write(name.split("/", 1)[1], buf.getvalue())
+    folder.write("report.md", md)
+    folder.write("report.html", page)
+    folder.write("summary.json", summary)
     return {"markdown": out / "report.md", "html": out / "report.html",
-            "figures": sorted(str(p) for p in figs.glob("*.png")), "rows": rows,
+            "figures": sorted(str(out / n) for n in pngs), "rows": rows,
             "family_rows": frows}
 
 

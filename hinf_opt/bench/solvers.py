@@ -120,10 +120,14 @@ def _ipopt(problem, seed, budget):
     U0 = IpoptMultistart(starts=n_max, include_x0=False, seed=seed).start_points(problem)
     used, best, best_res, trace, starts, dropped = 0, math.inf, None, [], [], 0
     fallback = None
+    from .. import interrupts
+
     for u0 in U0:
         left = budget - used
         if left < MIN_START:
             break
+        if interrupts.last_signal() is not None:  # SIGINT/SIGTERM stopped the last start
+            raise KeyboardInterrupt(interrupts.signal_name(interrupts.last_signal()))
         ms = IpoptMultistart(starts=0, include_x0=False, seed=seed, processes=1,
                              max_evaluations=int(left))
         r = ms.solve_from(problem, u0[None])
