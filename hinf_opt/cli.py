@@ -8,6 +8,8 @@ import math
 import os
 import sys
 
+import numpy as np
+
 from . import cases
 from .analysis import format_damp_table
 from .errors import HinfOptError
@@ -49,16 +51,57 @@ def _load_result(path: str):
     return Result.load(path)
 
 
-def _controller(case, name: str):
+def _model_of(r) -> dict:
+    """What a result file records of the model it was tuned on (``settings.model``: name,
+    path or None for a shipped case, SHA-256); {} for a file written before it did."""
+    m = (r.settings or {}).get("model")
+    return m if isinstance(m, dict) and isinstance(m.get("sha256"), str) else {}
+
+
+def _check_model(r, path: str, case, digest: str, what: str) -> None:
+    """Refuse a result tuned on another case or another model file than ``case``."""
+    if r.problem and r.problem != case.name:
+        raise HinfOptError(f"{what} {path}: the result was tuned on case '{r.problem}', not "
+                           f"'{case.name}'")
+    m = _model_of(r)
+    if not m:
+        print(f"hinf-opt: warning: {path} records no model digest (an older result file); "
+              f"it is taken to be of the model of case '{case.name}' by its name alone",
+              file=sys.stderr)
+        return
+    if m["sha256"] != digest:
+        where = m.get("path") or f"the shipped case '{m.get('name', r.problem)}'"
+        raise HinfOptError(f"{what} {path}: the result was tuned on {where} (model SHA-256 "
+                           f"{m['sha256'][:12]}), not on this model file of case "
+                           f"'{case.name}' ({case.source}, SHA-256 {digest[:12]}); give the "
+                           "model file it was tuned on")
+
+
+def _verdicts(case, r, variant) -> dict:
+    """The result's feasible / certified verdicts recomputed on the case's problem (never
+    copied from the file)."""
+    kw = {}
+    floor = ((r.settings or {}).get("problem") or {}).get("min_damping")
+    if floor is not None:
+        kw["min_damping"] = floor
+    problem = case.problem(variant, **kw)
+    if list(r.names) != list(problem.param_names):
+        raise HinfOptError(f"the result's parameters {list(r.names)[:6]} are not those of case "
+                           f"'{case.name}' variant '{problem.variant}' "
+                           f"({list(problem.param_names)[:6]})")
+    rep = problem.report(np.asarray(r.theta, float))
+    return {"feasible": bool(rep["feasible"]), "certified": bool(rep["certified"]),
+            "certification": rep["certification"].get("reason", "")}
+
+
+def _controller(case, name: str, digest: str):
     """A controller set name of the case, 'none', or a result file (its tuned controllers,
     and the result itself)."""
     if name == "none" or name in case.controllers:
         return name, None
     if name.lower().endswith(".json") or os.sep in name:
         r = _load_result(name)
-        if r.problem and r.problem != case.name:
-            raise HinfOptError(f"--controller {name}: the result was tuned on case "
-                               f"'{r.problem}', not '{case.name}'")
+        _check_model(r, name, case, digest, "--controller")
         if len(r.controllers) != len(case.loops):
             raise HinfOptError(f"--controller {name}: {len(r.controllers)} controller(s) for "
                                f"the {len(case.loops)} loop(s) of case '{case.name}'")
@@ -67,14 +110,13 @@ def _controller(case, name: str):
 
 
 def cmd_analyse(args) -> int:
-    case = cases.load(args.case)
-    controller, res = _controller(case, args.controller)
+    case, digest = cases.load_with_digest(args.case)
+    controller, res = _controller(case, args.controller, digest)
     variant = args.variant or (res.variant if res is not None else None)
     a = case.analyse(controller, variant)
     if res is not None:
-        a["result"] = {"solver": res.solver, "objective": res.objective, "feasible": res.feasible,
-                       "certified": res.certified,
-                       "certification": (res.certification or {}).get("reason", "")}
+        v = _verdicts(case, res, variant)
+        a["result"] = {"solver": res.solver, "objective": res.objective, **v}
     if args.json:
         out = {k: v for k, v in a.items() if k != "eigenvalues"}
         out["controller"] = args.controller
@@ -98,8 +140,8 @@ def cmd_analyse(args) -> int:
         print("the closed loop is UNSTABLE: its H-infinity norm is infinite")
     if "result" in a:
         r = a["result"]
-        verdict = {True: "certified", False: "NOT certified", None: "no verdict"}[r["certified"]]
-        print(f"result file: {r['solver']}, objective {r['objective']:.6g}, "
+        verdict = "certified" if r["certified"] else "NOT certified"
+        print(f"result file: {r['solver']}, objective {r['objective']:.6g}; recomputed here: "
               f"{'feasible' if r['feasible'] else 'infeasible'}, {verdict}"
               + (f": {r['certification']}" if r["certification"] else ""))
     return 0
@@ -109,12 +151,19 @@ def cmd_report(args) -> int:
     from .report import write_report
 
     results = [_load_result(p) for p in args.results]
-    names = {r.problem for r in results}
-    case_name = args.case or (names.pop() if len(names) == 1 else None)
-    if case_name is None:
-        raise HinfOptError(f"report: the results are of different problems ({sorted(names)}); "
-                           "report one case at a time or give --case")
-    case = cases.load(case_name)
+    if args.case is not None:
+        case_ref = args.case
+    else:
+        models = {json.dumps(_model_of(r), sort_keys=True) for r in results}
+        names = {r.problem for r in results}
+        if len(names) != 1 or len(models) != 1:
+            raise HinfOptError(f"report: the results are of different problems or model files "
+                               f"({sorted(names)}); report one case at a time or give --case")
+        m = _model_of(results[0])
+        case_ref = m.get("path") or m.get("name") or names.pop()
+    case, digest = cases.load_with_digest(case_ref)
+    for p, r in zip(args.results, results):
+        _check_model(r, p, case, digest, "report:")
     variants = {r.variant for r in results}
     variant = args.variant or (variants.pop() if len(variants) == 1 else None)
     floors = {(r.settings.get("problem") or {}).get("min_damping") for r in results}

@@ -138,6 +138,7 @@ def _run_settings(args) -> tuple[dict, dict | None, dict | None]:
                            f"'{prev.status}'{', no checkpoint' if not ck else ''}); "
                            "only interrupted ipopt, pbil and pbil+ipopt runs can be resumed")
     run = dict(ck["cli"])
+    _check_checkpoint(prev, ck, run, args.resume)
     for k, v in given.items():
         was = run.get(k)
         if k == "case":
@@ -148,11 +149,68 @@ def _run_settings(args) -> tuple[dict, dict | None, dict | None]:
         if not same:
             raise HinfOptError(f"argument {_flag(k)}: {v} differs from the run in "
                                f"{args.resume} ({_flag(k)} {was}); leave it out to resume")
-    return run, {k: v for k, v in ck.items() if k != "cli"}, prev.settings.get("problem")
+    return run, {k: v for k, v in ck.items() if k not in ("cli", "sha256")}, \
+        prev.settings.get("problem")
 
 
 def _model_digest(path) -> str:
-    return hashlib.sha256(open(path, "rb").read()).hexdigest()
+    from . import cases
+
+    return cases.model_digest(path)  # a regular file only, bounded (never a FIFO or a device)
+
+
+def checkpoint_digest(checkpoint: dict, settings: dict) -> str:
+    """The SHA-256 of what ``--resume`` relies on: the checkpoint (its ``sha256`` left out),
+    the problem settings and the model it was tuned on, in their JSON form."""
+    from .result import _clean
+
+    ck = {k: v for k, v in checkpoint.items() if k != "sha256"}
+    doc = {"checkpoint": ck, "problem": (settings or {}).get("problem"),
+           "model": (settings or {}).get("model")}
+    text = json.dumps(_clean(doc), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _seal(result, run: dict, model: dict) -> None:
+    """Record the run's settings and model in a result about to be written, and seal its
+    checkpoint (`checkpoint_digest`): an edited checkpoint is refused by ``--resume``."""
+    result.settings["model"] = model
+    if result.checkpoint is not None:
+        result.checkpoint["cli"] = run
+        result.checkpoint["sha256"] = checkpoint_digest(result.checkpoint, result.settings)
+
+
+def _check_checkpoint(prev, ck: dict, run: dict, path) -> None:
+    """Refuse a checkpoint that was edited (its digest) or that does not fit its own settings
+    (a digest recomputed after an edit)."""
+    from .errors import HinfOptError
+
+    if not isinstance(ck.get("sha256"), str):
+        raise HinfOptError(f"--resume {path}: the checkpoint carries no digest (written by an "
+                           "older hinf-opt, or edited); it cannot be checked, so it is not "
+                           "continued: start the run again")
+    if ck["sha256"] != checkpoint_digest(ck, prev.settings):
+        raise HinfOptError(f"--resume {path}: the checkpoint was changed since the run wrote "
+                           "it (its SHA-256 does not match); it is not continued: start the "
+                           "run again")
+    kind = "ipopt" if run["solver"] == "ipopt" else "pbil"
+    if ck.get("kind") != kind:
+        raise HinfOptError(f"--resume {path}: a '{ck.get('kind')}' checkpoint for --solver "
+                           f"{run['solver']}; it does not fit its own settings")
+    if kind == "pbil":
+        polish = run["polish"] if run["polish"] is not None else (
+            3 if run["solver"] == "pbil+ipopt" else 0)
+        core = ck.get("core") or {}
+        if ck.get("phase") not in ("search", "polish") or (ck.get("phase") == "polish"
+                                                            and not polish):
+            raise HinfOptError(f"--resume {path}: checkpoint phase '{ck.get('phase')}' does "
+                               f"not fit --solver {run['solver']} with polish {polish}")
+        if core.get("seed") != run["seed"]:
+            raise HinfOptError(f"--resume {path}: the checkpoint's seed {core.get('seed')} is "
+                               f"not the run's --seed {run['seed']}")
+    if prev.seed is not None and run["seed"] is not None and prev.seed != run["seed"]:
+        raise HinfOptError(f"--resume {path}: the result's seed {prev.seed} is not the run's "
+                           f"--seed {run['seed']}")
 
 
 def build_solver(run: dict, case, quiet: bool):
@@ -190,8 +248,8 @@ class _Checkpointer:
     far when ``every`` seconds have passed.  A checkpoint that cannot be written is a warning,
     not the end of the run."""
 
-    def __init__(self, out, every, run, protect, force, quiet):
-        self.out, self.every, self.run = out, every, run
+    def __init__(self, out, every, run, protect, force, quiet, model=None):
+        self.out, self.every, self.run, self.model = out, every, run, model or {}
         self.protect, self.force, self.quiet = protect, force, quiet
         self.last = time.monotonic()
         self.warned = False
@@ -204,7 +262,7 @@ class _Checkpointer:
             return
         try:
             r = build()
-            r.checkpoint["cli"] = self.run
+            _seal(r, self.run, self.model)
             r.save(self.out, force=self.force, protect=self.protect)
             self.written += 1
         except (HinfOptError, OSError) as exc:
@@ -242,7 +300,13 @@ def cmd_tune(args) -> int:
                            "locked by another hinf-opt process)")
     with OutputLock(out):
         check_output(out, force=args.force, protect=protect, allow_resumable=continuing)
-        case = cases.load(model)
+        case, read_digest = cases.load_with_digest(model)
+        if read_digest != digest:
+            raise HinfOptError(f"the model {model} changed while the run started; start it "
+                               "again")
+        model_rec = {"name": case.name, "sha256": digest,
+                     "path": os.path.abspath(model) if cases._looks_like_path(run["case"])
+                     else None}
         kw = {} if run["min_damping"] is None else {"min_damping": run["min_damping"]}
         problem = case.problem(run["variant"], **kw)
         solver = build_solver(run, case, args.quiet)
@@ -253,7 +317,8 @@ def cmd_tune(args) -> int:
         if not args.quiet:
             print(f"{'resuming' if resume else 'tuning'} {problem} with {run['solver']}",
                   file=sys.stderr)
-        ck = _Checkpointer(out, args.checkpoint_every, run, protect, args.force, args.quiet)
+        ck = _Checkpointer(out, args.checkpoint_every, run, protect, args.force, args.quiet,
+                           model_rec)
         resumable = run["solver"] in ("ipopt", "pbil", "pbil+ipopt")
         with interrupts.handling(sigterm=True):
             try:
@@ -272,8 +337,7 @@ def cmd_tune(args) -> int:
                 sig = interrupts.last_signal()
                 print("hinf-opt: interrupted before any result was available", file=sys.stderr)
                 return 128 + (sig or 2)
-            if result.checkpoint is not None:
-                result.checkpoint["cli"] = run
+            _seal(result, run, model_rec)
             with interrupts.deferred():
                 code = _save(result, out, args, protect)
             sig = interrupts.last_signal()

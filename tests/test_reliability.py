@@ -57,6 +57,15 @@ def wait_for(pred, timeout=60.0, proc=None):
     raise AssertionError("timed out")
 
 
+def reseal(d):
+    """Recompute the checkpoint digest of an edited result dict (what `hinf-opt tune` seals)."""
+    from hinf_opt.cli_tune import checkpoint_digest
+
+    if isinstance(d.get("checkpoint"), dict) and isinstance(d.get("settings"), dict):
+        d["checkpoint"]["sha256"] = checkpoint_digest(d["checkpoint"], d["settings"])
+    return d
+
+
 def read_status(path):
     try:
         d = json.loads(path.read_text())
@@ -303,6 +312,7 @@ def test_resume_refuses_a_finished_run_a_changed_model_and_conflicting_settings(
     model.write_text(ho.cases.model_path("smib").read_text() + "\n")
     d = json.loads(json.dumps(interrupted_run))
     d["checkpoint"]["cli"]["case"] = str(model)
+    reseal(d)  # as if the checkpoint had been written so: the model check itself is tested
     f.write_text(json.dumps(d))
     code, _, err = run(capsys, "tune", "--resume", f)
     assert code == 2 and "changed since the run started" in err
@@ -555,7 +565,7 @@ def test_input_errors_reaching_main_print_one_line_and_exit_2(capsys, monkeypatc
     def boom(name):
         raise exc
 
-    monkeypatch.setattr(ho.cases, "load", boom)
+    monkeypatch.setattr(ho.cases, "load_with_digest", boom)  # what `analyse` reads the case with
     code, out, err = run(capsys, "analyse", "smib")
     assert code == 2 and out == "" and err.startswith("hinf-opt: error: ")
     assert err.count("\n") == 1 and "Traceback" not in err
@@ -565,7 +575,7 @@ def test_a_genuine_bug_still_shows_its_traceback(monkeypatch):
     def bug(name):
         return None.plant  # AttributeError: a bug, not bad input
 
-    monkeypatch.setattr(ho.cases, "load", bug)
+    monkeypatch.setattr(ho.cases, "load_with_digest", bug)
     with pytest.raises(AttributeError):
         main(["analyse", "smib"])
 
@@ -629,8 +639,11 @@ def interrupted_run(tmp_path_factory):
     (lambda c: c["cli"].__setitem__("case", "wscc_3m9b"), "changed since the run started"),
 ])
 def test_a_tampered_checkpoint_is_a_clear_error(capsys, tmp_path, interrupted_run, edit, needle):
+    """Edits whose digest was recomputed (so that the solvers' own checks are what refuses
+    them; an edit without a new digest is refused before: test_files_processes)."""
     d = json.loads(json.dumps(interrupted_run))
     edit(d["checkpoint"])
+    reseal(d)
     f = tmp_path / "run.json"
     f.write_text(json.dumps(d))
     code, _, err = run(capsys, "tune", "--resume", f, "--quiet")
