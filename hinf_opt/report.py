@@ -44,6 +44,8 @@ class _Design:
     result: Any = None
     row: dict = field(default_factory=dict)
     damp: list = field(default_factory=list)
+    #: a Result's certified / certification recomputed on the case's problem (never copied)
+    verdict: dict = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -157,6 +159,21 @@ def _poly(c) -> str:
     return " + ".join(terms).replace("+ -", "- ") or "0"
 
 
+def _verdict(case, variant, floor, result) -> dict:
+    """A Result's certification recomputed on the case's problem (the variant's grid and
+    ``floor``): ``{"certified", "certification"}``, or ``{"error"}`` when the result's
+    parameters do not fit the problem."""
+    try:
+        kw = {} if floor is ... else {"min_damping": floor}
+        problem = case.problem(variant, **kw)
+        if list(result.names) != list(problem.param_names):
+            return {"error": "the result's parameters are not this problem's"}
+        rep = problem.report(np.asarray(result.theta, float))
+    except (HinfOptError, ValueError, TypeError) as exc:
+        return {"error": " ".join(str(exc).split())[:160]}
+    return {"certified": bool(rep["certified"]), "certification": rep["certification"]}
+
+
 # ----------------------------------------------------------------------------------------------
 # numbers
 # ----------------------------------------------------------------------------------------------
@@ -219,15 +236,21 @@ def _table_rows(designs: list[_Design]) -> tuple[list[str], list[list[str]]]:
     rows = []
     for d in designs:
         r, res = d.row, d.result
-        cert = _field(res, "certification")
-        if isinstance(cert, dict):  # the Result's own verdict: say why, or that it agrees
+        v = d.verdict or {}
+        cert = v.get("certification")
+        if isinstance(cert, dict):  # recomputed here: say why, or that it agrees
             cert = cert.get("reason") or (
                 f"sampled = exact within {cert['tolerance']:g}" if cert.get("certified") and
                 "tolerance" in cert else None)
+        said = _field(res, "certified")
+        if cert is not None and isinstance(said, bool) and said != v.get("certified"):
+            cert = f"{cert} (the result file says: {'yes' if said else 'no'})"
+        if v.get("error"):
+            cert = f"not recomputed: {v['error']}"
         rows.append([d.label, d.source, _num(r["objective"]), _num(r["hinf_exact"]),
                      _freq(r["peak_frequency"]), _num(r["hinf_band"]),
                      _freq(r["band_peak_frequency"]), _num(r["min_damping"], 5),
-                     _num(r["feasible"]), _num(_field(res, "certified")),
+                     _num(r["feasible"]), _num(v.get("certified")),
                      "n/a" if cert in (None, "") else str(cert),
                      _num(getattr(res, "evaluations", None)),
                      _num(getattr(res, "wall_time_s", None), 3)])
@@ -237,32 +260,39 @@ def _table_rows(designs: list[_Design]) -> tuple[list[str], list[list[str]]]:
 # ----------------------------------------------------------------------------------------------
 # files
 # ----------------------------------------------------------------------------------------------
-def _ours(path: Path) -> bool:
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(65536)
-    except OSError:
-        return False
+def _ours_head(head: bytes) -> bool:
     return GENERATOR.encode() in head
 
 
-def _check_targets(out: Path, names: Sequence[str]) -> None:
-    if out.exists() and not out.is_dir():
-        raise ReportOverwriteError(f"out_dir: {out} exists and is not a directory")
-    bad = [n for n in names if (out / n).exists() and not _ours(out / n)]
+def _ours(folder, name: str) -> bool:
+    head = folder.head(name)
+    return head is not None and _ours_head(head)
+
+
+def _check_targets(folder, names: Sequence[str]) -> None:
+    from .safeio import OutputError
+
+    bad = []
+    for n in names:
+        try:
+            folder.check_target(n, ours=_ours_head)
+        except OutputError as exc:
+            if "was not written by" not in str(exc):
+                raise ReportOverwriteError(f"out_dir: {exc}") from None
+            bad.append(n)
     if bad:
         raise ReportOverwriteError(
-            f"out_dir: {out} already holds {', '.join(bad)}, not written by {GENERATOR}; "
-            "refusing to overwrite (remove them or choose another out_dir)")
+            f"out_dir: {folder.path} already holds {', '.join(bad)}, not written by "
+            f"{GENERATOR}; refusing to overwrite (remove them or choose another out_dir)")
 
 
-def _save_png(fig, path: Path) -> bytes:
+def _save_png(fig, folder, name: str) -> bytes:
     import io
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, metadata={"Software": GENERATOR})
     data = buf.getvalue()
-    path.write_bytes(data)
+    folder.write(name, data, ours=_ours_head)
     return data
 
 
@@ -356,13 +386,48 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
         if unknown:
             raise ModelError(f"figures: unknown {unknown}; choose from {', '.join(FIGURES)}")
         fig_names = [n for n in fig_names if n in want]
-    out = Path(out_dir)
-    _check_targets(out, ["report.md", "report.html"] + [f"{n}.png" for n in FIGURES])
-    out.mkdir(parents=True, exist_ok=True)
+    folder, lock = _open_out(out_dir)
+    try:
+        return _write(folder, designs, fig_names, case, variant, floor, min_damping, gp, loops,
+                      chs, w, bound, step_time, title, title0, hp, with_hist)
+    finally:
+        lock.release()
+        folder.close()
+
+
+def _open_out(out_dir):
+    """The report's folder, opened without following a link, and its lock; every file of the
+    report that is there already is a regular file of ours (else `ReportOverwriteError`)."""
+    from .safeio import OutputError, OutputFolder, OutputLock
+
+    try:
+        folder = OutputFolder(out_dir, what="out_dir")
+    except OutputError as exc:
+        raise ReportOverwriteError(str(exc)) from None
+    try:
+        lock = OutputLock(folder.path / "report.md").acquire()
+    except OutputError:
+        folder.close()
+        raise
+    try:
+        _check_targets(folder, ["report.md", "report.html"] + [f"{n}.png" for n in FIGURES])
+        folder.clean_temps(["report.md", "report.html"] + [f"{n}.png" for n in FIGURES])
+    except BaseException:
+        lock.release()
+        folder.close()
+        raise
+    return folder, lock
+
+
+def _write(folder, designs, fig_names, case, variant, floor, min_damping, gp, loops, chs, w,
+           bound, step_time, title, title0, hp, with_hist):
+    out = folder.path
     for n in FIGURES:  # our own figures of an earlier report that this one does not draw
-        p = out / f"{n}.png"
-        if n not in fig_names and p.exists() and _ours(p):
-            p.unlink()
+        if n not in fig_names and _ours(folder, f"{n}.png"):
+            folder.remove(f"{n}.png")
+    for d in designs:
+        if d.result is not None and case is not None:
+            d.verdict = _verdict(case, variant, min_damping, d.result)
 
     ctrl = {d.label: d.controllers for d in designs}
     rows = design_rows(gp, loops, ctrl, chs, w, floor)
@@ -406,7 +471,7 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
     paths = {}
     for name, fig in figs.items():
         paths[name] = out / f"{name}.png"
-        png[name] = _save_png(fig, paths[name])
+        png[name] = _save_png(fig, folder, f"{name}.png")
 
     head, trows = _table_rows(designs)
     ttl = title or f"Design report: {title0}"
@@ -487,8 +552,8 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
     html_text = ("<!DOCTYPE html>\n" + _MARK_TEXT + "\n<html><head><meta charset=\"utf-8\">"
                  f"<meta name=\"generator\" content=\"{GENERATOR}\"><title>{e(ttl)}</title>"
                  f"<style>{_CSS}</style></head><body>\n" + "\n".join(hb) + "\n</body></html>\n")
-    (out / "report.md").write_text(md_text, encoding="utf-8")
-    (out / "report.html").write_text(html_text, encoding="utf-8")
+    folder.write("report.md", md_text, ours=_ours_head)
+    folder.write("report.html", html_text, ours=_ours_head)
     return {"markdown": out / "report.md", "html": out / "report.html", "figures": paths,
             "rows": {d.label: {k: v for k, v in d.row.items() if k != "eigenvalues"}
                      for d in designs},

@@ -559,13 +559,16 @@ class OutputFolder:
         if st is not None and stat.S_ISREG(st.st_mode):
             os.unlink(name, dir_fd=self.fd)
 
-    def clean_temps(self, name: str | None = None) -> list[str]:
+    def clean_temps(self, names=None) -> list[str]:
         """Remove temporary files of `_atomic_write_at` left by a process that was killed
-        while writing (for ``name``, or all): call it only while holding the folder's lock."""
-        pat = _temp_pattern(name)
+        while writing ``names`` (a name, a list of names, or None: any name): call it only
+        while holding the lock of those files."""
+        if isinstance(names, str):
+            names = [names]
+        pats = [_temp_pattern(n) for n in names] if names is not None else [_temp_pattern()]
         gone = []
         for n in os.listdir(self.fd):
-            if pat.match(n):
+            if any(p.match(n) for p in pats):
                 st = self.entry(n)
                 if st is not None and stat.S_ISREG(st.st_mode):
                     try:

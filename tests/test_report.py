@@ -108,7 +108,7 @@ def test_eigenvalue_tables(smib, report):
     assert "below floor" in tables.split("### thesis sqp", 1)[1]
 
 
-def test_certification_fields_when_present(smib, run, tmp_path):
+def test_certification_is_recomputed_not_copied(smib, run, tmp_path):
     r = ho.Result.from_dict(run.to_dict())
     assert r.certified is True  # the run's own verdict (sampled = exact within 1e-3)
     r2 = ho.Result.from_dict(run.to_dict())
@@ -121,11 +121,15 @@ def test_certification_fields_when_present(smib, run, tmp_path):
     assert info["figures"] == {} and sorted(p.name for p in (tmp_path / "c").iterdir()) == \
         ["report.html", "report.md"]
     rows = _table((tmp_path / "c" / "report.md").read_text())
+    # the verdict is recomputed on the case's problem, never copied from the Result: a file
+    # that says otherwise is flagged, an older file without a verdict gets one
     assert rows["a"]["certified"] == "yes"
     assert rows["a"]["certification"] == "sampled = exact within 0.001"
-    assert rows["b"]["certified"] == "no"
-    assert rows["b"]["certification"] == "the peak lies between grid points"
-    assert rows["c"]["certified"] == "n/a" and rows["c"]["certification"] == "n/a"
+    assert rows["b"]["certified"] == "yes"
+    assert rows["b"]["certification"] == \
+        "sampled = exact within 0.001 (the result file says: no)"
+    assert rows["c"]["certified"] == "yes"
+    assert rows["c"]["certification"] == "sampled = exact within 0.001"
 
 
 def test_never_overwrites_foreign_files(smib, report, tmp_path):

@@ -224,11 +224,13 @@ def lock_out_dir(folder: OutputFolder) -> OutputLock:
     """The folder's lock (held for a sweep and its report); removes what a writer killed
     mid-write left behind."""
     lock = OutputLock(folder.path / RUNS).acquire()
-    folder.clean_temps()
+    folder.clean_temps(list(BENCH_FILES) + [MARKER])
     if folder.entry("figures") is not None:
         try:
             with folder.sub("figures", create=False) as figs:
-                figs.clean_temps()
+                figs.clean_temps([n[1:].rsplit(".", 2)[0] for n in figs.names()
+                                  if n.startswith(".") and n.endswith(".tmp")
+                                  and n[1:].rsplit(".", 2)[0].endswith(".png")])
         except OutputError:
             pass
     return lock
