@@ -381,6 +381,9 @@ def validate_grid(w: Iterable[float]) -> np.ndarray:
     w = np.asarray(w, float).ravel()
     if w.size == 0:
         raise ModelError("frequency grid is empty")
+    if w.size == 1:
+        raise ModelError(f"frequency grid has one frequency ({w[0]:g} rad/s); give at least "
+                         "two: the band-limited norm is taken from the first to the last")
     if not np.all(np.isfinite(w)):
         raise ModelError("frequency grid contains NaN or Inf")
     if np.any(w <= 0):

@@ -84,6 +84,21 @@ class NLPParts:
     callbacks: list = field(default_factory=list)
 
 
+def _mode_states(gp, lam, among=()) -> tuple:
+    """The states a mode lives on: where its eigenvector (the null vector of A - lam I) has at
+    least a tenth of its largest entry, largest first; restricted to ``among`` (the states of
+    the block a structural fixed mode was found in) when given."""
+    names = list(gp.state_names)
+    A = np.asarray(gp.A, float)
+    if A.size == 0:
+        return tuple(among)
+    _, _, vh = np.linalg.svd(A - lam * np.eye(A.shape[0]))
+    mag = np.abs(vh[-1])
+    order = [i for i in np.argsort(-mag) if mag[i] >= 0.1 * mag.max()]
+    own = tuple(names[i] for i in order if not among or names[i] in among)
+    return own or tuple(among)
+
+
 def _as_plants(plants) -> dict[str, GeneralizedPlant]:
     if isinstance(plants, GeneralizedPlant):
         return {"nominal": plants}
@@ -227,9 +242,10 @@ class Problem:
             d_terms, s_terms = self._terms_on(m.name)
             for f in m.loop.fixed:
                 lam = f.eigenvalue
+                own = _mode_states(m.plant, lam, f.states) if f.states else ()
                 where = (f"model '{m.name}': fixed mode {lam.real:.6g}{lam.imag:+.6g}j "
-                         f"({f.kind}" + (f", states {', '.join(f.states[:4])}"
-                                         f"{'...' if len(f.states) > 4 else ''}" if f.states else
+                         f"({f.kind}" + (f", on states {', '.join(own[:4])}"
+                                         f"{'...' if len(own) > 4 else ''}" if own else
                                          f", PBH measure {f.measure:.2g}") + ")")
                 excl_by = []  # terms the mode would violate, had they not excluded it
                 for c in d_terms:
@@ -254,8 +270,8 @@ class Problem:
                             f"{where} has real part {lam.real:.4g} > -{c.margin:g}: no "
                             "controller moves it, so the closed loop cannot be strictly stable; "
                             + ("it lies in the weights' states: make the weights stable"
-                               if f.kind == "structural" and f.states and all(
-                                   s.startswith("weight") for s in f.states) else
+                               if f.kind == "structural" and own and all(
+                                   s.startswith("weight") for s in own) else
                                "pass Stable(exclude_fixed=True) to leave fixed modes out (they "
                                "are then listed in the result)"))
                 if excl_by:

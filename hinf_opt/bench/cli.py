@@ -115,6 +115,11 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--scheduler", default="local",
                    help="'local' (processes on this machine) or a Dask scheduler address "
                         "(tcp://host:8786; needs the extra hinf-opt[dask])")
+    p.add_argument("--scheduler-timeout", type=_positive_float, default=10.0,
+                   metavar="SECONDS",
+                   help="seconds to connect to a Dask scheduler and get its handshake "
+                        "(default 10); a cluster with no worker for 12 times as long ends the "
+                        "sweep")
     p.add_argument("--workers", type=_int_arg(1, MAX_WORKERS), default=None,
                    help="local worker processes (default: the machine's cores, at most 2; "
                         "never more than the cores or the runs to do)")
@@ -200,7 +205,9 @@ def run(args) -> int:
                 with interrupts.handling(sigterm=True):
                     try:
                         records = sweep(tasks, folder, scheduler=args.scheduler,
-                                        workers=workers, progress=not args.quiet, lock=False)
+                                        workers=workers, progress=not args.quiet, lock=False,
+                                        connect_timeout=args.scheduler_timeout,
+                                        dask_idle_timeout=12 * args.scheduler_timeout)
                     except KeyboardInterrupt:
                         sig = interrupts.last_signal() or 2
                         n = len([r for r in RunStore(folder.path / RUNS, folder).load(

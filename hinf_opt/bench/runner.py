@@ -483,7 +483,10 @@ class _Progress:
         best = self.best.get(r["problem"])
         how = ("FAILED: " + str(r.get("error", ""))[:160] if r.get("status") == "error" else
                f"{obj if obj is None else f'{obj:.6g}'} "
-               f"{'feasible' if r['feasible'] else 'INFEASIBLE'}, {r['evaluations']} ev")
+               f"{'feasible' if r['feasible'] else 'INFEASIBLE'}, {r['evaluations']} ev"
+               + (f", {sum(r['casadi_warnings'].values())} CasADi warnings (in the record)"
+                  if isinstance(r.get("casadi_warnings"), dict) and r["casadi_warnings"]
+                  else ""))
         self.say(f"[bench] {self.done}/{self.total} {el:7.0f}s  {r['problem']} {r['solver']} "
                  f"seed {r['seed']}: {how}, {r['wall_time_s']:.1f} s | best {r['problem']}: "
                  f"{'-' if best is None else f'{best:.6g}'}")

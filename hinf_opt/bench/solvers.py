@@ -35,6 +35,8 @@ import time
 
 import numpy as np
 
+from ..libwarn import merge_counts
+
 __all__ = ["SOLVERS", "run_solver", "MIN_START"]
 
 SOLVERS = ["ipopt", "pbil", "pbil+ipopt", "cmaes", "de"]
@@ -119,7 +121,7 @@ def _ipopt(problem, seed, budget):
     n_max = int(min(512, max(4, budget // MIN_START)))
     U0 = IpoptMultistart(starts=n_max, include_x0=False, seed=seed).start_points(problem)
     used, best, best_res, trace, starts, dropped = 0, math.inf, None, [], [], 0
-    fallback = None
+    fallback, warned = None, {}
     from .. import interrupts
 
     for u0 in U0:
@@ -135,6 +137,7 @@ def _ipopt(problem, seed, budget):
             dropped += 1
             break
         used += r.evaluations
+        warned = merge_counts(warned, r.extra.get("casadi_warnings"))
         h = r.history[0] if r.history else {}
         starts.append({"evaluations": int(r.evaluations), "status": h.get("status", r.status),
                        "objective": float(r.objective), "feasible": bool(r.feasible)})
@@ -152,7 +155,13 @@ def _ipopt(problem, seed, budget):
         if res.feasible:
             trace.append([used, float(res.objective)])
     return _fields(res, trace, used, budget, starts=len(starts), dropped_starts=dropped,
-                   start_outcomes=starts)
+                   start_outcomes=starts, **_warned(warned))
+
+
+def _warned(counts) -> dict:
+    """The CasADi warnings of a run, counted (libwarn), as a record field when there are
+    any."""
+    return {"casadi_warnings": counts} if counts else {}
 
 
 def _pbil(problem, bp, seed, budget, hybrid):
@@ -183,7 +192,8 @@ def _pbil(problem, bp, seed, budget, hybrid):
                        polish_over_budget=evals)
     if hybrid and res.feasible and res.objective < traced.best:
         trace.append([evals, float(res.objective)])
-    return _fields(res, trace, evals, budget, population=pop, generations=gens)
+    return _fields(res, trace, evals, budget, population=pop, generations=gens,
+                   **_warned(res.extra.get("casadi_warnings")))
 
 
 def _population(problem, solver, seed, budget):

@@ -30,6 +30,7 @@ import numpy as np
 
 from .. import interrupts
 from ..errors import HinfOptError, ModelError
+from ..libwarn import casadi_warnings, merge_counts
 from ..safeio import close_inherited_locks
 from ..validation import check_choice, check_int, check_real
 from ..callbacks import BufferedFunction, JacobianCallback, dm_vector
@@ -370,6 +371,9 @@ class IpoptMultistart:
             msg += "; stopped: interrupted"
             extra = {"stop_reason": "interrupted"}
         history = [{k: v for k, v in o.items()} for o in done]
+        warned = merge_counts(*(o.get("casadi_warnings") for o in done))
+        if warned:  # reported once, here, instead of a line per occurrence on the terminal
+            extra["casadi_warnings"] = warned
         r = problem.make_result(np.asarray(best["theta"]), solver=self.name, status=status,
                                 message=msg, evaluations=evals, wall_time_s=wall,
                                 seed=self.seed, settings=self.settings(), history=history,
@@ -636,6 +640,7 @@ class _Solver:
         raw, stats = "unknown", {}
         cands = []
         warm = None  # (lam_x, {row: lam}, lam of the other constraints) to continue from
+        warned: dict = {}
         for _ in range(self.MAX_SOLVES):
             last = idx.size == self.n_all or _ == self.MAX_SOLVES - 1
             solver, block, tracker = self._nlp(idx.size, warm is not None)
@@ -651,8 +656,10 @@ class _Solver:
                 kw = {"lam_x0": lam_x, "lam_g0": np.concatenate(
                     [[rowlam.get(int(i), 0.0) for i in idx], other])}
             try:
-                sol = solver(x0=np.concatenate([x_start, [1.01 * s0 + 1e-9]]), lbx=self.lbx,
-                             ubx=self.ubx, lbg=-np.inf, ubg=0.0, **kw)
+                with casadi_warnings() as caught:  # counted, not printed (libwarn)
+                    sol = solver(x0=np.concatenate([x_start, [1.01 * s0 + 1e-9]]),
+                                 lbx=self.lbx, ubx=self.ubx, lbg=-np.inf, ubg=0.0, **kw)
+                warned = merge_counts(warned, caught)
                 stats = solver.stats()
                 x = np.asarray(sol["x"]).ravel()
                 lam_g = np.asarray(sol["lam_g"]).ravel()
@@ -705,7 +712,8 @@ class _Solver:
                 "seconds": time.perf_counter() - t0, "theta": theta.tolist(),
                 "best_iterate": tracked, "solves": solves, "active_rows": int(idx.size),
                 "kkt": kkt,  # IPOPT's last primal / dual infeasibility (scaled NLP)
-                "theta0": pr.from_unit(u0).tolist()}
+                "theta0": pr.from_unit(u0).tolist(),
+                **({"casadi_warnings": merge_counts(warned)} if warned else {})}
 
     def _choose(self, cands, state):
         """The point a start would return: its last iterate or the best feasible one seen."""

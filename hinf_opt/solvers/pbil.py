@@ -269,7 +269,9 @@ class PBIL:
         extra_more = {"polish": [{k: h[k] for k in ("status", "objective", "min_damping",
                                                     "feasible", "iterations", "theta")
                                   if k in h} for h in pol.history],
-                      "polish_evaluations": pol.evaluations}
+                      "polish_evaluations": pol.evaluations,
+                      **({"casadi_warnings": pol.extra["casadi_warnings"]}
+                         if pol.extra.get("casadi_warnings") else {})}
         pe = problem.evaluate(pol.theta)
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
