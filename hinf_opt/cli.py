@@ -8,7 +8,6 @@ import math
 import os
 import sys
 
-import numpy as np
 
 from . import cases
 from .analysis import format_damp_table
@@ -79,19 +78,13 @@ def _check_model(r, path: str, case, digest: str, what: str) -> None:
 
 def _verdicts(case, r, variant) -> dict:
     """The result's feasible / certified verdicts recomputed on the case's problem (never
-    copied from the file)."""
-    kw = {}
-    floor = ((r.settings or {}).get("problem") or {}).get("min_damping")
-    if floor is not None:
-        kw["min_damping"] = floor
-    problem = case.problem(variant, **kw)
-    if list(r.names) != list(problem.param_names):
-        raise HinfOptError(f"the result's parameters {list(r.names)[:6]} are not those of case "
-                           f"'{case.name}' variant '{problem.variant}' "
-                           f"({list(problem.param_names)[:6]})")
-    rep = problem.report(np.asarray(r.theta, float))
-    return {"feasible": bool(rep["feasible"]), "certified": bool(rep["certified"]),
-            "certification": rep["certification"].get("reason", "")}
+    copied from the file; an edited file is refused)."""
+    from .report import result_verdict
+
+    v = result_verdict(case, r, variant)
+    cert = v["certification"]
+    return {"feasible": v["feasible"], "certified": v["certified"],
+            "certification": cert.get("reason", "") if isinstance(cert, dict) else ""}
 
 
 def _controller(case, name: str, digest: str):

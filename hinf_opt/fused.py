@@ -601,6 +601,27 @@ def _compiler() -> list[str]:
     return shlex.split(cc)
 
 
+def _run_compiler(cmd) -> subprocess.CompletedProcess:
+    """Run the compiler in a process group of its own; on `COMPILE_TIMEOUT` the whole group is
+    killed (the compiler driver's own children, cc1, as, ld, or whatever a CC wrapper
+    started, too: nothing is left running) and ``subprocess.TimeoutExpired`` raised."""
+    import signal
+
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=COMPILE_TIMEOUT)
+    except BaseException:  # the timeout, or an interrupt: end the group, reap the compiler
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except OSError:
+            pass
+        p.kill()
+        p.communicate()
+        raise
+    return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
 def _compile(src: str) -> ctypes.CDLL:
     tmp = tempfile.mkdtemp(prefix="hinf_opt_")  # mode 0700: this process's own
     try:
@@ -610,10 +631,10 @@ def _compile(src: str) -> ctypes.CDLL:
             fh.write(src)
         flags = FLAGS
         cmd = _compiler() + flags + ["-o", lib, c, "-lm"]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
+        r = _run_compiler(cmd)
         if r.returncode != 0 and "march" in r.stderr:  # a compiler without -march=native
             cmd = [x for x in cmd if x != "-march=native"]
-            r = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
+            r = _run_compiler(cmd)
         if r.returncode != 0:
             raise OSError(f"{' '.join(cmd)} failed: {r.stderr.strip()[:800]}")
         return ctypes.CDLL(lib)

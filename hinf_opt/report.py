@@ -159,19 +159,56 @@ def _poly(c) -> str:
     return " + ".join(terms).replace("+ -", "- ") or "0"
 
 
+def _same_controllers(a, b) -> bool:
+    for x, y in zip(a, b):
+        for k in ("num", "den", "A", "B", "C", "D"):
+            if (k in x) != (k in y):
+                return False
+            if k in x:
+                try:
+                    u, v = np.asarray(x[k], float), np.asarray(y[k], float)
+                except (TypeError, ValueError):
+                    return False
+                if u.shape != v.shape or not np.allclose(u, v, rtol=1e-9, atol=1e-12):
+                    return False
+    return len(a) == len(b)
+
+
+def result_verdict(case, result, variant=None, min_damping=...) -> dict:
+    """A Result's verdicts recomputed on the case's problem (the variant's grid; the
+    result's own damping floor unless ``min_damping`` is given): ``{"feasible", "certified",
+    "certification"}``.  Raises `ModelError` when the result does not fit the problem (other
+    parameters) or its controllers are not those of its parameters (an edited file)."""
+    if min_damping is ...:
+        floor = ((result.settings or {}).get("problem") or {}).get("min_damping")
+        kw = {} if floor is None else {"min_damping": floor}
+    else:
+        kw = {"min_damping": min_damping}
+    problem = case.problem(variant, **kw)
+    if list(result.names) != list(problem.param_names):
+        raise ModelError(f"the result's parameters {list(result.names)[:6]} are not those of "
+                         f"case '{case.name}' variant '{problem.variant}' "
+                         f"({list(problem.param_names)[:6]})")
+    theta = np.asarray(result.theta, float)
+    if not _same_controllers(result.controllers, problem.controller_dicts(theta)):
+        raise ModelError("the result's controllers are not those of its parameters (theta): "
+                         "the file was edited; it is not reported")
+    rep = problem.report(theta)
+    return {"feasible": bool(rep["feasible"]), "certified": bool(rep["certified"]),
+            "certification": rep["certification"]}
+
+
 def _verdict(case, variant, floor, result) -> dict:
-    """A Result's certification recomputed on the case's problem (the variant's grid and
-    ``floor``): ``{"certified", "certification"}``, or ``{"error"}`` when the result's
-    parameters do not fit the problem."""
+    """`result_verdict` for the report's table; ``{"error"}`` when the result's parameters do
+    not fit the problem (a result of another structure: its numbers are still shown)."""
     try:
-        kw = {} if floor is ... else {"min_damping": floor}
-        problem = case.problem(variant, **kw)
-        if list(result.names) != list(problem.param_names):
-            return {"error": "the result's parameters are not this problem's"}
-        rep = problem.report(np.asarray(result.theta, float))
+        return result_verdict(case, result, variant, floor)
+    except ModelError as exc:
+        if "edited" in str(exc):
+            raise
+        return {"error": " ".join(str(exc).split())[:160]}
     except (HinfOptError, ValueError, TypeError) as exc:
         return {"error": " ".join(str(exc).split())[:160]}
-    return {"certified": bool(rep["certified"]), "certification": rep["certification"]}
 
 
 # ----------------------------------------------------------------------------------------------
