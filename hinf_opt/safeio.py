@@ -673,7 +673,9 @@ class OutputLock:
                 try:
                     fd = os.open(lp, os.O_RDWR | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
                 except OSError as exc:
-                    raise OutputError(f"lock file {lp}: cannot open it ({exc.strerror})") \
+                    raise OutputError(f"lock file {lp}: " + (
+                        "is a symbolic link; it is left as it is: remove it"
+                        if exc.errno == errno.ELOOP else f"cannot open it ({exc.strerror})")) \
                         from None
             except OSError as exc:
                 raise OutputError(f"lock file {lp}: cannot create it ({exc.strerror})") from None

@@ -674,10 +674,11 @@ def test_the_only_dask_worker_dying_ends_the_sweep(tmp_path):
     distributed = pytest.importorskip("distributed")
     from hinf_opt.bench.runner import BenchRunError, plan, sweep
 
-    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cl, \
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp",
+                                  dashboard_address=None) as cl, \
             distributed.Client(cl) as client:
-        w = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker",
-                              cl.scheduler_address, "--no-nanny", "--nthreads", "1"],
+        w = subprocess.Popen([sys.executable, "-c", "from distributed.cli.dask_worker import main; "
+                              "main()", cl.scheduler_address, "--no-nanny", "--nthreads", "1"],
                              env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             client.wait_for_workers(1, timeout=120)

@@ -104,8 +104,9 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--first-seed", type=_int_arg(0), default=0)
     p.add_argument("--budget", type=_int_arg(1, MAX_BUDGET), default=None,
                    help="evaluations per run for every problem (default: each problem's own)")
-    p.add_argument("--budget-scale", type=_positive_float, default=1.0,
-                   help="multiply every problem's default budget (a number > 0)")
+    p.add_argument("--budget-scale", type=_positive_float, default=None,
+                   help="multiply every problem's default budget (a number > 0; not with "
+                        "--budget)")
     p.add_argument("--schedule", default=None,
                    help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
                         f"default for the full run: {FULL_SCHEDULE}")
@@ -134,16 +135,22 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
 def _tasks(args):
     from .runner import plan
 
+    from ..errors import HinfOptError
+
     seeds = args.seeds
+    if args.budget is not None and args.budget_scale is not None:
+        raise HinfOptError("--budget-scale scales the problems' own budgets; it has no effect "
+                           "with --budget: give one of them")
+    scale = 1.0 if args.budget_scale is None else args.budget_scale
     if args.quick:
         problems = args.problems if args.problems is not None else ",".join(QUICK_BUDGETS)
         return plan(problems, args.solvers if args.solvers is not None else QUICK_SOLVERS,
                     seeds if seeds is not None else QUICK_SEEDS, first_seed=args.first_seed,
                     budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
-                    budget_scale=args.budget_scale)
+                    budget_scale=scale)
     return plan(args.problems if args.problems is not None else _full_problems(),
                 args.solvers, seeds if seeds is not None else 20,
-                first_seed=args.first_seed, budget=args.budget, budget_scale=args.budget_scale,
+                first_seed=args.first_seed, budget=args.budget, budget_scale=scale,
                 schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE)
 
 

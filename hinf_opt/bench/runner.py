@@ -177,8 +177,12 @@ def open_out_dir(out) -> OutputFolder:
         if not stat.S_ISREG(mst.st_mode) or not (folder.head(MARKER, 64) or b"").startswith(
                 b"hinf-opt bench"):
             folder.close()
-            raise BenchOutputError(f"--out {out}: its {MARKER} is not the marker hinf-opt "
-                                   "bench writes; the folder is left as it is")
+            raise BenchOutputError(f"--out {out}: its {MARKER} is "
+                                   + (f"{'a symbolic link' if stat.S_ISLNK(mst.st_mode) else 'not'}"
+                                      " the marker hinf-opt bench writes" if not
+                                      stat.S_ISREG(mst.st_mode) else
+                                      "not the marker hinf-opt bench writes")
+                                   + "; the folder is left as it is")
         return folder
     if names:
         legacy = (RUNS in names and _legacy_runs_ok(folder)
@@ -314,7 +318,8 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
                     b = max(1, int(round(p.budget * float(budget_scale))))
                 if b > MAX_BUDGET:
                     raise ValueError(f"budget scale {budget_scale:g} gives {p.name} a budget "
-                                     f"of {b} evaluations per run, more than {MAX_BUDGET}")
+                                     f"of {float(b):.3g} evaluations per run, more than "
+                                     f"{MAX_BUDGET}")
                 for s in solvers:
                     tasks.append({"problem": p.name, "family": p.family, "solver": s,
                                   "seed": seed, "budget": b, "tier": tier})
