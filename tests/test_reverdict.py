@@ -82,5 +82,11 @@ def test_reverdict_refuses_what_is_not_a_runs_file(tmp_path, capsys):
     (out / ".hinf_opt_bench").write_text("x\n")
     (out / "runs.jsonl").write_text("my notes\n")
     assert main(["bench", "--out", str(out), "--reverdict", "--no-report"]) == 2
-    assert "not a runs file" in capsys.readouterr().err
+    assert "not the marker hinf-opt bench writes" in capsys.readouterr().err
+    assert (out / "runs.jsonl").read_text() == "my notes\n"
+    from hinf_opt.bench.runner import _MARKER_TEXT
+
+    (out / ".hinf_opt_bench").write_bytes(_MARKER_TEXT)  # our folder, but not our runs file
+    assert main(["bench", "--out", str(out), "--reverdict", "--no-report"]) == 2
+    assert "not written by hinf-opt bench" in capsys.readouterr().err
     assert (out / "runs.jsonl").read_text() == "my notes\n"

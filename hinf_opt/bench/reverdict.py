@@ -11,14 +11,15 @@ Everything the optimiser produced (theta, trace, evaluations, times) is kept as 
 trace records the solver's own best feasible objective as it went, which no verdict changes.
 A record whose verdict changed gets ``"reverdict": {field: old value}``.
 
-``hinf-opt bench --out DIR --reverdict`` does this to DIR/runs.jsonl (rewritten atomically)
-and writes the report from the result.
+``hinf-opt bench --out DIR --reverdict`` does this to DIR/runs.jsonl (rewritten atomically,
+under the folder's lock) and writes the report from the result.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import stat
 from pathlib import Path
 
 from . import problems as P
@@ -95,18 +96,26 @@ def reverdict(records, *, problems: dict | None = None) -> tuple[list[dict], dic
                  "skipped": skipped, "flips": flips}
 
 
-def reverdict_file(path) -> tuple[list[dict], dict]:
-    """`reverdict` every record of a runs file and rewrite it atomically (never through a
-    symbolic link; a file that is not a runs file of ours is refused)."""
-    from ..safeio import atomic_write_text
-    from .runner import BenchOutputError, RunStore, _finite, _ours_runs_file
+def reverdict_file(folder) -> tuple[list[dict], dict]:
+    """`reverdict` every record of a bench folder's runs file (``folder``: the `OutputFolder`
+    `hinf-opt bench` opened and locked) and rewrite it atomically through the folder (never
+    through a symbolic link; a file that is not a runs file of ours is refused, and left as it
+    is)."""
+    from .runner import RUNS, BenchOutputError, RunStore, _finite
 
-    path = Path(path)
-    if path.is_symlink() or not path.is_file() or not _ours_runs_file(path):
-        raise BenchOutputError(f"{path}: not a runs file of hinf-opt bench")
-    records = RunStore(path).load(repair=False)
+    path = folder.path / RUNS
+    st = folder.entry(RUNS)
+    if st is None or not stat.S_ISREG(st.st_mode):
+        raise BenchOutputError(f"{path}: not a runs file of hinf-opt bench (missing, or not a "
+                               "regular file)")
+    try:
+        records = RunStore(path, folder).load(repair=False, latest=False)
+    except ValueError as exc:
+        raise BenchOutputError(f"not a runs file of hinf-opt bench: {exc}") from None
+    if not records:
+        raise BenchOutputError(f"{path}: not a runs file of hinf-opt bench (no run record)")
     new, summary = reverdict(records)
     if summary["changed"]:
         text = "".join(json.dumps(_finite(r), separators=(",", ":")) + "\n" for r in new)
-        atomic_write_text(path, text, force=True, what="runs file")
+        folder.write(RUNS, text)
     return new, summary
