@@ -435,10 +435,16 @@ def test_a_zlib_bomb_mat_file_is_refused_in_bounded_memory(tmp_path):
     bomb = tmp_path / "bomb.mat"
     write_bomb(bomb, 6000, base)  # 2 * 10^5 bytes that expand to 288 MB
     assert bomb.stat().st_size < 1 << 20
+    # the child's own peak (VmHWM: the memory of this process image); ru_maxrss would also
+    # count the parent's resident size at the fork (Linux keeps it across exec), which is
+    # pytest's own after the tests before this one (300 MB after the bench report tests)
     code = ("import resource, sys\nfrom hinf_opt.loaders import load_compleib\n"
             "from hinf_opt.errors import ModelError\ntry:\n    load_compleib(sys.argv[1])\n"
             "except ModelError as e:\n    print('refused:', e)\n"
-            "print('maxrss_kb', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+            "try:\n    hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM:')]"
+            "\n    kb = int(hwm[0].split()[1])\nexcept (OSError, IndexError):\n"
+            "    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+            "print('maxrss_kb', kb)\n")
     p = subprocess.run([sys.executable, "-c", code, str(bomb)], env=ENV, capture_output=True,
                        text=True, timeout=300)
     assert "refused:" in p.stdout and "expand to more than" in p.stdout, p.stdout + p.stderr
