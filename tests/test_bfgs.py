@@ -202,3 +202,42 @@ def test_log_sampler_spreads_starts_over_the_decades():
     assert np.mean(np.array([p.from_unit(u) for u in U2])[:, 0] < 0.63) < 0.1
     r = ho.BFGS(starts=2, seed=0, sampler="log", processes=1).solve(p)
     assert r.feasible and r.settings["solver"]["sampler"] == "log"
+
+
+def test_cli_bfgs_interrupted_and_resumed(tmp_path, capsys, monkeypatch):
+    """A bfgs run stopped after its first start (a SIGINT sent from inside the run, after the
+    start finished: an event, not a clock) resumes to the uninterrupted run's result."""
+    import os
+    import signal
+
+    from hinf_opt.cli import main
+    from hinf_opt.solvers import bfgs as B
+
+    full = tmp_path / "full.json"
+    assert main(["tune", "smib", "--solver", "bfgs", "--starts", "2", "--processes", "1",
+                 "--out", str(full), "--quiet"]) == 0
+    capsys.readouterr()
+    orig = B.BFGS.run_start
+    calls = []
+
+    def run_start(self, problem, u0, index):
+        o = orig(self, problem, u0, index)
+        calls.append(index)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+        return o
+
+    monkeypatch.setattr(B.BFGS, "run_start", run_start)
+    part = tmp_path / "part.json"
+    code = main(["tune", "smib", "--solver", "bfgs", "--starts", "2", "--processes", "1",
+                 "--out", str(part), "--quiet", "--checkpoint-every", "1000"])
+    capsys.readouterr()
+    assert code == 130
+    r = ho.Result.load(part)
+    assert r.status == "interrupted" and len(r.history) <= 1
+    monkeypatch.setattr(B.BFGS, "run_start", orig)
+    assert main(["tune", "--resume", str(part), "--quiet"]) == 0
+    capsys.readouterr()
+    a, b = ho.Result.load(part), ho.Result.load(full)
+    assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
+    assert a.objective == b.objective

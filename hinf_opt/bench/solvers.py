@@ -39,6 +39,8 @@ import time
 
 import numpy as np
 
+from ..libwarn import merge_counts
+
 __all__ = ["SOLVERS", "DEFAULT_SOLVERS", "run_solver", "MIN_START"]
 
 #: every solver the benchmark can run; DEFAULT_SOLVERS: the ones a plan without --solvers runs
@@ -127,11 +129,15 @@ def _ipopt(problem, seed, budget, local="ipopt"):
     n_max = int(min(512, max(4, budget // MIN_START)))
     U0 = IpoptMultistart(starts=n_max, include_x0=False, seed=seed).start_points(problem)
     used, best, best_res, trace, starts, dropped = 0, math.inf, None, [], [], 0
-    fallback = None
+    fallback, warned = None, {}
+    from .. import interrupts
+
     for u0 in U0:
         left = budget - used
         if left < MIN_START:
             break
+        if interrupts.last_signal() is not None:  # SIGINT/SIGTERM stopped the last start
+            raise KeyboardInterrupt(interrupts.signal_name(interrupts.last_signal()))
         ms = cls(starts=0, include_x0=False, seed=seed, processes=1,
                  max_evaluations=int(left))
         r = ms.solve_from(problem, u0[None])
@@ -139,6 +145,7 @@ def _ipopt(problem, seed, budget, local="ipopt"):
             dropped += 1
             break
         used += r.evaluations
+        warned = merge_counts(warned, r.extra.get("casadi_warnings"))
         h = r.history[0] if r.history else {}
         starts.append({"evaluations": int(r.evaluations), "status": h.get("status", r.status),
                        "objective": float(r.objective), "feasible": bool(r.feasible)})
@@ -156,7 +163,13 @@ def _ipopt(problem, seed, budget, local="ipopt"):
         if res.feasible:
             trace.append([used, float(res.objective)])
     return _fields(res, trace, used, budget, starts=len(starts), dropped_starts=dropped,
-                   start_outcomes=starts)
+                   start_outcomes=starts, **_warned(warned))
+
+
+def _warned(counts) -> dict:
+    """The CasADi warnings of a run, counted (libwarn), as a record field when there are
+    any."""
+    return {"casadi_warnings": counts} if counts else {}
 
 
 def _pbil(problem, bp, seed, budget, hybrid, polish_solver="ipopt"):
@@ -187,7 +200,8 @@ def _pbil(problem, bp, seed, budget, hybrid, polish_solver="ipopt"):
                        polish_over_budget=evals)
     if hybrid and res.feasible and res.objective < traced.best:
         trace.append([evals, float(res.objective)])
-    return _fields(res, trace, evals, budget, population=pop, generations=gens)
+    return _fields(res, trace, evals, budget, population=pop, generations=gens,
+                   **_warned(res.extra.get("casadi_warnings")))
 
 
 def _population(problem, solver, seed, budget):

@@ -40,7 +40,7 @@ from .multistart import Multistart
 
 __all__ = ["BFGS"]
 
-_NO_RESTART = ("converged", "iteration_limit", "evaluation_limit")
+_NO_RESTART = ("converged", "iteration_limit", "evaluation_limit", "interrupted")
 
 @dataclass
 class BFGS(Multistart):
@@ -228,6 +228,8 @@ class BFGS(Multistart):
             if self.gradient_sampling and status != "evaluation_limit":
                 x, pt, stat, gs = self._sample(orc, problem, x, pt, stat, best)
                 phases.append(gs)
+        if any(ph.get("status") == "interrupted" for ph in phases):
+            return {"start": index, "status": "interrupted"}
         # ---- the ending ------------------------------------------------------------------
         theta = problem.from_unit(np.clip(x, 0, 1))
         ev = problem.evaluate(theta)

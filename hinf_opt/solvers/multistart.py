@@ -232,12 +232,14 @@ class Multistart:
         if nproc == 1 or sys.platform == "win32":
             try:
                 for i in todo:
-                    o = self.run_start(problem, U0[i], i)
-                    if interrupts.requested():
-                        return "interrupted", None
-                    done[i] = o
-                    self._progress(o, len(done), n)
-                    on_outcome(o)
+                    # a signal stops the start at its next iteration (status "interrupted",
+                    # dropped); a start that finished is kept; the run ends after it
+                    with interrupts.deferred():
+                        o = self.run_start(problem, U0[i], i)
+                        if o.get("status") != "interrupted":
+                            done[i] = o
+                            self._progress(o, len(done), n)
+                            on_outcome(o)
             except KeyboardInterrupt:
                 return "interrupted", None
             return None, None

@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import interrupts
+
 __all__ = ["Options", "minimise", "stationarity", "penalty_qp"]
 
 BIG = 1e30
@@ -273,6 +275,9 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
         rho = new_rho
 
     while k < opts.max_iter:
+        if interrupts.requested():  # Ctrl+C / SIGTERM: the caller ends the run
+            status = "interrupted"
+            break
         if opts.stop is not None and opts.stop(it):
             status = "stopped"
             break
