@@ -14,6 +14,14 @@ from hypothesis import settings  # noqa: E402
 
 import hinf_opt as ho  # noqa: E402
 
+# A test run started in the background by a non-interactive shell (`cmd &`, nohup) inherits
+# SIGINT ignored, and hinf_opt then (rightly) leaves it ignored: the Ctrl+C tests would see no
+# signal at all. The tests assume a terminal's Ctrl+C, so put Python's default handler back.
+import signal  # noqa: E402
+
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # Property tests draw the same examples on every run (a CI run that passes today passes
 # tomorrow) and keep no example database in the working tree; HYPOTHESIS_PROFILE=explore
 # draws new examples and remembers failures, for looking for trouble on purpose.
