@@ -94,23 +94,32 @@ def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
     """Exact norm of a closed-loop channel; infinite unless every closed-loop mode on or right
     of the imaginary axis (weights' states included) is one of the fixed modes a term
     ``excluded`` (the design is otherwise internally unstable, whatever the channel's transfer
-    function) and those do not appear in the channel's transfer function: the modes
-    uncontrollable from its inputs or unobservable from its outputs are split off first
-    (`hinf_opt.modes.split_hidden`, scale-free), the rest must be stable."""
+    function) and those do not appear in the channel's transfer function (the scale-free PBH
+    test of `hinf_opt.modes.split_hidden`: with its hidden modes split off, none of them may be
+    left).  The norm is then that of the channel with only those modes split off (an additive
+    decomposition, exact): the other modes split_hidden finds hidden are stable and may be
+    only nearly hidden (on the four-machine example a washout mode with PBH measure 1e-8 of
+    ||C|| is 2e-6 of the channel's norm at its peak), so they stay in."""
+    from .structural_modes import split_off_selected
+
     ch = cl.channel((term.inputs, term.outputs))
     A, B, C, D = ch.A, ch.B, ch.C, ch.D
     if A.size:
         lam = np.linalg.eigvals(A)
-        bad = lam[lam.real >= -_axis_tol(A, lam)]  # on (numerically at) the axis, or beyond
+        on = lam.real >= -_axis_tol(A, lam)  # on (numerically at) the axis, or beyond
+        bad = lam[on]
         if bad.size:
             pool = list(excluded)
             if not all(_take(pool, mu) for mu in bad):
                 return math.inf, None  # an unstable mode no term excludes
-            A, B, C, _ = split_hidden(A, B, C, tol)
-            if A.size:
-                lam = np.linalg.eigvals(A)
-                if np.any(lam.real >= -_axis_tol(A, lam)):
+            Ah, Bh, Ch, _ = split_hidden(A, B, C, tol)
+            if Ah.size:
+                lh = np.linalg.eigvals(Ah)
+                if np.any(lh.real >= -_axis_tol(Ah, lh)):
                     return math.inf, None  # an excluded fixed mode the channel sees
+            (A2, B2, C2, _), part = split_off_selected(A, B, C, D, lam, on)
+            # the ordered Schur form cannot separate them (not seen): the PBH reduction
+            A, B, C = (A2, B2, C2) if part is not None else (Ah, Bh, Ch)
     try:
         r = hinf_norm(A, B, C, D, band)
     except UnstableClosedLoopError:

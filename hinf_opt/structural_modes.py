@@ -496,7 +496,15 @@ def split_off(A, B, C, D, mask: EigenvalueMask):
     decomposition G = G_held + G_rest: ordered real Schur form, then a Sylvester equation
     decouples the blocks), and the split-off part (A1, B1, C1)."""
     lam = np.linalg.eigvals(A) if A.size else np.zeros(0, complex)
-    h = mask.held(lam)
+    return split_off_selected(A, B, C, D, lam, mask.held(lam))
+
+
+def split_off_selected(A, B, C, D, lam, h):
+    """`split_off` of the eigenvalues ``lam[h]`` (``lam``: A's eigenvalues, ``h`` a boolean
+    array over them): ``(A2, B2, C2, D)`` of the rest and the part ``(A1, B1, C1)``, with
+    G = C1 (sI - A1)^-1 B1 + G_rest exactly (up to rounding); ``None`` for the part when
+    nothing is chosen or the ordered Schur form cannot separate the chosen eigenvalues."""
+    h = np.asarray(h, bool)
     if not h.any():
         return (A, B, C, D), None
     chosen = lam[h]

@@ -175,3 +175,27 @@ def test_an_ipopt_status_never_claims_feasibility_the_verdict_denies():
     assert not r.feasible and r.hinf_exact == math.inf
     assert r.status == "infeasible"
     assert not r.status.startswith("feasible") and r.status not in ("success", "acceptable")
+
+
+def test_a_nearly_hidden_stable_mode_stays_in_the_exact_norm():
+    """Only the excluded modes on the axis are split off a channel for its exact norm.  The
+    channel w1 -> z1 is 1e-3/(s + 1) + 1e-5/(s + 0.1) (norm 1.1e-3, at DC) beside a reference
+    mode at 0 it cannot see; the mode at -0.1 has a PBH measure of 1e-8 (its output row is
+    1e-8 of the other's) yet gives 1/11 of the norm.  Splitting off every mode the PBH test
+    calls hidden gave 1.0e-3 (on the four-machine example: 2.2e-6 above python-control's
+    norm, washout modes of measure 1e-8 split off)."""
+    A = np.diag([0.0, -1.0, -0.1, -2.0])
+    B = np.array([[1.0, 0.0], [1e-3, 0.0], [1e3, 0.0], [0.0, 1.0]])  # [w1, u1]
+    C = np.array([[0.0, 1.0, 1e-8, 0.0], [0.0, 0.0, 0.0, 1.0]])      # [z1, y1]
+    Q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((4, 4)))  # no sparsity
+    gp = ho.GeneralizedPlant(Q @ A @ Q.T, Q @ B, C @ Q.T, np.zeros((2, 2)), 1, 1)
+    loop = ho.Loop("y1", "u1", "K", StaticGain(1, 1, D=(-1, 1)))
+    prob = ho.Problem(gp, [loop], objective=ho.Hinf(["w1"], ["z1"], grid=np.logspace(-2, 2, 40)),
+                      constraints=[ho.Stable(1e-6, exclude_fixed=True)])
+    (f,) = prob.excluded_fixed
+    assert abs(complex(*f["eigenvalue"])) < 1e-12
+    T = closed_loop(gp, [loop], [np.array([[0.5]])], ["w1"], ["z1"])
+    dc = np.abs(np.asarray(T(1e-9j))).item()
+    assert dc == pytest.approx(1.1e-3, rel=1e-6)
+    rep = prob.report([0.5])
+    assert rep["feasible"] and rep["hinf_exact"] == pytest.approx(dc, rel=1e-6)
