@@ -116,11 +116,23 @@ def test_eskom_thesis_damping_policy_maximises_damping():
 
 @pytest.mark.slow
 def test_ch3_against_the_full_order_optimum():
-    """17-variable (16 here: gamma is inert) 8th-order controller; the full-order optimum of
-    [W1 S; W3 T] is 0.7466: PBIL + IPOPT polish within 10 %."""
+    """17-variable (16 here: gamma is inert) 8th-order controller; a full-order hinfsyn
+    controller of [W1 S; W3 T] reaches 0.7466: PBIL + an IPOPT polish run to convergence come
+    within 10 % of it.
+
+    The polish runs without IPOPT's stall stop (``stall_iterations=None``).  With the default
+    (stop after 60 iterations without a 1e-6 relative gain) most polish starts stop on IPOPT's
+    plateaus at 0.89-1.06 and which one gets past them depends on rounding: seed 0 gave 0.8154
+    in an earlier environment, 0.8902 with casadi 3.8.2, 0.8826 with casadi 3.7.2 (the PBIL
+    search identical, 0.9637, in both), and 4 of seeds 0-7 met the bound (0.815-0.925).  Run to
+    convergence (measured with casadi 3.8.2) the three starts of seed 0 end at 0.8325, 0.8254
+    and 0.8183 (status success); seeds 3 and 4: best 0.8152 and 0.8203."""
     p = ho.cases.load("ch3_siso").problem("thesis")
     r = PBIL(population=60, generations=150, seed=0, polish=3, progress=False,
-             polish_options={"processes": 1}).solve(p)
+             polish_options={"processes": 1, "stall_iterations": None}).solve(p)
+    assert r.extra["pbil_objective"] < 1.6288  # the search alone: below the thesis' PBIL design
+    assert any(h["status"] == "success" and h["objective"] == pytest.approx(r.objective)
+               for h in r.extra["polish"])  # the design is a converged polish ending
     assert r.feasible and r.min_damping >= 0.149 - 1e-6
     assert r.objective <= 0.7466 * 1.10
     assert r.hinf_exact == pytest.approx(r.objective, rel=1e-3)  # a real design, not grid-gamed
