@@ -253,6 +253,7 @@ class Oracle:
         # does not converge
         self.method = method
         self._hints: dict = {}
+        self._kinds: dict = {}  # (model, piece) -> [(eigenvalue, kind)] of excluded fixed modes
         pr = problem
         p = pr.n_params
         self.p = p
@@ -386,7 +387,7 @@ class Oracle:
             return float(vals[k]) * w8, math.nan, jac[k] * w8
         A, B, C, D = cl[pc.model]
         Bc, Cc, Dc = B[:, pc.iw], C[pc.iz, :], D[np.ix_(pc.iz, pc.iw)]
-        Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc)
+        Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc, key=id(pc))
         if Ad is None:
             return math.inf, math.nan, np.zeros(self.p)
         out = None
@@ -421,10 +422,12 @@ class Oracle:
         grad = self._cl_vjp[pc.model](z).ravel()
         return val * w8, w, grad * w8
 
-    def _visible(self, model, A, B, C):
+    def _visible(self, model, A, B, C, key=None):
         """The channel's realisation without the excluded fixed modes that are not stable
         (they are uncontrollable from its input or unobservable from its output); None when
-        such a mode shows in the channel."""
+        such a mode shows in the channel.  A mode's kind (unobservable, uncontrollable or
+        visible) does not change with the controller, so it is found once per channel
+        (``key``) and eigenvalue, and later calls only deflate."""
         bad = self._unstable_fixed.get(model)
         if not bad:
             return A, B, C
@@ -433,14 +436,25 @@ class Oracle:
         cand = lam[lam.real >= -tol]
         if cand.size == 0:
             return A, B, C
-        unobs, unctrl = [], []
-        for mu, (c, o) in zip(cand, _pbh(A, B, C, cand)):
-            if o <= 1e-6:
-                unobs.append(complex(mu))
-            elif c <= 1e-6:
-                unctrl.append(complex(mu))
-            else:
-                return None, None, None
+        known = self._kinds.setdefault((model, key), []) if key is not None else []
+        kinds = []
+        todo = []
+        for mu in cand:
+            hit = next((kd for m0, kd in known if abs(m0 - mu) <= 1e-6 * max(1.0, abs(mu))),
+                       None)
+            kinds.append(hit)
+            if hit is None:
+                todo.append(len(kinds) - 1)
+        if todo:
+            for i, (c, o) in zip(todo, _pbh(A, B, C, cand[todo])):
+                kd = "unobs" if o <= 1e-6 else "unctrl" if c <= 1e-6 else "visible"
+                kinds[i] = kd
+                if key is not None:
+                    known.append((complex(cand[i]), kd))
+        if "visible" in kinds:
+            return None, None, None
+        unobs = [complex(mu) for mu, kd in zip(cand, kinds) if kd == "unobs"]
+        unctrl = [complex(mu) for mu, kd in zip(cand, kinds) if kd == "unctrl"]
         A, B, C = _deflate(A, B, C, unobs, left=False)
         A, B, C = _deflate(A, B, C, unctrl, left=True)
         return A, B, C

@@ -122,6 +122,15 @@ class BFGS(Multistart):
 
     # ---------------------------------------------------------------------------------------
     def run_start(self, problem, u0, index: int) -> dict:
+        # the starts run in parallel processes; the small dense linear algebra of one start
+        # runs fastest on one BLAS thread (two threads contend on a loaded machine: 15 ms
+        # instead of 0.1 ms for a 40-state LU)
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            return self._run_start(problem, u0, index)
+
+    def _run_start(self, problem, u0, index: int) -> dict:
         from ..exact import oracle
 
         orc = oracle(problem)
