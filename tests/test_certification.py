@@ -53,6 +53,7 @@ def test_smib_dc_gaming_design_is_not_certified():
     assert "NOT CERTIFIED" in r.summary()
 
 
+@pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_refinement_leaves_the_dc_gaming_basin():
     p = ho.cases.load("smib").problem("thesis")
     r = ho.PBIL.hybrid(seed=0, progress=False, refine=3).solve(p)
@@ -74,6 +75,7 @@ def resonant_problem(grid):
     return ho.Problem(gp, [loop], objective=ho.Hinf(["w1"], ["z1", "z2"], grid=grid))
 
 
+@pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_refinement_on_a_grid_that_misses_the_peak():
     coarse = np.logspace(-1, 1, 12)
     p = resonant_problem(coarse)

@@ -66,7 +66,9 @@ def check_against_mx(prob, U):
     return fz
 
 
-@pytest.mark.parametrize("name", ["smib", "wscc_3m9b", "eskom_2pss", "eskom_pss_gov",
+@pytest.mark.parametrize("name", ["smib", "wscc_3m9b",
+                                  pytest.param("eskom_2pss", marks=pytest.mark.slow),
+                                  pytest.param("eskom_pss_gov", marks=pytest.mark.slow),
                                   "ch3_siso"])
 def test_thesis_cases_match_mx_rows(all_cases, name):
     case = all_cases[name]
@@ -76,6 +78,7 @@ def test_thesis_cases_match_mx_rows(all_cases, name):
         check_against_mx(prob, U)
 
 
+@pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_thesis_evaluations_unchanged(all_cases):
     """Objective and controller poles of whole candidates: compiled route vs the MX route
     (HINF_OPT_JIT=0's), 1e-12 relative (bit for bit in fact).  Min damping, largest real part
@@ -113,7 +116,8 @@ def structures_problem(d22):
     return gp, loops
 
 
-@pytest.mark.parametrize("d22", [pytest.param(False, marks=pytest.mark.slow), True])
+@pytest.mark.parametrize("d22", [pytest.param(False, marks=pytest.mark.slow),
+                                 pytest.param(True, marks=pytest.mark.slow)])
 def test_structures_and_channels_against_python_control(d22):
     """Polynomial, lead-lag, state-space and fixed loops; 1x1, 2x1, 1x3 and 2x2 channels (the
     closed form), a weighted term, a norm constraint: compiled rows vs python-control."""

@@ -406,6 +406,7 @@ NO_WRITES = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_using_native_writes_no_file(tmp_path):
     """Import, self-test and use with HOME, XDG_CACHE_HOME, TMPDIR and the working directory
     pointed at empty folders: they stay empty, and an audit hook sees no file opened for

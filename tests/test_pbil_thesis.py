@@ -14,6 +14,7 @@ def wscc():
     return ho.cases.load("wscc_3m9b").problem("constrained", min_damping=0.202)
 
 
+@pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_thesis_pbil_beats_thesis_design_in_18_of_20_seeds(wscc):
     """Thesis settings (22 bits, LR 0.1, MP 0.02, MS 0.05, 30 x 100): <= 1.5253 (the thesis
     PBIL design's value on this setting)."""

@@ -247,6 +247,7 @@ def _interrupt_when(path, pred, proc, sig):
     return out, err
 
 
+@pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_sigterm_mid_run_then_resume_gives_the_identical_result(tmp_path, capsys):
     """SIGTERM to a `hinf-opt tune` subprocess mid-run: a valid result file marked interrupted
     with the best so far and the history; --resume continues it to the result of an
