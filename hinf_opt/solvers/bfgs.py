@@ -147,8 +147,11 @@ class BFGS(Multistart):
         def used():
             return orc.evaluations - e0
 
-        def cap():
-            return None if budget is None else max(1, budget - used())
+        # the evaluation budget counts every oracle call of the start, the ending's check
+        # (up to 2) included; the caps are absolute (nonsmooth.minimise checks the start's own
+        # count, ``used``); phase 1 leaves one more for the objective where it ends
+        cap2 = None if budget is None else max(1, budget - 2)
+        cap1 = None if budget is None else max(1, budget - 3)
 
         scale = orc.row_scale
         pt = orc.evaluate(u0)
@@ -170,58 +173,60 @@ class BFGS(Multistart):
                 return False
             return mode == "stability" or not q.c.size or float(np.max(q.c * scale)) < 0
 
-        def phase1(xs, mode):
-            def fun1(xx):
-                q = orc.evaluate(xx, objective=False)
+        def phase1(xs, mode, q0):
+            def wrap1(xx, q):
                 if mode == "stability":
                     return nonsmooth.Iterate(xx, q.max_real + 2 * margin + 1e-9, q.g_max_real,
                                              np.zeros(0), np.zeros((0, p)), q)
                 return _worst_row(xx, q, scale)
 
             o1 = nonsmooth.minimise(
-                fun1, xs, lo, hi, nonsmooth.Options(max_iter=max(1, left[0]),
-                                                    max_evaluations=cap(), stall=self.stall,
-                                                    stop=lambda it: it.f < 0),
-                first=fun1(xs))
+                lambda xx: wrap1(xx, orc.evaluate(xx, objective=False)), xs, lo, hi,
+                nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap1,
+                                  stall=self.stall, stop=lambda it: it.f < 0),
+                first=wrap1(xs, q0), counter=used)
             left[0] -= o1.iterations
             phases.append({"phase": "reach_" + mode, "status": o1.status,
                            "iterations": o1.iterations, "worst_row": float(o1.point.f)})
             return o1
 
         if not reached(pt, self.reach):
-            o1 = phase1(x, self.reach)
+            pt0 = pt
+            o1 = phase1(x, self.reach, pt0)
             x = o1.x
             pt = orc.evaluate(x)
             if (self.reach == "constraints" and o1.point.f >= 0 and left[0] > 0 and
                     o1.status in ("converged", "stalled", "line_search_failed") and
-                    (budget is None or used() < budget)):
-                o1 = phase1(u0, "stability")
+                    (budget is None or used() < cap1)):
+                o1 = phase1(u0, "stability", pt0)
                 x = o1.x
                 pt = orc.evaluate(x)
             if not (pt.stable and math.isfinite(pt.f)):
                 status = "not_stabilised"
+            elif budget is not None and used() >= cap2:
+                status = "evaluation_limit"
         # ---- phase 2: the objective under the constraints ------------------------------------
         best = {"f": math.inf, "x": None}
         stat = math.inf
-        if status != "not_stabilised":
+        if status not in ("not_stabilised", "evaluation_limit"):
             rho = 1.0
             restarts = self.restarts
             while True:
                 # the objective in units of its value where this phase starts
                 fref = pt.f if pt.f > 0 and math.isfinite(pt.f) else 1.0
 
-                def fun2(xx, fref=fref):
-                    q = orc.evaluate(xx)
+                def wrap2(xx, q, fref=fref):
                     if q.stable and math.isfinite(q.f) and q.max_violation <= FEAS_TOL and \
                             q.f < best["f"]:
                         best["f"], best["x"] = q.f, xx.copy()
                     return nonsmooth.Iterate(xx, q.f / fref, q.g / fref, q.c * scale,
                                              q.J * scale[:, None], q)
 
-                first = fun2(x)
-                opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap(),
+                first = wrap2(x, pt)  # pt: the oracle's point at x (no evaluation again)
+                opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap2,
                                          tol=self.tol, stall=self.stall, rho0=rho)
-                o2 = nonsmooth.minimise(fun2, x, lo, hi, opts, first=first)
+                o2 = nonsmooth.minimise(lambda xx: wrap2(xx, orc.evaluate(xx)), x, lo, hi,
+                                        opts, first=first, counter=used)
                 left[0] -= o2.iterations
                 x, pt, rho, stat = o2.x, o2.point.extra, o2.rho, o2.stationarity
                 status = o2.status
@@ -231,7 +236,7 @@ class BFGS(Multistart):
                                "stationarity": float(stat)})
                 if (status in _NO_RESTART or
                         restarts <= 0 or left[0] <= 0 or (budget is not None and
-                                                          used() >= budget)):
+                                                          used() >= cap2)):
                     break
                 restarts -= 1
             if self.gradient_sampling and status != "evaluation_limit":

@@ -250,6 +250,9 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
     p = x0.size
     evals = [0]
 
+    def spent():  # against max_evaluations: the caller's count when it gives one
+        return counter() if counter is not None else evals[0]
+
     def ev(x):
         evals[0] += 1
         return fun(np.clip(x, lo, hi))
@@ -281,7 +284,7 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
         if opts.stop is not None and opts.stop(it):
             status = "stopped"
             break
-        if opts.max_evaluations is not None and evals[0] >= opts.max_evaluations:
+        if opts.max_evaluations is not None and spent() >= opts.max_evaluations:
             status = "evaluation_limit"
             break
         Lh = _chol(H)
@@ -348,7 +351,7 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
                 else:
                     accepted = (t, trial)
                     break
-            if opts.max_evaluations is not None and evals[0] >= opts.max_evaluations:
+            if opts.max_evaluations is not None and spent() >= opts.max_evaluations:
                 break
             t = 0.5 * (tlo + thi) if math.isfinite(thi) else min(2.0 * t, tmax)
             if math.isfinite(thi) and thi - tlo < 1e-14 * max(1.0, thi):
