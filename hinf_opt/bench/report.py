@@ -22,9 +22,11 @@ from .solvers import SOLVERS
 __all__ = ["write_report", "COLORS", "LABELS"]
 
 COLORS = {"ipopt": "#1f77b4", "pbil": "#d62728", "pbil+ipopt": "#9467bd", "cmaes": "#2ca02c",
-          "de": "#ff7f0e"}
-LABELS = {"ipopt": "IPOPT multistart (SQP)", "pbil": "PBIL", "pbil+ipopt": "PBIL + IPOPT polish",
-          "cmaes": "CMA-ES (IPOP)", "de": "Differential evolution"}
+          "de": "#ff7f0e", "bfgs": "#17becf", "pbil+bfgs": "#8c564b"}
+LABELS = {"ipopt": "IPOPT multistart (SQP)", "bfgs": "BFGS multistart (exact norm)",
+          "pbil": "PBIL", "pbil+ipopt": "PBIL + IPOPT polish",
+          "pbil+bfgs": "PBIL + BFGS polish", "cmaes": "CMA-ES (IPOP)",
+          "de": "Differential evolution"}
 FAMILY_TITLES = {"thesis": "Thesis cases", "sof": "Random static output feedback (random_sof)",
                  "power": "Multi-machine power systems (power_system_problem)",
                  "compleib": "COMPleib files"}
