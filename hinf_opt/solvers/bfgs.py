@@ -54,7 +54,9 @@ class BFGS(Multistart):
         hi] for nonnegative linearly scaled parameters: for time constants and gains whose good
         values lie decades below their upper bounds), "lhs" or "uniform"
     processes : worker processes (default: the machine's cores, at most 2, at most the starts)
-    max_iter : BFGS iterations per start (over its phases and restarts)
+    max_iter : BFGS iterations per start (over its phases and restarts; 1000 as HANSO's
+        BFGS: on nonsmooth problems with tens of parameters BFGS converges slowly, e.g. a
+        20-parameter 4-machine PSS problem reaches 0.02206 at 400 iterations, 0.02118 at 1200)
     max_evaluations : evaluations per start (each is the objective, the constraints and their
         gradients at one point)
     tol : stationarity measure below which a feasible start has converged (gradients in unit
@@ -77,7 +79,7 @@ class BFGS(Multistart):
     sampler: str = "sobol"
     include_x0: bool = True
     processes: int | None = None
-    max_iter: int = 400
+    max_iter: int = 1000
     max_evaluations: int | None = None
     tol: float = 1e-4
     restarts: int = 1
