@@ -883,3 +883,32 @@ def test_a_hanging_compiler_is_killed_with_its_children(tmp_path, monkeypatch):
     assert fused.get(prob) is None and "TimeoutExpired" in fused.status()
     child = int(pidfile.read_text())
     assert process_gone([child], 10.0) == []
+
+
+@pytest.mark.slow
+def test_the_cli_runs_on_a_real_scheduler_without_a_default_client(tmp_path):
+    """`hinf-opt bench --scheduler ADDRESS` in its own process, on a scheduler with one worker
+    process: the CLI makes its Client with set_as_default=False, and as_completed() without a
+    loop looked for a default client ("No clients found"): every --scheduler run failed. The
+    in-process tests above never saw it (they had a default client)."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp",
+                                  dashboard_address=None) as cl:
+        w = subprocess.Popen([sys.executable, "-c", "from distributed.cli.dask_worker import main; "
+                              "main()", cl.scheduler_address, "--no-nanny", "--nthreads", "1"],
+                             env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+        try:
+            with distributed.Client(cl) as client:
+                client.wait_for_workers(1, timeout=120)
+            out = tmp_path / "o"
+            r = subprocess.run([sys.executable, "-m", "hinf_opt.cli", "bench", "--problems",
+                                "smib/thesis", "--solvers", "pbil", "--seeds", "2", "--budget",
+                                "30", "--quiet", "--no-report", "--out", str(out),
+                                "--scheduler", cl.scheduler_address],
+                               capture_output=True, text=True, env=ENV, timeout=300)
+            assert r.returncode == 0, r.stderr
+            assert (out / "runs.jsonl").read_text().count("\n") == 2
+        finally:
+            w.kill()
+            w.wait()

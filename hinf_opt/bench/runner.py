@@ -792,7 +792,7 @@ def _run_dask(todo, done, scheduler, *, idle_timeout=120.0, connect_timeout=10.0
                                               f"{t['seed']}-{t['budget']}", pure=False)
                 for i, t in enumerate(todo)]
         index = {f.key: i for i, f in enumerate(futs)}
-        ac = as_completed(futs)
+        ac = as_completed(futs, loop=client.loop)  # not default_client(): the CLI sets none
         left = len(futs)
         idle_since = None
         while left:
