@@ -913,10 +913,12 @@ def _(ctx):
 
 @attack("processes", "two sweeps on one folder")
 def _(ctx):
+    # the first sweep must still be running when the second starts: at budget 400 its 40
+    # runs were done (and its lock released) in about a second
     d = ctx.tmp()
     out = d / "o"
     p = subprocess.Popen([PY, "-m", "hinf_opt.cli", "bench", "--problems", "smib/thesis",
-                          "--solvers", "pbil", "--seeds", "40", "--budget", "400",
+                          "--solvers", "pbil", "--seeds", "40", "--budget", "4000",
                           "--no-report", "--out", str(out)], env=ENV,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)
@@ -925,7 +927,7 @@ def _(ctx):
             break
     try:
         return refused(cli("bench", "--problems", "smib/thesis", "--solvers", "pbil",
-                           "--seeds", "40", "--budget", "400", "--no-report", "--quiet",
+                           "--seeds", "40", "--budget", "4000", "--no-report", "--quiet",
                            "--out", out), "another hinf-opt run")
     finally:
         p.send_signal(signal.SIGTERM)
