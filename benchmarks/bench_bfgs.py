@@ -117,14 +117,10 @@ def _thesis_summary(case, res):
 
 
 def _sof_problem(seed, n):
-    import hinf_opt as ho
-    from hinf_opt.families import random_sof
+    """The benchmark suite's own SOF problem (random_sof, Stable(1e-3), its grid)."""
+    from hinf_opt.bench.problems import build
 
-    sof = random_sof(seed, n, 2, 2)
-    gp = sof.plant
-    return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
-                                                        grid=sof.grid),
-                      constraints=[ho.Stable(1e-3)], name=f"sof n{n} s{seed}")
+    return build(f"sof/n{n}m2p2/s{seed}")
 
 
 def _ending(pe, res, t):

@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 from ..errors import HinfOptError
-from ..safeio import OutputError, OutputFolder, OutputLock, close_inherited_locks
+from ..safeio import OutputError, OutputFolder, OutputLock
 from . import problems as P
 from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
 
@@ -623,31 +623,12 @@ def _sweep(tasks, store, scheduler, workers, progress, stream, dask_idle_timeout
 # ---- local worker processes ---------------------------------------------------------------------
 def _init_worker(parent_pid: int):
     """A forked worker: SIGINT is the parent's business (it ends the workers), SIGTERM ends a
-    worker at once; it dies with its parent (``PR_SET_PDEATHSIG``, Linux), even a parent
-    killed with SIGKILL; it leads a process group of its own (what it starts, e.g. a compiler,
-    is killed with it); it holds none of the parent's locks."""
-    from .. import interrupts
+    worker at once; it dies with its parent (``PR_SET_PDEATHSIG`` with SIGKILL, Linux), even a
+    parent killed with SIGKILL; it leads a process group of its own (what it starts, e.g. a
+    compiler, is killed with it); it holds none of the parent's locks."""
+    from ..solvers.multistart import init_worker
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        signal.signal(signal.SIGHUP, signal.SIG_DFL)
-    interrupts.reset_in_child()
-    close_inherited_locks()
-    try:
-        os.setpgid(0, 0)
-    except OSError:
-        pass
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(0)
+    init_worker(parent_pid, signal.SIGKILL, own_group=True)
 
 
 def _kill_workers(ex) -> None:

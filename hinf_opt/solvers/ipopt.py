@@ -18,7 +18,6 @@ import contextlib
 import multiprocessing as mp
 import numbers
 import os
-import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -29,12 +28,12 @@ import casadi as ca
 import numpy as np
 
 from .. import interrupts
-from ..errors import HinfOptError, ModelError
+from ..errors import ModelError
 from ..libwarn import casadi_warnings, merge_counts
-from ..safeio import close_inherited_locks
 from ..validation import check_choice, check_int, check_real
 from ..callbacks import BufferedFunction, JacobianCallback, dm_vector
 from ..refine import refinable
+from .multistart import WorkerDiedError, init_worker, start_points
 
 MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
 
@@ -112,28 +111,9 @@ class IpoptMultistart:
     # ---------------------------------------------------------------------------------------
     def start_points(self, problem) -> np.ndarray:
         """Unit-coordinate start points: x0 first (if included), then the seeded samples."""
-        from scipy.stats import qmc
-
         if self.starts < 0:
             raise ModelError("starts must be >= 0")
-        p = problem.n_params
-        rng = np.random.default_rng(self.seed)
-        pts = []
-        if self.include_x0:
-            pts.append(problem.to_unit(problem.x0))
-        if self.starts:
-            if self.sampler == "sobol":
-                eng = qmc.Sobol(d=p, scramble=True, seed=rng)
-                m = int(np.ceil(np.log2(max(self.starts, 1))))
-                sample = eng.random_base2(m)[: self.starts]
-            elif self.sampler == "lhs":
-                sample = qmc.LatinHypercube(d=p, seed=rng).random(self.starts)
-            elif self.sampler == "uniform":
-                sample = rng.uniform(size=(self.starts, p))
-            else:
-                raise ModelError(f"unknown sampler '{self.sampler}' (sobol, lhs, uniform)")
-            pts.extend(sample)
-        return np.array(pts, float).reshape(-1, p)
+        return start_points(problem, self.starts, self.seed, self.sampler, self.include_x0)
 
     def __post_init__(self):
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
@@ -274,7 +254,7 @@ class IpoptMultistart:
         global _WORKER
         _WORKER = (problem, self)
         ex = ProcessPoolExecutor(nproc, mp_context=mp.get_context("fork"),
-                                 initializer=_init_worker, initargs=(os.getpid(),))
+                                 initializer=init_worker, initargs=(os.getpid(),))
         stop = died = None
         clean = False
         try:
@@ -390,31 +370,8 @@ class IpoptMultistart:
         return r
 
 
-from .multistart import WorkerDiedError  # noqa: E402  (one class for every multistart)
 
 _WORKER = None
-
-
-def _init_worker(parent_pid: int):
-    """A forked worker: Ctrl+C is the parent's business (it ends the workers); SIGTERM ends a
-    worker silently; the worker dies with its parent (Linux), so a killed parent leaves no
-    workers behind to print BrokenPipeError tracebacks."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
-        signal.signal(signal.SIGHUP, signal.SIG_DFL)
-    interrupts.reset_in_child()
-    close_inherited_locks()
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(0)
 
 
 def _work(args):

@@ -82,21 +82,30 @@ def _log_map(problem, sample: np.ndarray) -> np.ndarray:
     return np.array([problem.to_unit(t) for t in theta])
 
 
-def init_worker(parent_pid: int):
+def init_worker(parent_pid: int, death_signal: int = signal.SIGTERM,
+                own_group: bool = False):
     """A forked worker: Ctrl+C is the parent's business (it ends the workers); SIGTERM ends a
-    worker silently; the worker dies with its parent (Linux PR_SET_PDEATHSIG)."""
+    worker at once; the worker dies with its parent (Linux PR_SET_PDEATHSIG, ``death_signal``),
+    so a killed parent leaves no workers behind; it holds none of the parent's locks; with
+    ``own_group`` it leads a process group of its own (what it starts, e.g. a compiler, is
+    killed with it)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
         signal.signal(signal.SIGHUP, signal.SIG_DFL)
     interrupts.reset_in_child()
     close_inherited_locks()
+    if own_group:
+        try:
+            os.setpgid(0, 0)
+        except OSError:
+            pass
     if sys.platform.startswith("linux"):
         try:
             import ctypes
 
             libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+            libc.prctl(1, int(death_signal), 0, 0, 0)  # PR_SET_PDEATHSIG
         except (OSError, AttributeError):
             pass
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
