@@ -38,11 +38,19 @@ import numpy as np
 from scipy.linalg.lapack import zgetrf as _zgetrf, zgetrs as _zgetrs
 
 from .callbacks import BufferedFunction
-from .modes import ModeSpec, _deflate, _eig_left_right, _pbh, mode_jacobian, n_mode_rows
+from .modes import (ModeSpec, _deflate, _eig_left_right, _pbh, mode_rows_theta,
+                    n_mode_rows)
 
 __all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
 
 ROWS_PER_TERM = 6  # mode rows per (Damping/Stable term, model): the largest values
+# the objective's local pieces (``Oracle(pieces=True)``): at most PIECES_PER_TERM peaks per
+# (term, model), the others at least PIECE_LEVEL of its peak and PIECE_SEPARATION (relative)
+# apart in frequency, each moved to its local maximum by PIECE_STEPS secant steps
+PIECES_PER_TERM = 4
+PIECE_LEVEL = 0.7
+PIECE_SEPARATION = 0.02
+PIECE_STEPS = 2
 
 
 @dataclass
@@ -58,6 +66,11 @@ class Point:
     g_max_real: np.ndarray         # its gradient
     peaks: list = field(default_factory=list)   # per objective piece: (name, value, frequency)
     stable: bool = True
+    # the objective's local pieces (``Oracle(pieces=True)``): the values and gradients of every
+    # (term, model) peak and of the other local peaks tracked near it, keyed; f is their max
+    F: np.ndarray | None = None
+    G: np.ndarray | None = None
+    keys: tuple = ()
 
     @property
     def violation(self) -> float:
@@ -69,18 +82,62 @@ class Point:
         return float(np.max(self.c, initial=-np.inf)) if self.c.size else -np.inf
 
 
-def exact_norm(A, B, C, D, *, tol: float = 1e-10) -> tuple[float, float]:
+def exact_norm(A, B, C, D, *, tol: float = 1e-10, hint: float | None = None
+               ) -> tuple[float, float]:
     """H-infinity (L-infinity) norm and peak frequency of (A, B, C, D) by slycot's ab13dd (no
-    stability check: the caller knows). A peak at infinity is reported as ``inf``."""
+    stability check: the caller knows). A peak at infinity is reported as ``inf``.
+
+    ``hint``: an estimate of the peak frequency (e.g. the peak at a nearby point of an
+    optimisation), given to ab13dd as its starting frequency (its FPEAK argument, which
+    slycot's public wrapper fixes at 0): the first level is then close to the norm and the
+    Hamiltonian iterations fewer (SMIB: 0.44 -> 0.34 ms per norm); the norm is the same to
+    ab13dd's tolerance."""
     n = A.shape[0]
     if n == 0 or B.shape[1] == 0 or C.shape[0] == 0:
         s = np.linalg.svd(D, compute_uv=False) if D.size else np.zeros(1)
         return float(s[0]) if s.size else 0.0, math.inf
+    ab = _ab13dd_with_start() if hint is not None else None
+    if ab is not None:
+        fp = [1.0, 0.0] if not math.isfinite(hint) else [max(float(hint), 0.0), 1.0]
+        try:
+            out = ab("C", "I", "S", "D", n, B.shape[1], C.shape[0], fp, A, np.eye(n), B,
+                          C, D, tol)
+            if out[-1] == 0:
+                w = out[0][0] if out[0][1] > 0 else math.inf
+                g = out[1][0] if out[1][1] > 0 else math.inf
+                return float(g), float(w)
+        except Exception:  # noqa: BLE001 - the public call below reports the error properly
+            pass
     import slycot
 
     g, w = slycot.ab13dd("C", "I", "S", "D", n, B.shape[1], C.shape[0], A, np.eye(n), B, C, D,
                          tol)
     return float(g), float(w)
+
+
+def _ab13dd_with_start():
+    if "f" not in _AB13DD:
+        _AB13DD["f"] = _find_ab13dd_with_start()
+    return _AB13DD["f"]
+
+
+def _find_ab13dd_with_start():
+    """slycot's compiled ab13dd with its FPEAK input (the public ``slycot.ab13dd`` passes a
+    fixed start); None if this slycot does not have it in the expected form (then every norm
+    is computed from ab13dd's own start, the same value)."""
+    try:
+        from slycot import _wrapper
+
+        f = _wrapper.ab13dd
+        A = np.array([[-1.0]])
+        out = f("C", "I", "S", "D", 1, 1, 1, [1.0, 1.0], A, np.eye(1), A * 0 + 1, A * 0 + 1,
+                A * 0, 1e-10)
+        return f if out[-1] == 0 and abs(out[1][0] - 1.0) < 1e-8 else None
+    except Exception:  # noqa: BLE001
+        return None
+
+
+_AB13DD: dict = {}
 
 
 def _crossings(A, B, C, D, gamma):
@@ -242,7 +299,7 @@ class Oracle:
     process or thread uses its own (forked workers get a copy)."""
 
     def __init__(self, problem, *, rows_per_term: int = ROWS_PER_TERM, refine: bool = False,
-                 method: str = "ab13dd"):
+                 method: str = "ab13dd", pieces: bool = False):
         self.problem = problem
         self.refine = refine  # polish each peak frequency (values exact to rounding)
         if method not in ("level_set", "ab13dd"):
@@ -253,6 +310,9 @@ class Oracle:
         # does not converge
         self.method = method
         self._hints: dict = {}
+        self.pieces = pieces
+        self._tracked: dict = {}  # piece -> [(key, frequency)] of its tracked local peaks
+        self._key = 0
         self._kinds: dict = {}  # (model, piece) -> [(eigenvalue, kind)] of excluded fixed modes
         pr = problem
         p = pr.n_params
@@ -348,6 +408,8 @@ class Oracle:
         """Forget the warm-start peak frequencies (each start begins from the same state, so a
         start's path does not depend on which worker ran the starts before it)."""
         self._hints.clear()
+        self._tracked.clear()
+        self._key = 0
 
     # ----- row labels --------------------------------------------------------------------
     def _row_labels(self) -> list[str]:
@@ -395,7 +457,7 @@ class Oracle:
             h = self._hints.get(id(pc))
             out = level_set_norm(Ad, Bd, Cd, Dc, () if h is None else (h,))
         if out is None:
-            val, w = exact_norm(Ad, Bd, Cd, Dc)
+            val, w = exact_norm(Ad, Bd, Cd, Dc, hint=self._hints.get(id(pc)))
         else:
             val, w = out[0], out[1]
         if math.isfinite(w):
@@ -412,6 +474,12 @@ class Oracle:
             s, GA, GB, GC, GD = channel_norm_gradient(A, Bc, Cc, Dc, w)
             if not math.isfinite(s):
                 return math.inf, w, np.zeros(self.p)
+        grad = self._chain(pc, cl, u, GA, GB, GC, GD)
+        return val * w8, w, grad * w8
+
+    def _chain(self, pc, cl, u, GA, GB, GC, GD):
+        """d sigma / d u from its gradients with respect to the channel's A, B, C, D."""
+        A, B, C, D = cl[pc.model]
         GBf = np.zeros_like(B)
         GBf[:, pc.iw] = GB
         GCf = np.zeros_like(C)
@@ -419,8 +487,52 @@ class Oracle:
         GDf = np.zeros_like(D)
         GDf[np.ix_(pc.iz, pc.iw)] = GD
         z = np.concatenate([u] + [G.ravel(order="F") for G in (GA, GBf, GCf, GDf)])
-        grad = self._cl_vjp[pc.model](z).ravel()
-        return val * w8, w, grad * w8
+        return self._cl_vjp[pc.model](z).ravel()
+
+    def _local_peaks(self, pc, cl, u, val, w):
+        """The other local peaks of sigma_max(T(j w)) tracked for this piece (the peak
+        frequencies of earlier evaluations that are still local peaks at least
+        ``PIECE_LEVEL`` of this one, each moved to its local maximum by secant steps), as
+        (key, value, gradient), with the key of this point's peak; the piece's list updated.  A peak frequency's key stays
+        with it while it is tracked, so the solver sees the same piece at the next point."""
+        if not getattr(pc.term, "exact", False) or not math.isfinite(val):
+            return ("top", id(pc)), []
+        A, B, C, D = cl[pc.model]
+        Bc, Cc, Dc = B[:, pc.iw], C[pc.iz, :], D[np.ix_(pc.iz, pc.iw)]
+        w8 = pc.term.weight
+        old = self._tracked.get(id(pc), [])
+        out, keep = [], []
+
+        def same(a, b):
+            if not (math.isfinite(a) and math.isfinite(b)):
+                return a == b
+            return abs(a - b) <= PIECE_SEPARATION * max(abs(a), abs(b), 1e-12)
+
+        top_key = next((key for key, w0 in old if same(w0, w)), None)
+        if top_key is None:
+            self._key += 1
+            top_key = self._key
+        for key, w0 in old:
+            if key == top_key or same(w0, w) or any(same(w0, w1) for _, w1 in keep):
+                continue
+            if math.isfinite(w0) and w0 > 0:
+                w1, at = refine_peak(A, Bc, Cc, Dc, w0, steps=PIECE_STEPS)
+                if at[0] is None or not math.isfinite(at[0]):
+                    continue
+                if same(w1, w) or any(same(w1, w2) for _, w2 in keep):
+                    continue
+                v, GA, GB, GC, GD = _gradients(Cc, at)
+            else:
+                w1 = w0
+                v, GA, GB, GC, GD = channel_norm_gradient(A, Bc, Cc, Dc, w0)
+            if not math.isfinite(v) or v * w8 < PIECE_LEVEL * val:
+                continue
+            keep.append((key, w1))
+            out.append((key, v * w8, self._chain(pc, cl, u, GA, GB, GC, GD) * w8))
+            if len(keep) >= PIECES_PER_TERM - 1:
+                break
+        self._tracked[id(pc)] = [(top_key, w)] + keep
+        return top_key, out
 
     def _visible(self, model, A, B, C, key=None):
         """The channel's realisation without the excluded fixed modes that are not stable
@@ -490,27 +602,26 @@ class Oracle:
                 continue
             Ja = mo[2 * mi + 1]
             lam, vl, vr = _eig_left_right(A)
-            mr_done = False
-            for spec, _ in specs:
-                vals, JA = mode_jacobian(lam, vl, vr, spec, k)
-                J = JA @ Ja
+            sp = [spec for spec, _ in specs]
+            abscissa = next((j for j, spec in enumerate(sp) if spec.zeta == 0 and
+                             spec.band is None and not spec.ratio), None)
+            if abscissa is None:  # the spectral abscissa's row, for max_real
+                sp.append(ModeSpec(0.0, 0.0, None))
+            got = mode_rows_theta(lam, vl, vr, sp, k, Ja)
+            for vals, J in got[:len(specs)]:
                 rows.append(vals)
                 jacs.append(J)
-                if not mr_done and spec.zeta == 0 and spec.band is None and not spec.ratio:
-                    mr_done = True  # the first row is the spectral abscissa + margin
-                    if vals[0] - spec.shift > max_real:
-                        max_real, g_mr = float(vals[0] - spec.shift), J[0]
-            if not mr_done:
-                i = int(np.argmax(lam.real))
-                if lam[i].real > max_real:
-                    _, JA = mode_jacobian(lam, vl, vr, ModeSpec(0.0, 0.0, None), 1)
-                    max_real, g_mr = float(lam[i].real), (JA @ Ja).ravel()
+            vals, J = got[len(specs) if abscissa is None else abscissa]
+            spec = sp[len(specs) if abscissa is None else abscissa]
+            if vals[0] - spec.shift > max_real:  # the first row: spectral abscissa + margin
+                max_real, g_mr = float(vals[0] - spec.shift), J[0]
         if max_real >= 0:
             stable = False
         if self._has_ctrl:
             rows.append(mo[-2].ravel())
             jacs.append(mo[-1].reshape(-1, p))
         f, g, peaks = math.nan, np.zeros(p), []
+        Fs, Gs, keys = [], [], []
         cl = {}
         sampled = None
         if stable and (objective or self.bounds):
@@ -530,8 +641,19 @@ class Oracle:
                     peaks.append((pc.name, v, w))
                     if v > f:
                         f, g = v, gr
+                    if self.pieces:
+                        # the piece's own peak keeps the key of the tracked peak it continues
+                        prev, extra = self._local_peaks(pc, cl, u, v, w)
+                        Fs.append(v)
+                        Gs.append(gr)
+                        keys.append(prev)
+                        for kk, vv, gg in extra:
+                            Fs.append(vv)
+                            Gs.append(gg)
+                            keys.append(kk)
                 if not math.isfinite(f):
                     f, g = math.inf, np.zeros(p)
+                    Fs = []
         for nb, ps in self.bounds:
             if not stable:
                 rows.append(np.array([math.inf]))
@@ -550,6 +672,9 @@ class Oracle:
                 jacs.append((-gb / max(nb.lower, 1e-300))[None, :])
         c = np.concatenate(rows) if rows else np.zeros(0)
         J = np.vstack(jacs) if jacs else np.zeros((0, p))
+        if self.pieces and objective and len(Fs) > 1:
+            return Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable, np.array(Fs),
+                         np.array(Gs), tuple(keys))
         return Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable)
 
 

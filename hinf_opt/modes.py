@@ -36,7 +36,7 @@ import scipy.linalg
 from .callbacks import JacobianCallback, dm_vector
 
 __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
-           "mode_jacobian", "n_mode_rows", "ModeBlock", "ModeRows"]
+           "mode_jacobian", "mode_rows_theta", "n_mode_rows", "ModeBlock", "ModeRows"]
 
 PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inactive, constant
 
@@ -492,6 +492,47 @@ def mode_jacobian(lam, vl, vr, spec: ModeSpec, m: int | None = None):
         dg = G.real + spec.zeta * dmag
     J[sel] = dg.reshape(n * n, sel.size, order="F").T  # column-major vec(A), CasADi's layout
     return vals, J
+
+
+def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
+    """`mode_jacobian` for several specs at once, chained with ``Ja`` = d vec(A) / d theta
+    (column-major, n*n x p): [(values, d values / d theta)] per spec.  The eigenvalue
+    derivatives d lambda / d theta = v^H (dA/dtheta) u / (v^H u) are formed once for every
+    mode any spec uses (the same numbers as `mode_jacobian(...) @ Ja` to rounding)."""
+    n = lam.size
+    p = Ja.shape[1]
+    picks = [_rows(lam, spec, m) for spec in specs]
+    used = sorted({int(i) for _, idx in picks for i in idx if i >= 0})
+    out = []
+    if used:
+        ii = np.array(used)
+        u = vr[:, ii]
+        v = vl[:, ii]
+        s = np.sum(np.conj(v) * u, axis=0)
+        s = np.where(np.abs(s) < 1e-300, 1e-300, s)
+        G = (np.conj(v)[:, None, :] * (u / s)[None, :, :]).reshape(n * n, ii.size, order="F")
+        dl = G.T @ Ja  # d lambda / d theta, one row per used mode (complex)
+        where = {k: r for r, k in enumerate(used)}
+    for spec, (g, idx) in zip(specs, picks):
+        vals = np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
+        J = np.zeros((m, p))
+        sel = np.flatnonzero(idx >= 0)
+        if sel.size:
+            rows = np.array([where[int(i)] for i in idx[sel]])
+            li = lam[idx[sel]]
+            d = dl[rows]
+            mi = np.abs(li)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                dmag = np.where((mi > 0)[:, None],
+                                (np.conj(li)[:, None] * d).real /
+                                np.where(mi > 0, mi, 1.0)[:, None], 0.0)
+            if spec.ratio:
+                mi = np.maximum(mi, 1e-12)[:, None]
+                J[sel] = d.real / mi - (li.real[:, None] + spec.shift) * dmag / mi ** 2
+            else:
+                J[sel] = d.real + spec.zeta * dmag
+        out.append((vals, J))
+    return out
 
 
 def _eig_left_right(A: np.ndarray):

@@ -247,3 +247,75 @@ def test_cli_bfgs_interrupted_and_resumed(tmp_path, capsys, monkeypatch):
     a, b = ho.Result.load(part), ho.Result.load(full)
     assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
     assert a.objective == b.objective
+
+
+def test_pieces_qp_matches_scipy():
+    """The penalty QP with the objective a max of pieces: min rho max_i(F_i + G_i d) - rho f +
+    sum max(0, c + J d) + d' H^-1 d / 2 in the box, against SLSQP on the epigraph form."""
+    rng = np.random.default_rng(8)
+    for m in (0, 2):
+        for _ in range(4):
+            p, k = 4, 3
+            L = np.tril(rng.standard_normal((p, p))) + 3 * np.eye(p)
+            Hi = np.linalg.inv(L @ L.T)
+            F = rng.uniform(0.5, 1.0, k)
+            F[0] = 1.0
+            f = F.max()
+            G = rng.standard_normal((k, p))
+            c = rng.standard_normal(m)
+            J = rng.standard_normal((m, p))
+            lo, hi = -np.ones(p), np.ones(p)
+            rho = 0.7
+            d, _ = nonsmooth.penalty_qp(L, None, c, J, lo, hi, pieces=(rho, f - F, G))
+
+            def q(d):
+                return (rho * (np.max(F + G @ d) - f) + np.sum(np.maximum(0, c + J @ d)) +
+                        0.5 * d @ Hi @ d)
+
+            def obj(z):  # z = (d, t, s)
+                return rho * z[p] + z[p + 1:].sum() + 0.5 * z[:p] @ Hi @ z[:p]
+
+            cons = [{"type": "ineq", "fun": lambda z: z[p] - (F - f) - G @ z[:p]}]
+            if m:
+                cons.append({"type": "ineq", "fun": lambda z: z[p + 1:] - c - J @ z[:p]})
+            ref = minimize(obj, np.zeros(p + 1 + m), method="SLSQP", constraints=cons,
+                           bounds=[(a, b) for a, b in zip(lo, hi)] + [(None, None)] +
+                           [(0, None)] * m, options={"ftol": 1e-12, "maxiter": 500})
+            assert ref.success
+            assert np.all(d >= lo - 1e-9) and np.all(d <= hi + 1e-9)
+            assert q(d) <= ref.fun + 1e-7 * max(1.0, abs(ref.fun))
+
+
+def test_bfgs_sqp_on_a_max_of_pieces():
+    """f = max of three quadratics, given as pieces, with a linear constraint: the minimiser
+    (found by SLSQP on the epigraph) is where two pieces and the constraint meet; the engine
+    with the pieces in its QP reaches it to 1e-6, and so does the engine that sees only the
+    max (f, its active gradient), in more iterations or as many."""
+    a = np.array([[0.2, 0.3], [0.8, 0.4], [0.5, 0.9]])
+    w = np.array([1.0, 1.5, 0.7])
+
+    def pieces(x):
+        F = np.array([wi * np.sum((x - ai) ** 2) for ai, wi in zip(a, w)])
+        G = np.array([2 * wi * (x - ai) for ai, wi in zip(a, w)])
+        return F, G
+
+    def fun(x, with_pieces):
+        F, G = pieces(x)
+        j = int(np.argmax(F))
+        it = _it(x, F[j], G[j], [x[0] + x[1] - 0.9], [[1.0, 1.0]])
+        if with_pieces:
+            it.F, it.G = F, G
+        return it
+
+    ref = minimize(lambda z: z[2], np.array([0.4, 0.4, 1.0]), method="SLSQP",
+                   constraints=[{"type": "ineq", "fun": lambda z: z[2] - pieces(z[:2])[0]},
+                                {"type": "ineq", "fun": lambda z: 0.9 - z[0] - z[1]}],
+                   options={"ftol": 1e-14, "maxiter": 500})
+    lo, hi = np.zeros(2), np.ones(2)
+    outs = {}
+    for wp in (True, False):
+        outs[wp] = nonsmooth.minimise(lambda x: fun(x, wp), np.array([0.95, 0.05]), lo, hi,
+                                      nonsmooth.Options(max_iter=500, tol=1e-9))
+        assert outs[wp].point.violation <= 1e-8
+        assert np.allclose(outs[wp].x, ref.x[:2], atol=1e-5), (wp, outs[wp].x, ref.x)
+    assert outs[True].iterations <= outs[False].iterations

@@ -296,3 +296,88 @@ def test_lead_lag_value_and_gradient(seed, unstable):
             assert np.linalg.norm(g - fd) <= 1e-4 * np.linalg.norm(fd), (g, fd)
             grads += 1
     assert values >= 5 and grads >= 2
+
+
+def test_exact_norm_with_a_start_frequency_is_the_same_norm():
+    """ab13dd started at a given frequency (the oracle passes the last peak) returns the norm it
+    returns from its own start, and python-control's, on seeded random stable systems; hints
+    at the peak, near it, at 0, at infinity and far off."""
+    rng = np.random.default_rng(11)
+    done = 0
+    while done < 25:
+        n, m, p = rng.integers(2, 9), rng.integers(1, 4), rng.integers(1, 4)
+        A = rng.standard_normal((n, n))
+        A -= (np.max(np.linalg.eigvals(A).real) + rng.uniform(0.05, 1.0)) * np.eye(n)
+        B, C = rng.standard_normal((n, m)), rng.standard_normal((p, n))
+        D = rng.standard_normal((p, m)) * rng.uniform(0, 0.5)
+        v0, w0 = exact_norm(A, B, C, D)
+        ref = control.norm(control.ss(A, B, C, D), "inf")
+        assert v0 == pytest.approx(ref, rel=1e-6)
+        for hint in (w0, 1.3 * w0 if math.isfinite(w0) else 5.0, 0.0, math.inf, 1e3):
+            v, w = exact_norm(A, B, C, D, hint=hint)
+            assert v == pytest.approx(v0, rel=1e-8), (hint, v, v0)
+        done += 1
+
+
+def test_mode_rows_for_several_specs_equal_mode_jacobian_chained():
+    from hinf_opt.modes import ModeSpec, _eig_left_right, mode_jacobian, mode_rows_theta
+
+    rng = np.random.default_rng(5)
+    specs = [ModeSpec(0.2, 0.0, (0.5, 3.0)), ModeSpec(0.0, 1e-3, None),
+             ModeSpec(0.15, 0.0, None, True), ModeSpec(0.3, 0.0, (10.0, 20.0))]
+    for n in (1, 2, 5, 9):
+        A = rng.standard_normal((n, n)) * 2
+        Ja = rng.standard_normal((n * n, 4))
+        lam, vl, vr = _eig_left_right(A)
+        m = (n + 1) // 2
+        got = mode_rows_theta(lam, vl, vr, specs, m, Ja)
+        for spec, (vals, J) in zip(specs, got):
+            v0, J0 = mode_jacobian(lam, vl, vr, spec, m)
+            assert np.array_equal(vals, v0)
+            assert np.allclose(J, J0 @ Ja, rtol=1e-12, atol=1e-12 * np.abs(J0 @ Ja).max(initial=1))
+
+
+def test_objective_pieces_are_local_peaks_with_their_gradients():
+    """``Oracle(pieces=True)``: besides the peak, the other local peaks of sigma_max(T(jw))
+    tracked from earlier points.  Each piece's value is sigma_max of the numpy-built closed
+    loop at its frequency and at most the norm; the largest is the norm; each gradient
+    equals central differences of sigma_max at that (fixed) frequency, which is the
+    derivative of the local peak's value (the frequency is stationary there)."""
+    from hinf_opt.exact import Oracle
+
+    sof, prob = _sof_problem(2, 8, 3, 2)
+    orc = Oracle(prob, pieces=True)
+    rng = np.random.default_rng(0)
+    nw = len(sof.plant.exogenous)
+
+    def sig(K, w):
+        A, B, C, D = _closed_loop(sof, K)
+        T = C @ np.linalg.solve(1j * w * np.eye(A.shape[0]) - A, B) + D
+        return np.linalg.svd(T, compute_uv=False)[0]
+
+    checked = 0
+    for K in _gains(sof, rng, 10):
+        u = prob.to_unit(_theta_of(prob, K))
+        for t in range(5):
+            uu = u + 0.001 * t
+            pt = orc.evaluate(uu)
+            if pt.F is None:
+                continue
+            Kt = np.asarray(prob.from_unit(uu), float).reshape(K.shape)
+            ref = control.norm(control.ss(*_closed_loop(sof, Kt)), "inf")
+            assert pt.f == pytest.approx(ref, rel=1e-6)
+            assert np.max(pt.F) == pt.f and np.all(pt.F <= pt.f * (1 + 1e-12))
+            freqs = dict(orc._tracked[id(orc.obj_pieces[0])])
+            for Fk, Gk, key in zip(pt.F[1:], pt.G[1:], pt.keys[1:]):
+                w = freqs[key]
+                assert Fk == pytest.approx(sig(Kt, w), rel=1e-9)
+                h = 1e-6
+                fd = []
+                for e in np.eye(uu.size):
+                    Kp = np.asarray(prob.from_unit(uu + h * e), float).reshape(K.shape)
+                    Km = np.asarray(prob.from_unit(uu - h * e), float).reshape(K.shape)
+                    fd.append((sig(Kp, w) - sig(Km, w)) / (2 * h))
+                assert np.linalg.norm(Gk - fd) <= 1e-5 * max(np.linalg.norm(fd), 1e-8)
+                checked += 1
+    assert checked >= 5
+    assert nw >= 1

@@ -71,6 +71,11 @@ class BFGS(Multistart):
         (minimise the largest constraint row until all are met; where that ends at a stationary
         point short of them, "stability" from the start point) or "stability" (minimise the
         spectral abscissa until the loop is stable, as HIFOO; the penalty phase does the rest)
+    pieces : model the objective in each step's QP as the max of its local pieces (every
+        (term, model) peak and the other local peaks of sigma_max(T(jw)) within 70 % of it,
+        tracked from point to point: the "peak set" of Apkarian and Noll's nonsmooth
+        H-infinity methods) instead of one linearisation of the max: the step then sees a
+        switch of the peak between models or frequencies before it happens
     verbose : one line per start on stderr
     """
 
@@ -87,6 +92,7 @@ class BFGS(Multistart):
     exact: bool = True
     stall: int = 40
     reach: str = "constraints"
+    pieces: bool = True
     verbose: bool = False
 
     name = "bfgs"
@@ -103,6 +109,8 @@ class BFGS(Multistart):
         self.gradient_sampling = check_int("gradient_sampling", self.gradient_sampling, 0)
         self.stall = check_int("stall", self.stall, 1)
         check_choice("reach", self.reach, ("constraints", "stability"))
+        if not isinstance(self.pieces, bool):
+            raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.exact, bool):
             raise ModelError(f"exact must be True or False, got {self.exact!r}")
 
@@ -112,7 +120,7 @@ class BFGS(Multistart):
                 "max_iter": self.max_iter, "max_evaluations": self.max_evaluations,
                 "tol": self.tol, "restarts": self.restarts,
                 "gradient_sampling": self.gradient_sampling, "exact": self.exact,
-                "stall": self.stall, "reach": self.reach}
+                "stall": self.stall, "reach": self.reach, "pieces": self.pieces}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -137,6 +145,7 @@ class BFGS(Multistart):
 
         orc = oracle(problem)
         orc.reset()
+        orc.pieces = self.pieces
         t0 = time.perf_counter()
         c0 = time.process_time()
         p = problem.n_params
@@ -222,7 +231,9 @@ class BFGS(Multistart):
                             q.f < best["f"]:
                         best["f"], best["x"] = q.f, xx.copy()
                     return nonsmooth.Iterate(xx, q.f / fref, q.g / fref, q.c * scale,
-                                             q.J * scale[:, None], q)
+                                             q.J * scale[:, None], q,
+                                             None if q.F is None else q.F / fref,
+                                             None if q.G is None else q.G / fref)
 
                 first = wrap2(x, pt)  # pt: the oracle's point at x (no evaluation again)
                 opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap2,

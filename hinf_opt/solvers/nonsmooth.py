@@ -82,6 +82,28 @@ class Iterate:
     c: np.ndarray
     J: np.ndarray
     extra: object = None
+    # the objective as a max of local pieces (f = max F, gradients G, one row each), when the
+    # caller knows them (the H-infinity norm's peaks over models and frequencies): the QP
+    # then models f by max_i F_i + G_i d instead of f + g d
+    F: np.ndarray | None = None
+    G: np.ndarray | None = None
+
+    @property
+    def n_pieces(self) -> int:
+        return 0 if self.F is None else int(self.F.size)
+
+    def model_decrease(self, d) -> float:
+        """f minus the QP's model of f at the step d."""
+        if self.n_pieces > 1:
+            return float(self.f - np.max(self.F + self.G @ d))
+        return float(-(self.g @ d))
+
+    def near_active(self, tol: float) -> list:
+        """This point once per objective piece within ``tol`` of f (itself without pieces)."""
+        if self.n_pieces <= 1 or not math.isfinite(self.f):
+            return [self]
+        sel = np.flatnonzero(self.F >= self.f - tol * max(1.0, abs(self.f)))
+        return [Iterate(self.x, float(self.F[i]), self.G[i], self.c, self.J) for i in sel]
 
     @property
     def violation(self) -> float:
@@ -111,15 +133,21 @@ class Outcome:
     history: list = field(default_factory=list)
 
 
-def penalty_qp(L, gr, c, J, lo, hi):
+def penalty_qp(L, gr, c, J, lo, hi, pieces=None):
     """The penalty QP  min gr'd + sum(s) + 1/2 d'B d,  c + J d <= s, s >= 0, lo <= d <= hi,
     with B = H^-1 and H = L L' (the BFGS inverse approximation, L its Cholesky factor), solved
     in the coordinates d = L z where its Hessian is the identity (well conditioned however
     ill-conditioned H becomes, as BFGS's H does at nonsmooth points).  Returns d (None if the
-    QP solver fails)."""
+    QP solver fails) and the multipliers of the constraint rows.
+
+    ``pieces = (rho, dF, G)``: the objective is a max of pieces F_i = f - dF_i (dF >= 0) with
+    gradients G_i; the linear term rho g'd is then rho t with G_i d - t <= dF_i (t: the model's
+    change of f), gr is not used."""
     import daqp
 
     p, m = L.shape[0], c.size
+    if pieces is not None:
+        return _pieces_qp(L, pieces, c, J, lo, hi)
     Lg = L.T @ gr
     if m == 0:
         H = np.eye(p)
@@ -152,7 +180,52 @@ def penalty_qp(L, gr, c, J, lo, hi):
     return np.clip(L @ np.asarray(z[:p], float), lo, hi), mu
 
 
-def stationarity(cache, rho, x, lo, hi, *, act_tol: float = 1e-6) -> float:
+def _pieces_qp(L, pieces, c, J, lo, hi):
+    """`penalty_qp` with the objective a max of pieces: variables (z, t, s)."""
+    import daqp
+
+    rho, dF, G = pieces
+    p, m, k = L.shape[0], c.size, dF.size
+    nv = p + 1 + m
+    H = np.zeros((nv, nv))
+    H[:p, :p] = np.eye(p)
+    f = np.zeros(nv)
+    f[p] = rho
+    f[p + 1:] = 1.0
+    GL = G @ L
+    rows = [np.hstack([GL, -np.ones((k, 1)), np.zeros((k, m))]),
+            np.hstack([L, np.zeros((p, 1 + m))])]
+    bu = [dF, hi]
+    bl = [np.full(k, -BIG), lo]
+    if m:
+        rows.append(np.hstack([J @ L, np.zeros((m, 1)), -np.eye(m)]))
+        bu.append(-c)
+        bl.append(np.full(m, -BIG))
+    A = np.vstack(rows)
+    # simple bounds: z and t free, s >= 0
+    sbu = np.full(nv, BIG)
+    sbl = np.concatenate([np.full(p + 1, -BIG), np.zeros(m)])
+    bu = np.concatenate([sbu] + bu)
+    bl = np.concatenate([sbl] + bl)
+    sense = np.zeros(bu.size, dtype=np.int32)
+    try:
+        z, _, flag, info = daqp.solve(H, f, np.ascontiguousarray(A), bu, bl, sense, eps_prox=-1)
+    except Exception:  # noqa: BLE001 - a failed QP is a failed direction, not a crash
+        return None, None
+    if flag < 1 or not np.all(np.isfinite(z)):
+        if _DEBUG:
+            print("pieces QP flag", flag, file=sys.stderr)
+        return None, None
+    mu = np.zeros(m)
+    if m:
+        lam = np.asarray(info.get("lam", np.zeros(bu.size)), float).ravel()
+        if lam.size == bu.size:
+            mu = np.clip(np.abs(lam[-m:]), 0.0, 1.0)
+    return np.clip(L @ np.asarray(z[:p], float), lo, hi), mu
+
+
+def stationarity(cache, rho, x, lo, hi, *, act_tol: float = 1e-6,
+                 piece_tol: float = 1e-4) -> float:
     """The norm of the smallest convex combination of the penalty's (sub)gradients at the
     cached iterates: sum_i l_i (rho g_i + sum_j n_ij J_ij) + bound normals, l in the simplex,
     n_ij in [0, l_i] for rows within ``act_tol`` of 0, = l_i for violated rows, 0 otherwise;
@@ -161,6 +234,8 @@ def stationarity(cache, rho, x, lo, hi, *, act_tol: float = 1e-6) -> float:
 
     if not cache:
         return math.inf
+    # an iterate whose objective is a max of pieces counts once per near-active piece
+    cache = [q for it in cache for q in it.near_active(piece_tol)]
     cols, kinds = [], []  # kinds: ("l", i) | ("a", i) | ("v", i) | ("b",)
     for i, it in enumerate(cache):
         cols.append(rho * it.g)
@@ -268,7 +343,8 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
     history = []
     k = 0
     stat = math.inf
-    failures = 0
+    failures = infeasible_failures = 0
+
     def set_rho(new_rho):
         """A smaller penalty parameter; H approximates the Hessian of rho f + (constraints),
         i.e. rho times the Lagrangian's: scale it along so the steps stay the same size."""
@@ -293,7 +369,7 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
             Lh = _chol(H)
         dlo, dhi = lo - it.x, hi - it.x
         viol = it.violation
-        d, mu = penalty_qp(Lh, rho * it.g, it.c, it.J, dlo, dhi)
+        d, mu = _direction(Lh, rho, it, dlo, dhi)
         if d is None:
             status = "qp_failed"
             break
@@ -313,13 +389,13 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
                     if Lh is None:
                         H, fresh = np.eye(p) * _scale_of(H), True
                         Lh = _chol(H)
-                    dn, mn = penalty_qp(Lh, rho * it.g, it.c, it.J, dlo, dhi)
+                    dn, mn = _direction(Lh, rho, it, dlo, dhi)
                     if dn is None:
                         break
                     d, mu = dn, mn
         # the model's predicted reduction of phi
         lin = np.maximum(it.c + it.J @ d, 0.0).sum() if it.c.size else 0.0
-        delta = rho * -(it.g @ d) + viol - lin
+        delta = rho * it.model_decrease(d) + viol - lin
         stuck_infeasible = viol > opts.viol_fix and rho > opts.rho_min
         if not (delta > 1e-16 * max(1.0, abs(it.phi(rho)))) or np.linalg.norm(d) < 1e-14:
             if stuck_infeasible:
@@ -359,11 +435,17 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
         if accepted is None and armijo_pt is not None:
             accepted = armijo_pt
         if accepted is None:
-            if stuck_infeasible:
+            if stuck_infeasible and infeasible_failures < opts.max_steer:
                 # no decrease of the penalty at an infeasible point: a local minimiser of the
                 # penalty that is not feasible, so the objective weighs too much (its gradient
-                # may not show it, e.g. at a kink): weigh it less and go on
+                # may not show it, e.g. at a kink): weigh it less, forget the curvature learnt
+                # and go on; a line search costs up to max_ls evaluations, so this is tried at
+                # most max_steer times in a row (a discontinuous row, e.g. a mode at a damping
+                # band's edge, fails every time)
+                infeasible_failures += 1
                 set_rho(rho * opts.c_rho)
+                if not fresh:
+                    H, fresh = np.eye(p) * _scale_of(H), True
                 continue
             failures += 1
             if fresh or failures >= 2:
@@ -373,7 +455,7 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
                 break
             H, fresh = np.eye(p) * _scale_of(H), True
             continue
-        failures = 0
+        failures = infeasible_failures = 0
         t, new = accepted
         s = new.x - it.x
         if opts.lagrangian and it.c.size:
@@ -421,6 +503,14 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
     if status in ("iteration_limit", "evaluation_limit", "stopped", "qp_failed"):
         stat = stationarity(cache, rho, it.x, lo, hi)
     return Outcome(it.x.copy(), it, status, k, evals[0], rho, stat, history)
+
+
+def _direction(Lh, rho, it, dlo, dhi):
+    """The penalty QP's step at ``it`` (its objective pieces when it has several)."""
+    if it.n_pieces > 1 and math.isfinite(it.f):
+        return penalty_qp(Lh, None, it.c, it.J, dlo, dhi,
+                          pieces=(rho, it.f - it.F, it.G))
+    return penalty_qp(Lh, rho * it.g, it.c, it.J, dlo, dhi)
 
 
 def _first_scale(it, rho, step) -> float:
