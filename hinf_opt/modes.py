@@ -38,6 +38,7 @@ from .callbacks import JacobianCallback, dm_vector
 __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
            "mode_jacobian", "mode_rows_theta", "n_mode_rows", "ModeBlock", "ModeRows"]
 
+BAND_TOL = 1e-6  # relative widening of a damping band for the solvers' rows (see _rows)
 PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inactive, constant
 
 
@@ -449,9 +450,12 @@ def _rows(lam, spec: ModeSpec, m: int):
     upper = np.flatnonzero(lam.imag >= 0)
     cand = upper if upper.size >= m else np.arange(n)
     if spec.band is not None:
+        # a mode on the band's edge (to BAND_TOL, relative) counts as in the band: the rows
+        # the solvers meet are then never weaker than the verdict's test (hinf_opt.batch),
+        # which a mode pushed onto the edge would otherwise pass or fail by rounding
         lo, hi = spec.band
         a = np.abs(lam.imag[cand])
-        cand = cand[(a >= lo) & (a <= hi)]
+        cand = cand[(a >= lo * (1 - BAND_TOL)) & (a <= hi * (1 + BAND_TOL))]
     order = cand[np.argsort(-g[cand], kind="stable")][:m]
     return g, np.concatenate([order, -np.ones(m - order.size, int)])
 
