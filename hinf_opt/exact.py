@@ -44,7 +44,7 @@ from .modes import (ModeSpec, _deflate, _eig_left_right, _pbh, mode_rows_theta,
 __all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
 
 ROWS_PER_TERM = 6  # mode rows per (Damping/Stable term, model): the largest values
-# the objective's local pieces (``Oracle(pieces=True)``): at most PIECES_PER_TERM peaks per
+# the objective's local pieces (`Oracle.pieces_at`): at most PIECES_PER_TERM peaks per
 # (term, model), the others at least PIECE_LEVEL of its peak and PIECE_SEPARATION (relative)
 # apart in frequency, each moved to its local maximum by PIECE_STEPS secant steps
 PIECES_PER_TERM = 4
@@ -66,7 +66,7 @@ class Point:
     g_max_real: np.ndarray         # its gradient
     peaks: list = field(default_factory=list)   # per objective piece: (name, value, frequency)
     stable: bool = True
-    # the objective's local pieces (``Oracle(pieces=True)``): the values and gradients of every
+    # the objective's local pieces (`Oracle.pieces_at`): the values and gradients of every
     # (term, model) peak and of the other local peaks tracked near it, keyed; f is their max
     F: np.ndarray | None = None
     G: np.ndarray | None = None
@@ -299,7 +299,7 @@ class Oracle:
     process or thread uses its own (forked workers get a copy)."""
 
     def __init__(self, problem, *, rows_per_term: int = ROWS_PER_TERM, refine: bool = False,
-                 method: str = "ab13dd", pieces: bool = False):
+                 method: str = "ab13dd"):
         self.problem = problem
         self.refine = refine  # polish each peak frequency (values exact to rounding)
         if method not in ("level_set", "ab13dd"):
@@ -310,7 +310,6 @@ class Oracle:
         # does not converge
         self.method = method
         self._hints: dict = {}
-        self.pieces = pieces
         self._tracked: dict = {}  # piece -> [(key, frequency)] of its tracked local peaks
         self._key = 0
         self._kinds: dict = {}  # (model, piece) -> [(eigenvalue, kind)] of excluded fixed modes
@@ -621,7 +620,7 @@ class Oracle:
             rows.append(mo[-2].ravel())
             jacs.append(mo[-1].reshape(-1, p))
         f, g, peaks = math.nan, np.zeros(p), []
-        Fs, Gs, keys = [], [], []
+        Fs = []  # per objective piece: (piece, value, frequency, gradient)
         cl = {}
         sampled = None
         if stable and (objective or self.bounds):
@@ -641,16 +640,7 @@ class Oracle:
                     peaks.append((pc.name, v, w))
                     if v > f:
                         f, g = v, gr
-                    if self.pieces:
-                        # the piece's own peak keeps the key of the tracked peak it continues
-                        prev, extra = self._local_peaks(pc, cl, u, v, w)
-                        Fs.append(v)
-                        Gs.append(gr)
-                        keys.append(prev)
-                        for kk, vv, gg in extra:
-                            Fs.append(vv)
-                            Gs.append(gg)
-                            keys.append(kk)
+                    Fs.append((pc, v, w, gr))
                 if not math.isfinite(f):
                     f, g = math.inf, np.zeros(p)
                     Fs = []
@@ -672,10 +662,32 @@ class Oracle:
                 jacs.append((-gb / max(nb.lower, 1e-300))[None, :])
         c = np.concatenate(rows) if rows else np.zeros(0)
         J = np.vstack(jacs) if jacs else np.zeros((0, p))
-        if self.pieces and objective and len(Fs) > 1:
-            return Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable, np.array(Fs),
-                         np.array(Gs), tuple(keys))
-        return Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable)
+        pt = Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable)
+        if Fs:
+            pt._tops, pt._cl = Fs, cl  # for `pieces_at`
+        return pt
+
+    def pieces_at(self, pt: Point) -> Point:
+        """``pt`` with the objective's local pieces (F, G, keys): every (term, model) peak and
+        the other local peaks of its sigma_max(T(jw)) tracked from the points given here
+        before (see `_local_peaks`).  Called at the points a solver accepts (its line-search
+        trials need f and g only), so the tracked peaks follow the solver's iterates."""
+        tops = getattr(pt, "_tops", None)
+        if not tops or not math.isfinite(pt.f):
+            return pt
+        Fs, Gs, keys = [], [], []
+        for pc, v, w, gr in tops:
+            key, extra = self._local_peaks(pc, pt._cl, pt.u, v, w)
+            Fs.append(v)
+            Gs.append(gr)
+            keys.append(key)
+            for kk, vv, gg in extra:
+                Fs.append(vv)
+                Gs.append(gg)
+                keys.append(kk)
+        if len(Fs) > 1:
+            pt.F, pt.G, pt.keys = np.array(Fs), np.array(Gs), tuple(keys)
+        return pt
 
 
 def oracle(problem) -> Oracle:

@@ -186,10 +186,11 @@ def test_bench_runs_bfgs_within_its_budget():
     out = run_solver(P.build(name), P.get(name), "bfgs", 0, 300)
     assert out["evaluations"] <= 300 and out["feasible"] and out["dropped_starts"] == 0
     assert sum(s["evaluations"] for s in out["start_outcomes"]) == out["evaluations"]
-    # a start cut by the budget stops inside it (the ending's check counted), not after it
+    # a start cut by the budget stops inside it, the ending's one or two checks (its point,
+    # and the best iterate where that differs) counted, not after it
     name = "sof/n8m2p2/s2"
     out = run_solver(P.build(name), P.get(name), "bfgs", 0, 300)
-    assert out["evaluations"] == 300 and out["dropped_starts"] == 0 and out["feasible"]
+    assert 298 <= out["evaluations"] <= 300 and out["dropped_starts"] == 0 and out["feasible"]
     assert out["start_outcomes"][-1]["status"] == "evaluation_limit"
     assert out["hinf_exact"] == pytest.approx(out["objective"], rel=1e-6)
     assert out["trace"] and out["trace"][-1][1] == pytest.approx(out["objective"])

@@ -338,7 +338,7 @@ def test_mode_rows_for_several_specs_equal_mode_jacobian_chained():
 
 
 def test_objective_pieces_are_local_peaks_with_their_gradients():
-    """``Oracle(pieces=True)``: besides the peak, the other local peaks of sigma_max(T(jw))
+    """`Oracle.pieces_at`: besides the peak, the other local peaks of sigma_max(T(jw))
     tracked from earlier points.  Each piece's value is sigma_max of the numpy-built closed
     loop at its frequency and at most the norm; the largest is the norm; each gradient
     equals central differences of sigma_max at that (fixed) frequency, which is the
@@ -346,7 +346,7 @@ def test_objective_pieces_are_local_peaks_with_their_gradients():
     from hinf_opt.exact import Oracle
 
     sof, prob = _sof_problem(2, 8, 3, 2)
-    orc = Oracle(prob, pieces=True)
+    orc = Oracle(prob)
     rng = np.random.default_rng(0)
     nw = len(sof.plant.exogenous)
 
@@ -360,7 +360,7 @@ def test_objective_pieces_are_local_peaks_with_their_gradients():
         u = prob.to_unit(_theta_of(prob, K))
         for t in range(5):
             uu = u + 0.001 * t
-            pt = orc.evaluate(uu)
+            pt = orc.pieces_at(orc.evaluate(uu))
             if pt.F is None:
                 continue
             Kt = np.asarray(prob.from_unit(uu), float).reshape(K.shape)

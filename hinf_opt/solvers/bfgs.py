@@ -145,7 +145,6 @@ class BFGS(Multistart):
 
         orc = oracle(problem)
         orc.reset()
-        orc.pieces = self.pieces
         t0 = time.perf_counter()
         c0 = time.process_time()
         p = problem.n_params
@@ -231,13 +230,19 @@ class BFGS(Multistart):
                             q.f < best["f"]:
                         best["f"], best["x"] = q.f, xx.copy()
                     return nonsmooth.Iterate(xx, q.f / fref, q.g / fref, q.c * scale,
-                                             q.J * scale[:, None], q,
-                                             None if q.F is None else q.F / fref,
-                                             None if q.G is None else q.G / fref)
+                                             q.J * scale[:, None], q)
+
+                def augment(it, fref=fref):
+                    # an accepted point: the objective's local pieces for the next QP
+                    q = orc.pieces_at(it.extra)
+                    if q.F is not None:
+                        it.F, it.G = q.F / fref, q.G / fref
+                    return it
 
                 first = wrap2(x, pt)  # pt: the oracle's point at x (no evaluation again)
                 opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap2,
-                                         tol=self.tol, stall=self.stall, rho0=rho)
+                                         tol=self.tol, stall=self.stall, rho0=rho,
+                                         augment=augment if self.pieces else None)
                 o2 = nonsmooth.minimise(lambda xx: wrap2(xx, orc.evaluate(xx)), x, lo, hi,
                                         opts, first=first, counter=used)
                 left[0] -= o2.iterations

@@ -72,6 +72,8 @@ class Options:
     stall: int = 50            # iterations without a 1e-7 relative decrease of the best phi
     first_step: float = 0.1    # length of the first step (H = I * first_step / |grad phi|)
     stop: object = None        # stop(point) -> True ends the run at once (e.g. stable enough)
+    augment: object = None     # augment(point) -> point: at accepted points (and the first),
+    #                            e.g. the objective's local pieces for the next QP
 
 
 @dataclass
@@ -333,6 +335,8 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
         return fun(np.clip(x, lo, hi))
 
     it = first if first is not None else ev(x0)
+    if opts.augment is not None and math.isfinite(it.f):
+        it = opts.augment(it)
     rho = opts.rho0
     H = np.eye(p) * _first_scale(it, rho, opts.first_step)
     fresh = True  # H not updated since the last reset
@@ -479,6 +483,8 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
             H = H - r * (np.outer(s, Hy) + np.outer(Hy, s)) + (r * r * float(y @ Hy) + r) * \
                 np.outer(s, s)
             fresh = False
+        if opts.augment is not None:
+            new = opts.augment(new)
         it = new
         k += 1
         cache.append(it)
