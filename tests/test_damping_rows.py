@@ -82,3 +82,31 @@ def test_an_older_result_file_loads():
     assert old.constrained_damping() is None
     assert "min damping (all loop modes)" in old.summary()
     assert "-" in compare([old]).splitlines()[1]
+
+
+def test_a_mode_on_the_band_edge_is_in_the_solvers_rows():
+    """A solver may push a lightly damped mode onto a band's edge; the rows it meets count a
+    mode within 1e-6 (relative) of the edge as in the band, so that a design that meets them
+    cannot fail the verdict's test (inclusive edges) by rounding; a mode clearly outside is not
+    constrained."""
+    from hinf_opt.modes import BAND_TOL, ModeSpec, mode_values
+
+    spec = ModeSpec(0.2, 0.0, (0.6, 16.0))
+    poor = -1.0 + 16.0j  # damping 0.062 < 0.2
+    good = -5.0 + 5.0j   # damping 0.707, in the band
+    g_poor = poor.real + 0.2 * abs(poor)
+    g_good = good.real + 0.2 * abs(good)
+    for im, counted in ((16.0, True), (16.0 * (1 + 0.5 * BAND_TOL), True),
+                        (16.0 * (1 - 0.5 * BAND_TOL), True), (16.0 * (1 + 1e-4), False)):
+        lam = np.array([poor.real + 1j * im, poor.real - 1j * im, good, np.conj(good)])
+        vals = mode_values(lam, spec, 2)
+        if counted:
+            assert vals[0] == pytest.approx(poor.real + 0.2 * abs(poor.real + 1j * im))
+            assert vals[0] > 0
+        else:
+            assert vals[0] == pytest.approx(g_good) and vals[1] == -1.0
+    assert g_poor > 0 > g_good
+    # the low edge likewise (just below it: counted; clearly below: not)
+    for f, counted in ((1 - 0.5 * BAND_TOL, True), (1 - 1e-4, False)):
+        lam = np.array([-0.05 + 0.6j * f, -0.05 - 0.6j * f])
+        assert (mode_values(lam, spec, 1)[0] > 0) == counted
