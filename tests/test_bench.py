@@ -333,3 +333,25 @@ def test_the_output_folder_must_be_ours(tmp_path):
                                     '"budget": 40}\n')
     (old / "sweep.log").write_text("")
     assert claim_out_dir(old) == old and (old / MARKER).is_file()
+
+
+def test_progress_lines_show_and_rank_by_the_exact_norm():
+    """A run whose sampled objective is far below its exact norm (a peak between grid points)
+    is shown, and counted for the problem's best, by its exact norm."""
+    import io
+
+    from hinf_opt.bench.runner import _Progress
+
+    buf = io.StringIO()
+    base = {"problem": "p", "seed": 0, "feasible": True, "evaluations": 10, "wall_time_s": 1.0,
+            "status": "ok"}
+    prog = _Progress(2, 0, [], stream=buf)
+    prog({**base, "solver": "ipopt", "objective": 0.0529, "hinf_exact": 0.1164})
+    prog({**base, "solver": "bfgs", "objective": 0.1100, "hinf_exact": 0.1100})
+    lines = buf.getvalue().splitlines()
+    assert "0.1164 exact" in lines[0] and "best p: 0.1164" in lines[0]
+    assert "0.11 exact" in lines[1] and "best p: 0.11" in lines[1]
+    # without an exact norm the objective is shown (and not called exact)
+    prog2 = _Progress(1, 0, [], stream=buf)
+    prog2({**base, "solver": "pbil", "objective": 0.2, "hinf_exact": None})
+    assert buf.getvalue().splitlines()[-1].count("exact") == 0

@@ -474,10 +474,21 @@ class _Progress:
             self.enabled = False
             _quiet_stderr(self.stream)
 
+    @staticmethod
+    def _value(r):
+        """The run's exact H-infinity norm where it has one (a sampled objective can be far
+        below it: a peak between the grid points), else its objective."""
+        ex = r.get("hinf_exact")
+        if isinstance(ex, (int, float)) and math.isfinite(ex):
+            return float(ex), True
+        obj = r.get("objective")
+        return (None if obj is None else float(obj)), False
+
     def _note(self, r):
-        if r.get("feasible") and r.get("objective") is not None:
+        v, _ = self._value(r)
+        if r.get("feasible") and v is not None:
             b = self.best.get(r["problem"], math.inf)
-            self.best[r["problem"]] = min(b, r["objective"])
+            self.best[r["problem"]] = min(b, v)
 
     def __call__(self, r):
         self.done += 1
@@ -485,10 +496,10 @@ class _Progress:
         if not self.enabled:
             return
         el = time.perf_counter() - self.t0
-        obj = r.get("objective")
+        obj, exact = self._value(r)
         best = self.best.get(r["problem"])
         how = ("FAILED: " + str(r.get("error", ""))[:160] if r.get("status") == "error" else
-               f"{obj if obj is None else f'{obj:.6g}'} "
+               f"{obj if obj is None else f'{obj:.6g}'}{' exact' if exact else ''} "
                f"{'feasible' if r['feasible'] else 'INFEASIBLE'}, {r['evaluations']} ev"
                + (f", {sum(r['casadi_warnings'].values())} CasADi warnings (in the record)"
                   if isinstance(r.get("casadi_warnings"), dict) and r["casadi_warnings"]
