@@ -24,6 +24,15 @@ At a point ``u`` (unit coordinates) `Oracle.evaluate` gives
   conditions; norm bounds ``Hinf(...) <= gamma`` (exact or sampled as their terms say);
 * ``max_real``: the spectral abscissa of the loop modes (every model), and its gradient.
 
+`Oracle.pieces_at` adds the objective's local pieces at a point the solver accepts: the peak of
+every (term, model) and the other local peaks of each sigma_max(T(jw)) that are at least 70 % of
+it (the peak frequencies of earlier accepted points, each moved to its local maximum by secant
+steps and kept while it stays a local peak), with values and gradients (the same formulas at
+their frequencies).  The solver's QP models f by the max of their linearisations: the "peak set"
+of Apkarian and Noll's nonsmooth H-infinity methods, which sees a switch of the peak between
+models or frequencies before the step makes it.  ab13dd is started at the piece's last peak
+frequency (its FPEAK argument), which saves Hamiltonian iterations and gives the same norm.
+
 Fixed modes left out on request (``exclude_fixed=True``) are left out here too: they are
 deflated from the loop plant, and from a channel when they are not stable but invisible in it.
 """

@@ -11,6 +11,8 @@ From each start (the problem's x0 and seeded Sobol/LHS points, in worker process
    stability margins, controller pole conditions and norm bounds, by BFGS-SQP with steering
    (`hinf_opt.solvers.nonsmooth`, the GRANSO method), the parameters kept in their bounds;
    without active constraints this is plain BFGS with a weak Wolfe line search (Lewis-Overton);
+   each step's QP models the objective by its local pieces, the peaks over models and
+   frequencies (``pieces``, see `hinf_opt.exact`), not by one linearisation of their max;
 3. **Restart** (``restarts``) a start that stalled or whose line search failed without a small
    stationarity measure, from its end with a fresh Hessian approximation;
 4. optionally **sample gradients** (``gradient_sampling``: rounds of 2p + 1 gradients in a
