@@ -507,6 +507,9 @@ class Problem:
         exact_nb = [j for j, nb in enumerate(self.norm_bounds) if any(t.exact for t in nb.terms)]
         nbv = r.get("norm_violation")
         for i in np.flatnonzero(np.isfinite(f)):
+            # from ab13dd's own start (no peak frequency carried over from an earlier point):
+            # a candidate's numbers do not depend on what was evaluated before it
+            orc.reset()
             pt = orc.evaluate(U[i], objective=exact_obj)
             if exact_obj:
                 f[i] = pt.f

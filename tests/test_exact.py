@@ -381,3 +381,20 @@ def test_objective_pieces_are_local_peaks_with_their_gradients():
                 checked += 1
     assert checked >= 5
     assert nw >= 1
+
+
+def test_an_exact_verdict_does_not_depend_on_earlier_evaluations():
+    """ab13dd is started at the last peak frequency inside a solver's run; a verdict
+    (`Problem.evaluate` with exact terms) starts afresh, so the same design gives the same
+    numbers bit for bit whatever was evaluated before."""
+    sof, prob = _sof_problem(2, 8, 3, 2)
+    rng = np.random.default_rng(1)
+    Ks = _gains(sof, rng, 4)
+    th = _theta_of(prob, Ks[0])
+    first = prob.evaluate(th)
+    orc = oracle(prob)
+    for K in Ks[1:]:
+        orc.evaluate(prob.to_unit(_theta_of(prob, K)))
+        prob.evaluate(_theta_of(prob, K))
+    again = prob.evaluate(th)
+    assert again.objective == first.objective and again.violation == first.violation
