@@ -231,9 +231,24 @@ def level_set_norm(A, B, C, D, hints=(), *, tol: float = 1e-10, max_iter: int = 
     return None
 
 
-def _sigma_at(A, B, C, D, w):
+def _top_singular(T):
+    """sigma_max(T) and its singular vectors u1, v1 (T v1 = sigma u1); a single column or row
+    directly (the thesis' channels are SISO or SIMO), else by the SVD."""
+    if T.shape[1] == 1:
+        s = float(np.linalg.norm(T[:, 0]))
+        return s, (T[:, 0] / s if s > 0 else np.eye(T.shape[0], 1, dtype=complex)[:, 0]), \
+            np.ones(1, complex)
+    if T.shape[0] == 1:
+        s = float(np.linalg.norm(T[0]))
+        return s, np.ones(1, complex), (np.conj(T[0]) / s if s > 0 else
+                                        np.eye(T.shape[1], 1, dtype=complex)[:, 0])
+    U, sv, Vh = np.linalg.svd(T)
+    return float(sv[0]), U[:, 0], np.conj(Vh[0])
+
+
+def _sigma_at(A, B, C, D, w, *, deriv: bool = True):
     """sigma_max(T(j w)), its singular vectors, the LU of (j w - A), x = (j w - A)^-1 B v1, and
-    d sigma / d w."""
+    d sigma / d w (0 when not ``deriv``)."""
     n = A.shape[0]
     M = -A.astype(complex)
     M[np.diag_indices(n)] += 1j * w
@@ -242,13 +257,14 @@ def _sigma_at(A, B, C, D, w):
         return math.inf, None, None, (lu, piv), None, 0.0
     X, _ = _zgetrs(lu, piv, B.astype(complex))
     T = C @ X + D
-    U, s, Vh = np.linalg.svd(T)
-    u1, v1 = U[:, 0], np.conj(Vh[0])
+    s, u1, v1 = _top_singular(T)
     x = X @ v1
-    # dT/dw = -j C (jw - A)^-2 B, so dsigma/dw = Re(u1^H dT/dw v1)
-    dx, _ = _zgetrs(lu, piv, x)
-    ds = float(np.real(np.conj(u1) @ (-1j * (C @ dx))))
-    return float(s[0]), u1, v1, (lu, piv), x, ds
+    ds = 0.0
+    if deriv:
+        # dT/dw = -j C (jw - A)^-2 B, so dsigma/dw = Re(u1^H dT/dw v1)
+        dx, _ = _zgetrs(lu, piv, x)
+        ds = float(np.real(np.conj(u1) @ (-1j * (C @ dx))))
+    return s, u1, v1, (lu, piv), x, ds
 
 
 def refine_peak(A, B, C, D, w, *, steps: int = 4):
@@ -283,7 +299,7 @@ def channel_norm_gradient(A, B, C, D, w):
         u1, v1 = U[:, 0], np.conj(Vh[0])
         GD = np.real(np.conj(u1)[:, None] * v1[None, :])
         return float(s[0]), np.zeros_like(A), np.zeros_like(B), np.zeros_like(C), GD
-    return _gradients(C, _sigma_at(A, B, C, D, w))
+    return _gradients(C, _sigma_at(A, B, C, D, w, deriv=False))
 
 
 def _gradients(C, at):
