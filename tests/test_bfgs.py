@@ -127,15 +127,17 @@ def test_bfgs_workers_equal_serial():
 
 
 def test_bfgs_smib_meets_the_thesis_floor():
-    """SMIB with the thesis' damping floor 0.274 (ch. 2): from the case's x0 the start ends on
-    the floor at an exact norm within 3 % of the best known 0.8892 (IPOPT, the thesis' 0.89)."""
+    """SMIB with the thesis' damping floor 0.274 (ch. 2): from x0 and 4 Sobol starts every start
+    converges on the floor, and the best ends within 0.5 % of the best known 0.8892 (IPOPT; the
+    thesis' 0.89), in either of BFGS's coordinates."""
     prob = cases.load("smib").problem()
-    r = ho.BFGS(starts=0, processes=1).solve(prob)
-    assert r.feasible
-    assert r.min_damping >= 0.274 - 1e-6
-    assert r.objective <= 0.8892 * 1.03
-    assert r.objective >= 0.8892 * (1 - 1e-3)  # nothing below the best known design
-    assert r.history[0]["status"] == "converged"
+    for coordinates in ("log", "linear"):
+        r = ho.BFGS(starts=4, seed=1, processes=1, coordinates=coordinates).solve(prob)
+        assert r.feasible
+        assert r.min_damping >= 0.274 - 1e-6
+        assert r.objective <= 0.8892 * 1.005
+        assert r.objective >= 0.8892 * (1 - 1e-3)  # nothing below the best known design
+        assert all(h["status"] == "converged" and h["feasible"] for h in r.history)
 
 
 def test_bfgs_rejects_bad_settings():
@@ -320,3 +322,31 @@ def test_bfgs_sqp_on_a_max_of_pieces():
         assert outs[wp].point.violation <= 1e-8
         assert np.allclose(outs[wp].x, ref.x[:2], atol=1e-5), (wp, outs[wp].x, ref.x)
     assert outs[True].iterations <= outs[False].iterations
+
+
+def test_log_coordinates_map_and_chain_the_gradient():
+    """BFGS's "log" coordinates: the box maps onto itself, the map inverts, only nonnegative
+    linearly scaled parameters are mapped, and the chained gradient equals central
+    differences of the objective in those coordinates."""
+    from hinf_opt.exact import oracle
+    from hinf_opt.solvers.bfgs import _coordinates
+
+    p = cases.load("smib").problem("thesis").exact()
+    m = _coordinates(p, oracle(p), "log")
+    assert m.idx.size == p.n_params  # all five lead-lag parameters are nonnegative
+    u = np.array([0.0, 1.0, 0.3, 0.01, 0.7])
+    assert np.allclose(m.to_u(m.to_x(u)), u, atol=1e-15)
+    assert m.to_x(np.zeros(5)).tolist() == [0.0] * 5 and np.allclose(m.to_x(np.ones(5)), 1)
+    x = m.to_x(p.to_unit(p.x0))
+    q = m.evaluate(x)
+    h = 1e-6
+    fd = np.array([(m.evaluate(x + h * e).f - m.evaluate(x - h * e).f) / (2 * h)
+                   for e in np.eye(5)])
+    assert np.linalg.norm(q.g - fd) <= 1e-5 * np.linalg.norm(fd)
+    fdc = np.array([(m.evaluate(x + h * e).c - m.evaluate(x - h * e).c) / (2 * h)
+                    for e in np.eye(5)]).T
+    i = int(np.argmax(q.c))  # the damping abscissa
+    assert np.linalg.norm(q.J[i] - fdc[i]) <= 1e-5 * max(np.linalg.norm(fdc[i]), 1e-8)
+    # a problem whose parameters may be negative (static gains in [-b, b]) is left as it is
+    sof, prob = _sof_problem(0, 4, 1, 1)
+    assert type(_coordinates(prob, oracle(prob), "log")).__name__ == "_Identity"

@@ -78,6 +78,14 @@ class BFGS(Multistart):
         tracked from point to point: the "peak set" of Apkarian and Noll's nonsmooth
         H-infinity methods) instead of one linearisation of the max: the step then sees a
         switch of the peak between models or frequencies before it happens
+    coordinates : the coordinates BFGS works in: "log" (default): every parameter with lo >= 0
+        that the problem scales linearly is spread over its decades, u = (exp(a x) - 1) /
+        (exp(a) - 1) with a = 3 ln 10 (the same box and feasible set; a time constant's or a
+        gain's steps are then relative, as their effect is), the others as the problem scales
+        them; "linear": the problem's unit coordinates.  Measured on the thesis cases with the
+        same starts: 3M9B (zeta >= 0.202) best 1.0136 in 3 of 3 seeds ("linear": 1.079-1.092),
+        SMIB 13-16 of 25 starts within 1 % of the best known (linear: 5-9); no change on the
+        4-machine PSS problems; ch. 3 0.8273 against 0.8223 (one seed)
     verbose : one line per start on stderr
     """
 
@@ -95,6 +103,7 @@ class BFGS(Multistart):
     stall: int = 40
     reach: str = "constraints"
     pieces: bool = True
+    coordinates: str = "log"
     verbose: bool = False
 
     name = "bfgs"
@@ -111,6 +120,7 @@ class BFGS(Multistart):
         self.gradient_sampling = check_int("gradient_sampling", self.gradient_sampling, 0)
         self.stall = check_int("stall", self.stall, 1)
         check_choice("reach", self.reach, ("constraints", "stability"))
+        check_choice("coordinates", self.coordinates, ("linear", "log"))
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.exact, bool):
@@ -122,7 +132,8 @@ class BFGS(Multistart):
                 "max_iter": self.max_iter, "max_evaluations": self.max_evaluations,
                 "tol": self.tol, "restarts": self.restarts,
                 "gradient_sampling": self.gradient_sampling, "exact": self.exact,
-                "stall": self.stall, "reach": self.reach, "pieces": self.pieces}
+                "stall": self.stall, "reach": self.reach, "pieces": self.pieces,
+                "coordinates": self.coordinates}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -145,13 +156,13 @@ class BFGS(Multistart):
     def _run_start(self, problem, u0, index: int) -> dict:
         from ..exact import oracle
 
-        orc = oracle(problem)
+        orc = _coordinates(problem, oracle(problem), self.coordinates)
         orc.reset()
         t0 = time.perf_counter()
         c0 = time.process_time()
         p = problem.n_params
         lo, hi = np.zeros(p), np.ones(p)
-        u0 = np.clip(np.asarray(u0, float), 0.0, 1.0)
+        u0 = orc.to_x(np.clip(np.asarray(u0, float), 0.0, 1.0))
         e0 = orc.evaluations
         budget = self.max_evaluations
         left = [self.max_iter]
@@ -265,11 +276,11 @@ class BFGS(Multistart):
         if any(ph.get("status") == "interrupted" for ph in phases):
             return {"start": index, "status": "interrupted"}
         # ---- the ending ------------------------------------------------------------------
-        theta = problem.from_unit(np.clip(x, 0, 1))
+        theta = problem.from_unit(orc.to_u(np.clip(x, 0, 1)))
         ev = problem.evaluate(theta)
         tracked = False
         if best["x"] is not None and (not ev.feasible or best["f"] < ev.objective):
-            th2 = problem.from_unit(np.clip(best["x"], 0, 1))
+            th2 = problem.from_unit(orc.to_u(np.clip(best["x"], 0, 1)))
             ev2 = problem.evaluate(th2)
             if (ev2.feasible, -ev2.objective) > (ev.feasible, -ev.objective):
                 theta, ev, tracked = th2, ev2, True
@@ -282,7 +293,7 @@ class BFGS(Multistart):
                 "evaluations": int(used()), "seconds": time.perf_counter() - t0,
                 "cpu_seconds": time.process_time() - c0, "theta": theta.tolist(),
                 "best_iterate": tracked, "phases": phases,
-                "theta0": problem.from_unit(u0).tolist()}
+                "theta0": problem.from_unit(orc.to_u(u0)).tolist()}
 
     def _sample(self, orc, problem, x, pt, stat, best):
         """Gradient-sampling rounds at the end of a start (see the module docstring)."""
@@ -330,6 +341,84 @@ class BFGS(Multistart):
                 break
         return cur.x, cur.extra, measure, {"phase": "gradient_sampling", "rounds": rounds,
                                            "stationarity": float(measure)}
+
+
+LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
+
+
+class _Identity:
+    """The oracle in the solver's coordinates when they are the problem's unit coordinates."""
+
+    def __init__(self, orc):
+        self.orc = orc
+        self.row_scale = orc.row_scale
+
+    @property
+    def evaluations(self):
+        return self.orc.evaluations
+
+    def reset(self):
+        self.orc.reset()
+
+    def to_x(self, u):
+        return np.asarray(u, float)
+
+    def to_u(self, x):
+        return np.asarray(x, float)
+
+    def evaluate(self, x, objective=True):
+        return self.orc.evaluate(x, objective=objective)
+
+    def pieces_at(self, q):
+        return self.orc.pieces_at(q)
+
+
+class _LogCoordinates(_Identity):
+    """The oracle in coordinates x in which the nonnegative, linearly scaled parameters are
+    spread over their decades: u = (exp(a x) - 1) / (exp(a) - 1) with a = LOG_DECADES ln 10
+    (u = 0 and 1 at x = 0 and 1: the same box and the same feasible set, nothing cut off at a
+    floor), the others unchanged; gradients chained by du/dx."""
+
+    def __init__(self, orc, idx):
+        super().__init__(orc)
+        self.idx = idx
+        self.a = LOG_DECADES * math.log(10.0)
+        self.em = math.expm1(self.a)
+
+    def to_u(self, x):
+        u = np.array(x, float)
+        u[..., self.idx] = np.expm1(self.a * u[..., self.idx]) / self.em
+        return u
+
+    def to_x(self, u):
+        x = np.array(u, float)
+        x[..., self.idx] = np.log1p(np.clip(x[..., self.idx], 0, 1) * self.em) / self.a
+        return x
+
+    def evaluate(self, x, objective=True):
+        q = self.orc.evaluate(self.to_u(x), objective=objective)
+        d = np.ones(x.size)
+        d[self.idx] = self.a * np.exp(self.a * x[self.idx]) / self.em
+        q.g = q.g * d
+        q.J = q.J * d[None, :]
+        q.g_max_real = q.g_max_real * d
+        q._dudx = d
+        return q
+
+    def pieces_at(self, q):
+        had = q.G is not None
+        q = self.orc.pieces_at(q)
+        if q.G is not None and not had:
+            q.G = q.G * q._dudx[None, :]
+        return q
+
+
+def _coordinates(problem, orc, kind):
+    if kind == "linear":
+        return _Identity(orc)
+    lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
+    idx = np.flatnonzero((lo >= 0) & (hi > lo) & ~np.asarray(problem.log_scale, bool))
+    return _LogCoordinates(orc, idx) if idx.size else _Identity(orc)
 
 
 def _worst_row(x, q, scale) -> nonsmooth.Iterate:
