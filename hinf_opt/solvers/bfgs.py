@@ -85,7 +85,8 @@ class BFGS(Multistart):
         them; "linear": the problem's unit coordinates.  Measured on the thesis cases with the
         same starts: 3M9B (zeta >= 0.202) best 1.0136 in 3 of 3 seeds ("linear": 1.079-1.092),
         SMIB 13-16 of 25 starts within 1 % of the best known (linear: 5-9); no change on the
-        4-machine PSS problems; ch. 3 0.8273 against 0.8223 (one seed)
+        4-machine PSS problems (best of 5 starts); ch. 3 (x0 + 8 starts, seeds 1-3) 0.8273,
+        0.8237, 0.8174 ("linear": 0.8223, 0.8742, 0.8252)
     verbose : one line per start on stderr
     """
 
