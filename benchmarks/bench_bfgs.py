@@ -235,6 +235,78 @@ def power(args):
                     for k in ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt")), flush=True)
 
 
+def _power_problem(machines, seed, zeta):
+    import hinf_opt as ho
+    from hinf_opt.families import power_system_problem
+
+    d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
+                             grid_points=200, zeta_min=zeta)
+    ch, dm = d["channel"], d["damping"]
+    return ho.Problem(d["plants"], d["loops"],
+                      objective=ho.Hinf(ch["inputs"], ch["outputs"], grid=d["grid"]),
+                      constraints=[ho.Damping(dm["zeta_min"], band=dm["band"],
+                                              exclude_fixed=True),
+                                   ho.Stable(1e-4, exclude_fixed=True)],
+                      name=f"power {machines}m s{seed} z{zeta}")
+
+
+def _power_summary(out, floors=(0.15, 0.20)):
+    """Per (machines, seed): every method's exact norm at each floor, and at the higher floor
+    the best design any method found at the lower one that also meets the higher (each lower
+    floor design checked on the higher floor's problem, exact norm).  Records of part
+    "power_bfgs" (BFGS and PBIL + BFGS run again) replace those methods' entries of "power"."""
+    recs = [json.loads(x) for x in open(out) if x.strip()]
+    table = {}
+    for r in recs:
+        if r.get("part") not in ("power", "power_bfgs"):
+            continue
+        key = (r["machines"], r["seed"], round(r["zeta"], 4))
+        row = table.setdefault(key, {})
+        for m in METHODS_POWER:
+            if m in r and (r["part"] == "power_bfgs" or m not in row or
+                           row[m].get("_part") != "power_bfgs"):
+                row[m] = {**r[m], "_part": r["part"]}
+    lo, hi = floors
+    lines, worse, worse1, total = [], 0, 0, 0
+    for (mach, seed, z) in sorted(table):
+        if z != round(hi, 4) or (mach, seed, round(lo, 4)) not in table:
+            continue
+        low = table[(mach, seed, round(lo, 4))]
+        high = table[(mach, seed, z)]
+        ph = _power_problem(mach, seed, hi).exact()
+        ref = float("inf")
+        for m, e in low.items():
+            if e.get("theta") is None:
+                continue
+            ev = ph.evaluate(np.asarray(e["theta"], float))
+            if ev.feasible:
+                ref = min(ref, float(ev.objective))
+        cells = []
+        for m in METHODS_POWER:
+            e = high.get(m)
+            if e is None:
+                cells.append("-")
+                continue
+            v = e["exact"]
+            total += 1
+            worse += v > ref * (1 + 1e-6)
+            worse1 += v > ref * 1.01
+            cells.append(f"{v:.6g} ({e['seconds']:.0f} s)")
+        lines.append(f"| {mach}, {seed} | " + " | ".join(
+            f"{low[m]['exact']:.6g}" if m in low else "-" for m in METHODS_POWER) +
+            f" | {ref:.6g} | " + " | ".join(cells) + " |")
+    print("| machines, seed | " + " | ".join(f"{m} at {lo}" for m in METHODS_POWER) +
+          f" | best {lo} design meeting {hi} | " +
+          " | ".join(f"{m} at {hi}" for m in METHODS_POWER) + " |")
+    print("|---" * (2 + 2 * len(METHODS_POWER)) + "|")
+    print("\n".join(lines))
+    print(f"at {hi}: {worse} of {total} endings above the best {lo} design that meets {hi}, "
+          f"{worse1} more than 1 % above")
+
+
+METHODS_POWER = ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -255,6 +327,8 @@ def main(argv=None):
     if args.summary_only:
         if args.part == "sof":
             _sof_summary(args.out)
+        if args.part == "power":
+            _power_summary(args.out)
         return
     {"thesis": thesis, "sof": sof, "power": power}[args.part](args)
 
