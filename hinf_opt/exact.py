@@ -408,6 +408,8 @@ class Oracle:
             specs = [(ModeSpec(c.zeta, 0.0, c.band), c.describe()) for c in d_terms]
             specs += [(ModeSpec(0.0, c.margin, None), c.describe()) for c in s_terms]
             self.specs[m.name] = specs
+        self._specs_full = dict(self.specs)
+        self.relaxation = 1.0
         g, labels = pr.controller_conditions_fn()
         self.ctrl_labels = list(labels)
         self._has_ctrl = g is not None
@@ -427,6 +429,15 @@ class Oracle:
         self.n_rows = len(self.labels)
         self.row_scale = self._row_scales()
         self.evaluations = 0
+
+    def relax(self, factor: float = 1.0):
+        """Evaluate the damping rows with every floor zeta scaled by ``factor`` (1: the
+        problem's own floors), for a solver's continuation from lower floors."""
+        import dataclasses
+
+        self.relaxation = float(factor)
+        self.specs = {name: [(dataclasses.replace(sp, zeta=sp.zeta * factor), d)
+                             for sp, d in specs] for name, specs in self._specs_full.items()}
 
     def reset(self):
         """Forget the warm-start peak frequencies (each start begins from the same state, so a

@@ -105,6 +105,7 @@ class BFGS(Multistart):
     reach: str = "constraints"
     pieces: bool = True
     coordinates: str = "log"
+    continuation: float | None = None
     verbose: bool = False
 
     name = "bfgs"
@@ -122,6 +123,9 @@ class BFGS(Multistart):
         self.stall = check_int("stall", self.stall, 1)
         check_choice("reach", self.reach, ("constraints", "stability"))
         check_choice("coordinates", self.coordinates, ("linear", "log"))
+        if self.continuation is not None:
+            self.continuation = check_real("continuation", self.continuation, lo=0, hi=1,
+                                           hi_open=True)
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.exact, bool):
@@ -134,7 +138,7 @@ class BFGS(Multistart):
                 "tol": self.tol, "restarts": self.restarts,
                 "gradient_sampling": self.gradient_sampling, "exact": self.exact,
                 "stall": self.stall, "reach": self.reach, "pieces": self.pieces,
-                "coordinates": self.coordinates}
+                "coordinates": self.coordinates, "continuation": self.continuation}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -155,6 +159,40 @@ class BFGS(Multistart):
             return self._run_start(problem, u0, index)
 
     def _run_start(self, problem, u0, index: int) -> dict:
+        factor = self.continuation
+        if factor is None or not any(c.zeta > 0 for c in problem.constraints.damping):
+            return self._solve_start(problem, u0, index)
+        # first the damping floors scaled by ``factor``, then the problem's own from its end
+        from ..exact import oracle
+
+        orc = oracle(problem)
+        try:
+            orc.relax(factor)
+            first = self._solve_start(problem, u0, index, final=False,
+                                      max_iter=max(1, self.max_iter // 2),
+                                      tol=max(self.tol, CONTINUATION_TOL))
+        finally:
+            orc.relax(1.0)
+        if first.get("status") == "interrupted":
+            return first
+        u1 = first["u_end"]
+        budget = None if self.max_evaluations is None else \
+            max(1, self.max_evaluations - first["evaluations"])
+        out = self._solve_start(problem, u1, index, max_iter=max(
+            1, self.max_iter - first["iterations"]), max_evaluations=budget)
+        if out.get("status") == "interrupted":
+            return out
+        out["phases"] = [{**ph, "floors": factor} for ph in first["phases"]] + out["phases"]
+        out["iterations"] += first["iterations"]
+        out["evaluations"] += first["evaluations"]
+        out["cpu_seconds"] += first["cpu_seconds"]
+        out["seconds"] += first["seconds"]
+        out["theta0"] = first["theta0"]
+        return out
+
+    def _solve_start(self, problem, u0, index: int, *, final: bool = True,
+                     max_iter: int | None = None, max_evaluations: int | None = None,
+                     tol: float | None = None) -> dict:
         from ..exact import oracle
 
         orc = _coordinates(problem, oracle(problem), self.coordinates)
@@ -165,8 +203,8 @@ class BFGS(Multistart):
         lo, hi = np.zeros(p), np.ones(p)
         u0 = orc.to_x(np.clip(np.asarray(u0, float), 0.0, 1.0))
         e0 = orc.evaluations
-        budget = self.max_evaluations
-        left = [self.max_iter]
+        budget = self.max_evaluations if max_evaluations is None else max_evaluations
+        left = [self.max_iter if max_iter is None else max_iter]
 
         def used():
             return orc.evaluations - e0
@@ -255,7 +293,8 @@ class BFGS(Multistart):
 
                 first = wrap2(x, pt)  # pt: the oracle's point at x (no evaluation again)
                 opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap2,
-                                         tol=self.tol, stall=self.stall, rho0=rho,
+                                         tol=self.tol if tol is None else tol,
+                                         stall=self.stall, rho0=rho,
                                          augment=augment if self.pieces else None)
                 o2 = nonsmooth.minimise(lambda xx: wrap2(xx, orc.evaluate(xx)), x, lo, hi,
                                         opts, first=first, counter=used)
@@ -277,6 +316,13 @@ class BFGS(Multistart):
         if any(ph.get("status") == "interrupted" for ph in phases):
             return {"start": index, "status": "interrupted"}
         # ---- the ending ------------------------------------------------------------------
+        if not final:  # a first stage (relaxed floors): its end is the next stage's start
+            iters = sum(ph["iterations"] for ph in phases if "iterations" in ph)
+            return {"start": index, "status": status, "u_end": orc.to_u(np.clip(x, 0, 1)),
+                    "iterations": int(iters), "evaluations": int(used()),
+                    "seconds": time.perf_counter() - t0,
+                    "cpu_seconds": time.process_time() - c0, "phases": phases,
+                    "theta0": problem.from_unit(orc.to_u(u0)).tolist()}
         theta = problem.from_unit(orc.to_u(np.clip(x, 0, 1)))
         ev = problem.evaluate(theta)
         tracked = False
@@ -344,6 +390,7 @@ class BFGS(Multistart):
                                            "stationarity": float(measure)}
 
 
+CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage ends
 LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
 
 
