@@ -192,21 +192,12 @@ def _sof_summary(out):
 
 def power(args):
     import hinf_opt as ho
-    from hinf_opt.families import power_system_problem
 
     print(load())
     for machines in [int(x) for x in args.machines.split(",")]:
         for seed in range(args.seeds):
             for zeta in [float(z) for z in args.floors.split(",")]:
-                d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
-                                         grid_points=200, zeta_min=zeta)
-                ch, dm = d["channel"], d["damping"]
-                p = ho.Problem(d["plants"], d["loops"],
-                               objective=ho.Hinf(ch["inputs"], ch["outputs"], grid=d["grid"]),
-                               constraints=[ho.Damping(dm["zeta_min"], band=dm["band"],
-                                                       exclude_fixed=True),
-                                            ho.Stable(1e-4, exclude_fixed=True)],
-                               name=f"power {machines}m s{seed} z{zeta}")
+                p = _power_problem(machines, seed, zeta)
                 pe = p.exact()
                 rec = {"part": "power", "machines": machines, "seed": seed, "zeta": zeta,
                        "load": os.getloadavg()[0]}

@@ -39,6 +39,7 @@ deflated from the loop plant, and from a channel when they are not stable but in
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -124,13 +125,8 @@ def exact_norm(A, B, C, D, *, tol: float = 1e-10, hint: float | None = None
     return float(g), float(w)
 
 
+@functools.cache
 def _ab13dd_with_start():
-    if "f" not in _AB13DD:
-        _AB13DD["f"] = _find_ab13dd_with_start()
-    return _AB13DD["f"]
-
-
-def _find_ab13dd_with_start():
     """slycot's compiled ab13dd with its FPEAK input (the public ``slycot.ab13dd`` passes a
     fixed start); None if this slycot does not have it in the expected form (then every norm
     is computed from ab13dd's own start, the same value)."""
@@ -146,7 +142,6 @@ def _find_ab13dd_with_start():
         return None
 
 
-_AB13DD: dict = {}
 
 
 def _crossings(A, B, C, D, gamma):

@@ -485,17 +485,21 @@ def mode_jacobian(lam, vl, vr, spec: ModeSpec, m: int | None = None):
     s = np.sum(np.conj(v) * u, axis=0)  # v^H u
     s = np.where(np.abs(s) < 1e-300, 1e-300, s)
     G = np.conj(v)[:, None, :] * (u / s)[None, :, :]
-    li = lam[ii]
-    mi = np.abs(li)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dmag = np.where(mi > 0, (np.conj(li) * G).real / np.where(mi > 0, mi, 1.0), 0.0)
-    if spec.ratio:
-        mi = np.maximum(mi, 1e-12)
-        dg = G.real / mi - (li.real + spec.shift) * dmag / mi ** 2
-    else:
-        dg = G.real + spec.zeta * dmag
+    dg = _row_derivative(lam[ii], G, spec)
     J[sel] = dg.reshape(n * n, sel.size, order="F").T  # column-major vec(A), CasADi's layout
     return vals, J
+
+
+def _row_derivative(li, dl, spec: ModeSpec):
+    """The derivative of each mode's row value g(l) (see `_g`) from its eigenvalue's (complex)
+    derivative ``dl``, the modes ``li`` along dl's last axis."""
+    mi = np.abs(li)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dmag = np.where(mi > 0, (np.conj(li) * dl).real / np.where(mi > 0, mi, 1.0), 0.0)
+    if spec.ratio:
+        mi = np.maximum(mi, 1e-12)
+        return dl.real / mi - (li.real + spec.shift) * dmag / mi ** 2
+    return dl.real + spec.zeta * dmag
 
 
 def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
@@ -523,18 +527,7 @@ def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
         sel = np.flatnonzero(idx >= 0)
         if sel.size:
             rows = np.array([where[int(i)] for i in idx[sel]])
-            li = lam[idx[sel]]
-            d = dl[rows]
-            mi = np.abs(li)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                dmag = np.where((mi > 0)[:, None],
-                                (np.conj(li)[:, None] * d).real /
-                                np.where(mi > 0, mi, 1.0)[:, None], 0.0)
-            if spec.ratio:
-                mi = np.maximum(mi, 1e-12)[:, None]
-                J[sel] = d.real / mi - (li.real[:, None] + spec.shift) * dmag / mi ** 2
-            else:
-                J[sel] = d.real + spec.zeta * dmag
+            J[sel] = _row_derivative(lam[idx[sel]], dl[rows].T, spec).T
         out.append((vals, J))
     return out
 

@@ -145,8 +145,6 @@ def penalty_qp(L, gr, c, J, lo, hi, pieces=None):
     ``pieces = (rho, dF, G)``: the objective is a max of pieces F_i = f - dF_i (dF >= 0) with
     gradients G_i; the linear term rho g'd is then rho t with G_i d - t <= dF_i (t: the model's
     change of f), gr is not used."""
-    import daqp
-
     p, m = L.shape[0], c.size
     if pieces is not None:
         return _pieces_qp(L, pieces, c, J, lo, hi)
@@ -164,15 +162,25 @@ def penalty_qp(L, gr, c, J, lo, hi, pieces=None):
         A = np.vstack([np.hstack([L, np.zeros((p, m))]), np.hstack([J @ L, -np.eye(m)])])
         bu = np.concatenate([np.full(p, BIG), np.full(m, BIG), hi, -c])
         bl = np.concatenate([np.full(p, -BIG), np.zeros(m), lo, np.full(m, -BIG)])
+    return _solve(H, f, A, bu, bl, -1 if m else 0, L, m, lo, hi, "QP")
+
+
+def _solve(H, f, A, bu, bl, eps_prox, L, m, lo, hi, what):
+    """DAQP on the QP in z (simple bounds first in bu/bl, then A's rows, the last m of them
+    the constraint rows): the step d = L z clipped to the box, and the constraint rows'
+    multipliers in [0, 1] (None, None if the QP fails)."""
+    import daqp
+
+    p = L.shape[0]
     sense = np.zeros(bu.size, dtype=np.int32)
     try:
         z, _, flag, info = daqp.solve(H, np.ascontiguousarray(f), np.ascontiguousarray(A), bu,
-                                      bl, sense, eps_prox=-1 if m else 0)
+                                      bl, sense, eps_prox=eps_prox)
     except Exception:  # noqa: BLE001 - a failed QP is a failed direction, not a crash
         return None, None
     if flag < 1 or not np.all(np.isfinite(z)):
         if _DEBUG:
-            print("QP flag", flag, np.linalg.cond(L), c, file=sys.stderr)
+            print(what, "flag", flag, np.linalg.cond(L), file=sys.stderr)
         return None, None
     mu = np.zeros(m)
     if m:
@@ -184,8 +192,6 @@ def penalty_qp(L, gr, c, J, lo, hi, pieces=None):
 
 def _pieces_qp(L, pieces, c, J, lo, hi):
     """`penalty_qp` with the objective a max of pieces: variables (z, t, s)."""
-    import daqp
-
     rho, dF, G = pieces
     p, m, k = L.shape[0], c.size, dF.size
     nv = p + 1 + m
@@ -209,21 +215,7 @@ def _pieces_qp(L, pieces, c, J, lo, hi):
     sbl = np.concatenate([np.full(p + 1, -BIG), np.zeros(m)])
     bu = np.concatenate([sbu] + bu)
     bl = np.concatenate([sbl] + bl)
-    sense = np.zeros(bu.size, dtype=np.int32)
-    try:
-        z, _, flag, info = daqp.solve(H, f, np.ascontiguousarray(A), bu, bl, sense, eps_prox=-1)
-    except Exception:  # noqa: BLE001 - a failed QP is a failed direction, not a crash
-        return None, None
-    if flag < 1 or not np.all(np.isfinite(z)):
-        if _DEBUG:
-            print("pieces QP flag", flag, file=sys.stderr)
-        return None, None
-    mu = np.zeros(m)
-    if m:
-        lam = np.asarray(info.get("lam", np.zeros(bu.size)), float).ravel()
-        if lam.size == bu.size:
-            mu = np.clip(np.abs(lam[-m:]), 0.0, 1.0)
-    return np.clip(L @ np.asarray(z[:p], float), lo, hi), mu
+    return _solve(H, f, A, bu, bl, -1, L, m, lo, hi, "pieces QP")
 
 
 def stationarity(cache, rho, x, lo, hi, *, act_tol: float = 1e-6,
