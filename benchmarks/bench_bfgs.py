@@ -3,7 +3,7 @@
 
     python benchmarks/bench_bfgs.py thesis [--cases smib,wscc_3m9b] [--seed 1] [--starts 24]
     python benchmarks/bench_bfgs.py sof [--sizes 4,8,12,20,30,60] [--seeds 10] [--starts 8]
-    python benchmarks/bench_bfgs.py power [--machines 4] [--seeds 3] [--floors 0.15,0.20]
+    python benchmarks/bench_bfgs.py power [--machines 4] [--seeds 3] [--first-seed 0] [--floors 0.15,0.20]
 
 ``thesis``: the same start points (x0 + ``--starts`` Sobol points of seed ``--seed``) one after
 another in one process per side, in fresh subprocesses, alternating: IPOPT at db0de74 (the old
@@ -195,7 +195,7 @@ def power(args):
 
     print(load())
     for machines in [int(x) for x in args.machines.split(",")]:
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             for zeta in [float(z) for z in args.floors.split(",")]:
                 p = _power_problem(machines, seed, zeta)
                 pe = p.exact()
@@ -307,6 +307,7 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=None)
     ap.add_argument("--sizes", default="4,8,12,20,30,60")
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--first-seed", type=int, default=0, help="power: the first seed")
     ap.add_argument("--machines", default="4")
     ap.add_argument("--floors", default="0.15,0.20")
     ap.add_argument("--out", default=None)
