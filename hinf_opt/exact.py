@@ -310,7 +310,12 @@ class _Piece:
 
     def __init__(self, term, model, iw, iz):
         self.term, self.model, self.iw, self.iz = term, model, iw, iz
+        self.ix = np.ix_(iz, iw)  # D's block
         self.name = f"{term.name} on {model}"
+
+    def channel(self, B, C, D):
+        """The closed loop's B, C, D restricted to this piece's channel."""
+        return B[:, self.iw], C[self.iz, :], D[self.ix]
 
 
 class Oracle:
@@ -478,7 +483,7 @@ class Oracle:
             vals, jac = sampled
             return float(vals[k]) * w8, math.nan, jac[k] * w8
         A, B, C, D = cl[pc.model]
-        Bc, Cc, Dc = B[:, pc.iw], C[pc.iz, :], D[np.ix_(pc.iz, pc.iw)]
+        Bc, Cc, Dc = pc.channel(B, C, D)
         Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc, key=id(pc))
         if Ad is None:
             return math.inf, math.nan, np.zeros(self.p)
@@ -515,7 +520,7 @@ class Oracle:
         GCf = np.zeros_like(C)
         GCf[pc.iz, :] = GC
         GDf = np.zeros_like(D)
-        GDf[np.ix_(pc.iz, pc.iw)] = GD
+        GDf[pc.ix] = GD
         z = np.concatenate([u] + [G.ravel(order="F") for G in (GA, GBf, GCf, GDf)])
         return self._cl_vjp[pc.model](z).ravel()
 
@@ -528,7 +533,7 @@ class Oracle:
         if not getattr(pc.term, "exact", False) or not math.isfinite(val):
             return ("top", id(pc)), []
         A, B, C, D = cl[pc.model]
-        Bc, Cc, Dc = B[:, pc.iw], C[pc.iz, :], D[np.ix_(pc.iz, pc.iw)]
+        Bc, Cc, Dc = pc.channel(B, C, D)
         w8 = pc.term.weight
         old = self._tracked.get(id(pc), [])
         out, keep = [], []

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
+from ..native import blas_threads_limited
 from ..problem import FEAS_TOL
 from ..validation import check_choice, check_int, check_real
 from . import nonsmooth
@@ -153,9 +154,7 @@ class BFGS(Multistart):
         # the starts run in parallel processes; the small dense linear algebra of one start
         # runs fastest on one BLAS thread (two threads contend on a loaded machine: 15 ms
         # instead of 0.1 ms for a 40-state LU)
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1):
+        with blas_threads_limited(1):  # (its BLAS controllers found once per process)
             return self._run_start(problem, u0, index)
 
     def _run_start(self, problem, u0, index: int) -> dict:
