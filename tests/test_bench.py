@@ -161,6 +161,7 @@ def test_problem_names_and_families():
         P.get("smib/nope")
 
 
+@pytest.mark.slow  # (quick tier under 2 minutes)
 def test_thesis_references():
     """The thesis designs' reference values against python-control's closed loop of the
     case's matrices (tests/independent.py), not against the analysis they are made by."""

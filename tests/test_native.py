@@ -35,7 +35,8 @@ needs_kernel = pytest.mark.skipif(not native.available(),
                                   reason=f"compiled kernel unavailable: {native.status()}")
 
 CASES = [("smib", "thesis"), ("ch3_siso", "thesis"), ("wscc_3m9b", "constrained"),
-         ("eskom_2pss", "thesis"), ("eskom_pss_gov", "thesis")]
+         pytest.param("eskom_2pss", "thesis", marks=pytest.mark.slow),
+         pytest.param("eskom_pss_gov", "thesis", marks=pytest.mark.slow)]
 # every size up to 12, then both sides of every self-test size (the SVDs of the reference
 # backward errors cost n^4 per matrix)
 SAMPLED = sorted(set(range(1, 13)) | {n + d for n in native.SELF_TEST_SIZES for d in (-1, 0, 1)
@@ -171,6 +172,7 @@ def test_hostile_stacks(kind):
 
 
 @needs_kernel
+@pytest.mark.slow  # (quick tier under 2 minutes)
 def test_every_served_size():
     """Every size up to 64, every 8th above: a badly scaled Gaussian matrix."""
     rng = np.random.default_rng(11)

@@ -151,6 +151,7 @@ def test_cli_tune_pbil_json(tmp_path, capsys):
     assert d["controllers"][0]["loop"] == "pss" and "num" in d["controllers"][0]
 
 
+@pytest.mark.slow  # (quick tier under 2 minutes)
 def test_wscc_unconstrained_norm_at_least_one_rule():
     """App. G: no damping floor, the script keeps samples with objective >= 1 (K = 0 gives 0 on
     this channel). As a problem that is degenerate: its optimum is the bound itself."""

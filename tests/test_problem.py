@@ -244,6 +244,7 @@ def test_result_round_trip(tmp_path):
                                                                                rel=1e-9)
 
 
+@pytest.mark.slow  # (quick tier under 2 minutes)
 def test_ipopt_same_seed_same_result_bit_for_bit():
     from hinf_opt.solvers import IpoptMultistart
 

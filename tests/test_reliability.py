@@ -171,6 +171,7 @@ def test_temporary_file_is_unique_and_a_planted_symlink_is_never_followed(tmp_pa
                                                           "o.json.tmp", "victim.txt"]
 
 
+@pytest.mark.slow  # (quick tier under 2 minutes)
 def test_two_concurrent_runs_on_one_out_the_second_is_refused(capsys, tmp_path):
     out = tmp_path / "c.json"
     p = subprocess.Popen(tune_cmd("smib", "--solver", "pbil", "--generations", "100000",
