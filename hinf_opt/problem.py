@@ -36,7 +36,7 @@ The solver protocol (all a solver may use; `IpoptMultistart`, `PBIL`, `CMAES` an
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
 import casadi as ca
@@ -148,18 +148,26 @@ class Problem:
         if not (isinstance(fixed_tol, (int, float)) and 0 < fixed_tol < 1):
             raise ModelError(f"fixed_tol must be in (0, 1), got {fixed_tol!r}")
         self.fixed_tol = float(fixed_tol)
+        # a term without a grid gets the automatic one (the same for every such term) in a
+        # copy: the user's term is left as it was (it may serve other problems, other plants)
         grid0 = None
-        terms = []
+        copies: dict = {}  # id(user's term) -> the problem's term
         for t in objective + [t for nb in self.constraints.norms for t in nb.terms]:
-            if any(t is s for s in terms):
+            if id(t) in copies:
                 continue
-            if t.grid is None:  # an automatic grid, the same for every such term
+            if t.grid is None:
                 if grid0 is None:
                     grid0 = default_grid(self.plants.values())
-                object.__setattr__(t, "grid", grid0)
-            terms.append(t)
+                copies[id(t)] = replace(t, grid=grid0)
+            else:
+                copies[id(t)] = t
+        objective = [copies[id(t)] for t in objective]
+        self.constraints.norms = [
+            nb if all(copies[id(t)] is t for t in nb.terms) else
+            replace(nb, terms=tuple(copies[id(t)] for t in nb.terms))
+            for nb in self.constraints.norms]
         self.objective_terms = objective
-        self.terms = terms
+        self.terms = list({id(t): t for t in copies.values()}.values())
         self._check_terms()
         self.space = ParameterSpace(self.loops, x0)
         if self.space.n == 0:
@@ -679,7 +687,8 @@ class Problem:
         cons = (self.constraints.damping + self.constraints.stable + self.constraints.norms +
                 [self.constraints.controller])
         return Problem(self.plants, loops, self.objective_terms, cons, name=self.name,
-                       variant=self.variant, x0=x0, notes=self.notes, fixed_tol=self.fixed_tol)
+                       variant=self.variant, x0=x0, notes=self.notes, fixed_tol=self.fixed_tol,
+                       refine=self.refine)
 
     def with_objective(self, terms) -> "Problem":
         """A copy with other objective terms (e.g. refined grids), the same plants, loops and
@@ -688,7 +697,7 @@ class Problem:
                 [self.constraints.controller])
         return Problem(self.plants, self.loops, list(terms), cons, name=self.name,
                        variant=self.variant, x0=self.x0, notes=self.notes,
-                       fixed_tol=self.fixed_tol)
+                       fixed_tol=self.fixed_tol, refine=self.refine)
 
     def describe(self) -> str:
         lines = [repr(self), "  objective: max of " + "; ".join(t.describe() for t in
@@ -752,6 +761,7 @@ class TuningProblem(Problem):
         self.min_damping = min_damping
         self.controller_pole_margin = controller_pole_margin
         self.objective_lower_bound = objective_lower_bound
+        self.stability_margin = stability_margin
         terms = [Hinf(c.inputs, c.outputs, grid=self.grid, name=c.name) for c in self.channels]
         cons: list = [Stable(stability_margin), ControllerStable(controller_pole_margin)]
         if min_damping is not None:
@@ -771,4 +781,5 @@ class TuningProblem(Problem):
                              min_damping=self.min_damping,
                              controller_pole_margin=self.controller_pole_margin,
                              objective_lower_bound=self.objective_lower_bound, name=self.name,
-                             variant=self.variant, x0=x0, notes=self.notes)
+                             variant=self.variant, x0=x0, notes=self.notes,
+                             stability_margin=self.stability_margin, refine=self.refine)

@@ -331,3 +331,26 @@ def test_buffered_casadi_calls_equal_numpy_conversions():
     assert np.array_equal(dm_vector(M), np.asarray(M).ravel(order="F"))
     S = ca.DM(ca.Sparsity.lower(3), [1.0, 2, 3, 4, 5, 6])
     assert np.array_equal(dm_vector(S), np.asarray(S).ravel(order="F"))
+
+
+def test_the_automatic_grid_goes_to_a_copy_and_variants_keep_every_setting():
+    """A term without a grid gets the automatic one in the problem's own copy (the user's term
+    may serve other problems); with_structures / with_objective keep refine, and the
+    single-model shorthand's with_structures keeps its stability margin."""
+    from hinf_opt.terms import default_grid
+
+    tp = ho.cases.load("smib").problem("thesis")
+    ch = tp.channels[0]
+    t = ho.Hinf(ch.inputs, ch.outputs)
+    nb = t <= 100.0
+    p = ho.Problem(tp.plant, tp.loops, objective=t, constraints=[ho.Damping(0.1), nb],
+                   refine=2)
+    assert t.grid is None and nb.terms[0] is t  # the user's terms as they were
+    term = p.objective_terms[0]
+    assert term is not t and p.constraints.norms[0].terms[0] is term and p.terms == [term]
+    np.testing.assert_array_equal(term.grid, default_grid(p.plants.values()))
+    assert p.with_structures({}).refine == 2 and p.with_objective(p.objective_terms).refine == 2
+    q = ho.TuningProblem(tp.plant, tp.loops, tp.channels, tp.grid, stability_margin=1e-3,
+                         refine=1).with_structures({})
+    assert q.refine == 1 and q.stability_margin == 1e-3
+    assert [c.margin for c in q.constraints.stable] == [1e-3]
