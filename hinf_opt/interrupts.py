@@ -14,6 +14,7 @@ a shell does for a background job), nothing is installed and these are no-ops.
 
 from __future__ import annotations
 
+import multiprocessing
 import signal
 import threading
 from contextlib import contextmanager
@@ -105,3 +106,20 @@ def reset_in_child() -> None:
     """In a forked worker process: forget the parent's state."""
     global _pending, _last, _defer, _installed
     _pending, _last, _defer, _installed = None, None, 0, 0
+
+
+class NewChildren:
+    """The multiprocessing child processes started after this was made (e.g. a process
+    pool's workers), found through the public `multiprocessing.active_children` rather than
+    an executor's private process table, so that an interrupted run can end them."""
+
+    def __init__(self):
+        self._before = {p.pid for p in multiprocessing.active_children()}
+
+    def processes(self) -> list:
+        return [p for p in multiprocessing.active_children() if p.pid not in self._before]
+
+    def terminate(self) -> None:
+        for proc in self.processes():
+            if proc.is_alive():
+                proc.terminate()

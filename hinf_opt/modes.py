@@ -540,10 +540,12 @@ def _eig_left_right(A: np.ndarray):
         return scipy.linalg.eig(A, left=True, right=True)
     if n not in _GEEV:  # scipy's own workspace query (the same blocking, the same bits)
         import scipy.linalg.lapack as lapack
-        from scipy.linalg._decomp import _compute_lwork
 
         geev, geev_lwork = lapack.get_lapack_funcs(("geev", "geev_lwork"), (A,))
-        _GEEV[n] = (geev, _compute_lwork(geev_lwork, n, compute_vl=1, compute_vr=1))
+        work, info = geev_lwork(n, compute_vl=1, compute_vr=1)
+        if info != 0:
+            return scipy.linalg.eig(A, left=True, right=True)
+        _GEEV[n] = (geev, int(work.real))  # as scipy's own query (float64: int(work))
     geev, lwork = _GEEV[n]
     wr, wi, vl, vr, info = geev(A, lwork=lwork, compute_vl=1, compute_vr=1, overwrite_a=0)
     if info != 0:

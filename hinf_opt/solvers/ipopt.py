@@ -253,6 +253,7 @@ class IpoptMultistart:
             return None, None
         global _WORKER
         _WORKER = (problem, self)
+        children = interrupts.NewChildren()
         ex = ProcessPoolExecutor(nproc, mp_context=mp.get_context("fork"),
                                  initializer=init_worker, initargs=(os.getpid(),))
         stop = died = None
@@ -282,9 +283,7 @@ class IpoptMultistart:
             stop = "interrupted"
         finally:
             if not clean:  # interrupted, a worker died, or an error: end the workers now
-                for proc in list(getattr(ex, "_processes", {}).values()):
-                    if proc.is_alive():
-                        proc.terminate()
+                children.terminate()
             ex.shutdown(wait=True, cancel_futures=True)
             _WORKER = None
         return stop, died

@@ -255,6 +255,7 @@ class Multistart:
         global _WORKER
         self.warm_up(problem)  # what the workers share (compiled once, before the fork)
         _WORKER = (problem, self)
+        children = interrupts.NewChildren()
         ex = ProcessPoolExecutor(nproc, mp_context=mp.get_context("fork"),
                                  initializer=init_worker, initargs=(os.getpid(),))
         stop = died = None
@@ -282,9 +283,7 @@ class Multistart:
             stop = "interrupted"
         finally:
             if not clean:
-                for proc in list(getattr(ex, "_processes", {}).values()):
-                    if proc.is_alive():
-                        proc.terminate()
+                children.terminate()
             ex.shutdown(wait=True, cancel_futures=True)
             _WORKER = None
         return stop, died
