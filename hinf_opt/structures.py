@@ -1375,11 +1375,16 @@ class Custom(Structure):
         Order and shape; for ``tf`` the order is the denominator's degree (found by calling it).
     name : str
         Shown in reports.
+    stability : callable ``(p, margin) -> [(g, guaranteed), ...]``, optional
+        Structure-specific controller stability conditions (g <= 0 wanted); by default
+        Hurwitz conditions on the characteristic polynomial.
+    log_scale : sequence of str
+        Parameters that the solvers' unit coordinates scale logarithmically.
     **bounds : (float, float)
         Bounds overrides by parameter name.
 
-    Controller stability uses Hurwitz conditions on the characteristic polynomial (pass
-    ``stability=lambda p, margin: [(g, guaranteed), ...]`` to give structure-specific ones).
+    Notes
+    -----
     A Custom structure built from Python functions cannot be saved with :meth:`to_dict`.
     """
 

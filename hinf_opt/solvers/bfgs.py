@@ -51,35 +51,53 @@ class BFGS(Multistart):
 
     Parameters
     ----------
-    starts : random starts besides x0 (when ``include_x0``)
-    seed : seed of the numpy Generator that draws the start points
-    sampler : "sobol" (scrambled), "log" (the Sobol points log-uniform over [max(lo, 1e-3 hi),
+    starts
+        random starts besides x0 (when ``include_x0``)
+    seed
+        seed of the numpy Generator that draws the start points
+    sampler
+        "sobol" (scrambled), "log" (the Sobol points log-uniform over [max(lo, 1e-3 hi),
         hi] for nonnegative linearly scaled parameters: for time constants and gains whose good
         values lie decades below their upper bounds), "lhs" or "uniform"
-    processes : worker processes (default: the machine's cores, at most 2, at most the starts)
-    max_iter : BFGS iterations per start (over its phases and restarts; 1000 as HANSO's
+    include_x0
+        start from the problem's x0 too (first)
+    processes
+        worker processes (default: the machine's cores, at most 2, at most the starts)
+    max_iter
+        BFGS iterations per start (over its phases and restarts; 1000 as HANSO's
         BFGS: on nonsmooth problems with tens of parameters BFGS converges slowly, e.g. a
         20-parameter 4-machine PSS problem reaches 0.02206 at 400 iterations, 0.02118 at 1200)
-    max_evaluations : evaluations per start (each is the objective, the constraints and their
+    max_evaluations
+        evaluations per start (each is the objective, the constraints and their
         gradients at one point)
-    tol : stationarity measure below which a feasible start has converged (gradients in unit
+    tol
+        stationarity measure below which a feasible start has converged (gradients in unit
         coordinates of the objective divided by its value where the phase began, so 1e-4 is
         scale-free; HANSO's and HIFOO's ``normtol`` play this part)
-    restarts : restarts of a start that stalled or failed its line search while not stationary
-    gradient_sampling : gradient-sampling rounds at the end of each start (0: the measure from
+    restarts
+        restarts of a start that stalled or failed its line search while not stationary
+    gradient_sampling
+        gradient-sampling rounds at the end of each start (0: the measure from
         the BFGS iterates only)
-    exact : solve ``problem.exact()`` (every Hinf term the exact norm); False: the problem as
+    stall
+        end a start after this many iterations without a 1e-7 relative decrease of its penalty
+        function
+    exact
+        solve ``problem.exact()`` (every Hinf term the exact norm); False: the problem as
         given (a sampled term is then the maximum over its grid, also a nonsmooth function)
-    reach : the first phase from a start that does not meet the constraints: "constraints"
+    reach
+        the first phase from a start that does not meet the constraints: "constraints"
         (minimise the largest constraint row until all are met; where that ends at a stationary
         point short of them, "stability" from the start point) or "stability" (minimise the
         spectral abscissa until the loop is stable, as HIFOO; the penalty phase does the rest)
-    pieces : model the objective in each step's QP as the max of its local pieces (every
+    pieces
+        model the objective in each step's QP as the max of its local pieces (every
         (term, model) peak and the other local peaks of sigma_max(T(jw)) within 70 % of it,
         tracked from point to point: the "peak set" of Apkarian and Noll's nonsmooth
         H-infinity methods) instead of one linearisation of the max: the step then sees a
         switch of the peak between models or frequencies before it happens
-    coordinates : the coordinates BFGS works in: "log" (default): every parameter with lo >= 0
+    coordinates
+        the coordinates BFGS works in: "log" (default): every parameter with lo >= 0
         that the problem scales linearly is spread over its decades, u = (exp(a x) - 1) /
         (exp(a) - 1) with a = 3 ln 10 (the same box and feasible set; a time constant's or a
         gain's steps are then relative, as their effect is), the others as the problem scales
@@ -88,7 +106,12 @@ class BFGS(Multistart):
         SMIB 13-16 of 25 starts within 1 % of the best known (linear: 5-9); no change on the
         4-machine PSS problems (best of 5 starts); ch. 3 (x0 + 8 starts, seeds 1-3) 0.8273,
         0.8237, 0.8174 ("linear": 0.8223, 0.8742, 0.8252)
-    verbose : one line per start on stderr
+    continuation
+        None (default), or a factor f in (0, 1): each start first meets f times every
+        damping floor (looser tolerance, half the iterations), then the problem's own floors
+        from its end (for high or band-limited floors, at about twice the time per start)
+    verbose
+        one line per start on stderr
     """
 
     starts: int = 20

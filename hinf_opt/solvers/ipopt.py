@@ -57,25 +57,47 @@ class IpoptMultistart:
 
     Parameters
     ----------
-    starts : number of random starts (besides x0 when ``include_x0``)
-    seed : seed of the numpy Generator that draws the start points
-    sampler : "sobol" (scrambled) or "lhs"
-    processes : worker processes (default: the machine's cores, at most ``starts``)
-    max_iter, tol : IPOPT settings (``max_iter`` counts the iterations of a whole start, over
+    starts
+        number of random starts (besides x0 when ``include_x0``)
+    seed
+        seed of the numpy Generator that draws the start points
+    include_x0
+        start from the problem's x0 too (first)
+    sampler
+        "sobol" (scrambled) or "lhs"
+    processes
+        worker processes (default: the machine's cores, at most ``starts``)
+    max_iter, tol
+        IPOPT settings (``max_iter`` counts the iterations of a whole start, over
         the solves of its active set); ``hessian`` "limited-memory" (the eigenvalue constraints
         have no second derivatives)
-    max_evaluations : stop a start before it has evaluated the model this many times (every
+    constr_viol_tol
+        IPOPT's constraint violation tolerance
+    max_evaluations
+        stop a start before it has evaluated the model this many times (every
         evaluation of the objective rows, their Jacobian or all rows counts, as reported in
         ``evaluations``); the start ends at its best feasible iterate, status
         ``evaluation_limit``.  IPOPT is stopped between iterations, keeping a margin of twice
         the largest number of evaluations one iteration took so far (None: no limit)
-    polish : re-solve the best ``polish`` endings with tighter tolerances
-    stall_iterations : stop a start after this many iterations without a 1e-6 relative
+    polish
+        re-solve the best ``polish`` endings with tighter tolerances
+    stall_iterations
+        stop a start after this many iterations without a 1e-6 relative
         improvement of its best feasible objective (None: never)
-    active_rows : IPOPT sees the objective rows near the current peaks only (every row is
+    active_rows
+        IPOPT sees the objective rows near the current peaks only (every row is
         checked at every iterate; the set grows when a dropped row rises above it), which gives
         the full problem's answer at a fraction of the cost of all rows
-    verbose : print one line per start on stderr
+    damping_form
+        "linear" (zeta |lambda| + Re lambda <= 0) or "ratio" (-Re lambda / |lambda| >= zeta)
+        for the damping rows
+    ipopt_options
+        further IPOPT options, passed as given
+    refine
+        rounds of grid refinement (each adds the peaks found between and outside the
+        grid points and solves again; True: 3)
+    verbose
+        print one line per start on stderr
     """
 
     starts: int = 20
