@@ -24,6 +24,7 @@ nav:
       - Solvers: api/solvers.md
       - Results: api/result.md
       - Cases and families: api/cases.md
+      - Settings: api/config.md
 markdown_extensions:
   - tables
   - toc:

@@ -12,7 +12,6 @@ threads and with one thread.  Never a timed assertion in a test.
 """
 
 import argparse
-import os
 import time
 
 import numpy as np
@@ -29,15 +28,14 @@ def timed(fn, n):
 
 def serial(fn):
     """Run fn with one worker thread (the thread count is read at each call)."""
-    old = os.environ.get("HINF_OPT_THREADS")
-    os.environ["HINF_OPT_THREADS"] = "1"
+    from hinf_opt import config
+
+    old = config.defaults["threads"]
+    config.set_defaults(threads=1)
     try:
         return fn()
     finally:
-        if old is None:
-            os.environ.pop("HINF_OPT_THREADS")
-        else:
-            os.environ["HINF_OPT_THREADS"] = old
+        config.defaults["threads"] = old
 
 
 def main():

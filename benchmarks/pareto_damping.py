@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -42,7 +41,10 @@ def main(argv=None) -> int:
                     help="also sweep from the best N certified benchmark designs of the problem "
                          "(from --runs; 0: none)")
     a = ap.parse_args(argv)
-    os.environ.setdefault("HINF_OPT_THREADS", "1")
+    from hinf_opt import config
+
+    if config.defaults["threads"] is None:
+        config.set_defaults(threads=1)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     runs = RunStore(a.runs).load(repair=False) if Path(a.runs).exists() else []

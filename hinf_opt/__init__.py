@@ -23,9 +23,9 @@ __version__ = "0.1.0"
 _LAZY = {"Problem": ".problem", "TuningProblem": ".problem", "Result": ".result",
          "compare": ".result", "IpoptMultistart": ".solvers", "BFGS": ".solvers", "PBIL": ".solvers",
          "CMAES": ".solvers", "DifferentialEvolution": ".solvers", "solve": ".solvers"}
-_MODULES = {"analysis", "native", "result", "solvers", "fused", "problem", "batch", "exact"}
+_MODULES = {"analysis", "config", "native", "result", "solvers", "fused", "problem", "batch", "exact"}
 
-__all__ = ["analysis", "cases", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
+__all__ = ["analysis", "cases", "config", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
            "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
            "SignalError", "UnstableClosedLoopError", "Problem", "TuningProblem", "Hinf",
            "Damping", "Stable", "ControllerStable", "NormBound", "terms", "Result", "compare",

@@ -24,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 import casadi as ca
 import numpy as np
 
-from . import fused, native
+from . import config, fused, native
 from .callbacks import BufferedFunction
 from .closed_loop import NUMPY_OPS, lft
 from .modes import damping_of
@@ -47,17 +47,10 @@ def blas_threads_limited():
 
 
 def threads() -> int:
-    """Worker threads for batched evaluation: $HINF_OPT_THREADS, else min(2, cores)."""
-    env = os.environ.get("HINF_OPT_THREADS")
-    if env:
-        try:
-            n = int(env)
-        except ValueError:
-            n = 0
-        if n < 1:
-            raise ValueError(f"HINF_OPT_THREADS must be a positive integer, got {env!r}")
-        return n
-    return max(1, min(2, os.cpu_count() or 1))
+    """Worker threads for batched evaluation: the ``threads`` setting (`hinf_opt.config`,
+    $HINF_OPT_THREADS), else min(2, cores)."""
+    n = config.threads_setting()
+    return n if n is not None else max(1, min(2, os.cpu_count() or 1))
 
 
 def _executor(n: int):

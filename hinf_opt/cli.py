@@ -9,7 +9,7 @@ import os
 import sys
 
 
-from . import cases
+from . import cases, config
 from .analysis import format_damp_table
 from .errors import HinfOptError
 
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
               "population, grid or number of starts", file=sys.stderr)
         return 2
     except (HinfOptError, OSError, ValueError) as exc:
-        if os.environ.get("HINF_OPT_DEBUG"):
+        if config.defaults["debug"]:
             raise
         print(f"hinf-opt: error: {_one_line(exc)}", file=sys.stderr)
         return 2

@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from . import config
 from .closed_loop import lft
 from .objectives import CROW_OPS, CRow, sigma2_rows
 
@@ -567,12 +568,7 @@ def jit_mode() -> str:
     """$HINF_OPT_JIT: "auto" (default: compile where it pays, problems with at least
     `AUTO_MIN_ROWS` sampled objective rows, e.g. 20000-frequency grids), "1" (always) or "0"
     (never: the CasADi MX rows)."""
-    v = os.environ.get("HINF_OPT_JIT", "auto").strip().lower()
-    if v in ("0", "false", "no", "off"):
-        return "0"
-    if v in ("1", "true", "yes", "on", "always"):
-        return "1"
-    return "auto"
+    return config.defaults["jit"]  # hinf_opt.config: $HINF_OPT_JIT, or set_defaults(jit=...)
 
 
 def jit_enabled(problem=None) -> bool:

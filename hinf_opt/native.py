@@ -23,11 +23,12 @@ already runs on several Python threads.
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 import threading
 
 import numpy as np
+
+from . import config
 
 __all__ = ["MAX_N", "available", "blas_threads_limited", "eigvals", "status"]
 
@@ -58,7 +59,7 @@ def _import_kernel():
 
 
 def _disabled() -> bool:
-    return os.environ.get("HINF_OPT_NATIVE", "1").strip().lower() in ("0", "false", "no", "off")
+    return not config.defaults["native"]  # hinf_opt.config: $HINF_OPT_NATIVE
 
 
 def _kernel(n: int):

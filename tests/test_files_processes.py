@@ -19,7 +19,7 @@ import pytest
 import scipy.io
 
 import hinf_opt as ho
-from hinf_opt import safeio
+from hinf_opt import config, safeio
 from hinf_opt.cli import main
 from hinf_opt.result import Result
 
@@ -873,7 +873,7 @@ def test_a_hanging_compiler_is_killed_with_its_children(tmp_path, monkeypatch):
     cc = tmp_path / "hang-cc"
     cc.write_text(f"#!/bin/sh\nsleep 300 &\necho $! > {pidfile}\nwait\n")
     cc.chmod(0o755)
-    monkeypatch.setenv("HINF_OPT_JIT", "1")
+    monkeypatch.setitem(config.defaults, "jit", "1")
     monkeypatch.setenv("CC", str(cc))
     monkeypatch.setattr(fused, "COMPILE_TIMEOUT", 1)
     from test_fused import W, structures_problem

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt import fused
+from hinf_opt import config, fused
 from hinf_opt.structures import Fixed, LeadLag, Polynomial, StateSpaceFixedOrder, StaticGain
 from test_modelling import W, random_gp, reference_sigma
 
@@ -25,7 +25,7 @@ pytestmark = pytest.mark.skipif(fused.jit_mode() == "0", reason="HINF_OPT_JIT=0"
 @pytest.fixture(autouse=True)
 def _always_compile(monkeypatch):
     """These tests are about the compiled kernel: compile it whatever the problem's size."""
-    monkeypatch.setenv("HINF_OPT_JIT", "1")
+    monkeypatch.setitem(config.defaults, "jit", "1")
 
 
 def compiled(prob):
@@ -206,7 +206,7 @@ def test_a_hanging_or_failing_compiler_ends_in_the_mx_rows_once(tmp_path, monkey
     hang = tmp_path / "hang-cc"
     hang.write_text(f"#!/bin/sh\necho $$ >> '{started}'\nsleep 30\n")
     hang.chmod(0o755)
-    monkeypatch.setenv("HINF_OPT_JIT", "1")
+    monkeypatch.setitem(config.defaults, "jit", "1")
     monkeypatch.setattr(fused, "COMPILE_TIMEOUT", 1)
     gp, loops = structures_problem(False)
     for cc, why in ((str(hang), "TimeoutExpired"), ("false", "failed")):

@@ -28,7 +28,7 @@ from scipy.optimize import linear_sum_assignment
 from threadpoolctl import threadpool_info
 
 import hinf_opt as ho
-from hinf_opt import native
+from hinf_opt import config, native
 from hinf_opt.objectives import damping_of
 
 needs_kernel = pytest.mark.skipif(not native.available(),
@@ -244,7 +244,7 @@ def test_problem_results_with_and_without_the_kernel(fresh_native):
     U = np.random.default_rng(2).uniform(size=(200, p.n_params))
     a = p.evaluate_unit_batch(U)
     assert native.available()
-    fresh_native.setenv("HINF_OPT_NATIVE", "0")
+    fresh_native.setitem(config.defaults, "native", False)
     native._reset()
     b = p.evaluate_unit_batch(U)
     assert not native.available()
@@ -308,7 +308,7 @@ def _raises(a, wr, wi):
     (_fake(_real_then(lambda *a: None), api=0), "KERNEL_API"),
 ])
 def test_a_wrong_kernel_is_rejected(fresh_native, fake, expect):
-    fresh_native.delenv("HINF_OPT_NATIVE", raising=False)
+    fresh_native.setitem(config.defaults, "native", True)
     fresh_native.setattr(native, "_import_kernel", lambda: fake)
     assert not native.available()
     assert native.status().startswith("numpy fallback") and expect in native.status()
@@ -321,7 +321,7 @@ def test_a_kernel_wrong_only_on_large_matrices_is_rejected_at_the_first_one(fres
         if n == 100:
             wr[:, 0] += 1.0
 
-    fresh_native.delenv("HINF_OPT_NATIVE", raising=False)
+    fresh_native.setitem(config.defaults, "native", True)
     fresh_native.setattr(native, "_import_kernel", lambda: _fake(_real_then(wrong_at_100)))
     assert native.available()  # the classes up to 64 pass
     assert native.status().endswith("n = 1, 2, 3, 4, 7, 12, 24, 40, 64; n = 65..100 tested at "
@@ -334,7 +334,7 @@ def test_a_kernel_wrong_only_on_large_matrices_is_rejected_at_the_first_one(fres
 
 def test_a_correct_fake_kernel_is_accepted(fresh_native):
     """The self-test's positive control: LAPACK's own eigenvalues pass it."""
-    fresh_native.delenv("HINF_OPT_NATIVE", raising=False)
+    fresh_native.setitem(config.defaults, "native", True)
     fresh_native.setattr(native, "_import_kernel", lambda: _fake(_real_then(lambda *a: None)))
     assert native.available(), native.status()
     assert "<fake kernel>" in native.status()
@@ -344,7 +344,7 @@ def test_without_the_extension_numpy_is_used(fresh_native):
     def missing():
         raise ImportError("No module named 'hinf_opt._native._eigvals'")
 
-    fresh_native.delenv("HINF_OPT_NATIVE", raising=False)
+    fresh_native.setitem(config.defaults, "native", True)
     fresh_native.setattr(native, "_import_kernel", missing)
     assert not native.available()
     assert native.status().startswith("numpy fallback: the optional compiled kernel")

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
+from hinf_opt import config
 from hinf_opt.solvers import CMAES, PBIL, DifferentialEvolution
 
 
@@ -183,7 +184,7 @@ def test_batched_results_do_not_depend_on_the_thread_count(monkeypatch, N):
     U = np.random.default_rng(4).uniform(size=(N, 5))
     out = []
     for n in ("1", "2"):
-        monkeypatch.setenv("HINF_OPT_THREADS", n)
+        monkeypatch.setitem(config.defaults, "threads", int(n))
         p = ho.cases.load("wscc_3m9b").problem("constrained")
         r = p.evaluate_unit_batch(U)
         out.append((r["objective"], r["min_damping"], r["violation"]))

@@ -171,13 +171,14 @@ def _say(text: str) -> None:
 def run(args) -> int:
     import os
 
-    from .. import interrupts
+    from .. import config, interrupts
     from ..errors import HinfOptError
     from . import problems as P
     from .runner import (RUNS, RunStore, check_targets, lock_out_dir, open_out_dir, sweep,
                          task_key)
 
-    os.environ.setdefault("HINF_OPT_THREADS", "1")
+    if config.defaults["threads"] is None:  # one thread per task unless the user chose
+        config.set_defaults(threads=1)
     out = Path(args.out)
     tasks = _tasks(args)
     keys = {task_key(t) for t in tasks}

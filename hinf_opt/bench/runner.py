@@ -45,6 +45,7 @@ from pathlib import Path
 
 from ..errors import HinfOptError
 from ..safeio import OutputError, OutputFolder, OutputLock
+from .. import config
 from . import problems as P
 from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
 
@@ -360,7 +361,8 @@ def run_task(task: dict) -> dict:
     not the end of the sweep."""
     from .. import interrupts
 
-    os.environ.setdefault("HINF_OPT_THREADS", "1")
+    if config.defaults["threads"] is None:  # one thread per task unless the user chose
+        config.set_defaults(threads=1)
     bp = P.get(task["problem"])
     t0 = time.perf_counter()
     n_params = None

@@ -35,18 +35,16 @@ point to avoid, e.g. an unstable closed loop: the line search treats it as too l
 from __future__ import annotations
 
 import math
-import os
 import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import interrupts
+from .. import config, interrupts
 
 __all__ = ["Options", "minimise", "stationarity", "penalty_qp"]
 
 BIG = 1e30
-_DEBUG = bool(os.environ.get("HINF_OPT_DEBUG_QP"))
 
 
 @dataclass
@@ -179,7 +177,7 @@ def _solve(H, f, A, bu, bl, eps_prox, L, m, lo, hi, what):
     except Exception:  # noqa: BLE001 - a failed QP is a failed direction, not a crash
         return None, None
     if flag < 1 or not np.all(np.isfinite(z)):
-        if _DEBUG:
+        if config.defaults["debug_qp"]:
             print(what, "flag", flag, np.linalg.cond(L), file=sys.stderr)
         return None, None
     mu = np.zeros(m)
