@@ -1,4 +1,5 @@
-"""Solvers: all take a TuningProblem and return the common Result.
+"""Solvers: all take a Problem (or its single-model shorthand, TuningProblem) and return the
+common Result.
 
 The solver modules load on first use (PEP 562), so that importing a submodule such as
 ``hinf_opt.solvers.pbil_core`` (the thesis' PBIL policies) does not load IPOPT's process pool.

@@ -66,7 +66,7 @@ class IpoptMultistart:
     sampler
         "sobol" (scrambled) or "lhs"
     processes
-        worker processes (default: the machine's cores, at most ``starts``)
+        worker processes (default: the machine's cores, at most 2, at most the starts)
     max_iter, tol
         IPOPT settings (``max_iter`` counts the iterations of a whole start, over
         the solves of its active set); ``hessian`` "limited-memory" (the eigenvalue constraints

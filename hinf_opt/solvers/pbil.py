@@ -1,4 +1,4 @@
-"""PBIL (the thesis' global search) on a TuningProblem, with an optional IPOPT polish.
+"""PBIL (the thesis' global search) on a Problem, with an optional local polish (IPOPT or BFGS).
 
 The search runs in the problem's unit coordinates (so log-scaled parameters are searched
 log-uniformly); a whole generation is evaluated at once through the problem's compiled batched
