@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -199,10 +200,14 @@ def power(args):
             for zeta in [float(z) for z in args.floors.split(",")]:
                 p = _power_problem(machines, seed, zeta)
                 pe = p.exact()
-                rec = {"part": "power", "machines": machines, "seed": seed, "zeta": zeta,
-                       "load": os.getloadavg()[0]}
+                rec = {"part": args.record_part, "machines": machines, "seed": seed,
+                       "zeta": zeta, "load": os.getloadavg()[0],
+                       "date": time.strftime("%Y-%m-%d")}
+                if args.bfgs_options != "{}":
+                    rec["bfgs_options"] = json.loads(args.bfgs_options)
                 for name, solver in (
-                        ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1)),
+                        ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
+                                         **json.loads(args.bfgs_options))),
                         ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
                                                      processes=1)),
                         ("pbil+bfgs", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
@@ -211,6 +216,8 @@ def power(args):
                         ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
                                                       progress=False,
                                                       polish_options={"processes": 1}))):
+                    if name not in args.methods.split(","):
+                        continue
                     t = time.perf_counter()
                     try:
                         res = solver.solve(p)
@@ -223,7 +230,7 @@ def power(args):
                 _write(args.out, rec)
                 print(f"{machines}m seed={seed} zeta={zeta}: " + ", ".join(
                     f"{k} {rec[k]['exact']:.5g} ({rec[k]['seconds']:.0f} s)"
-                    for k in ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt")), flush=True)
+                    for k in METHODS_POWER if k in rec), flush=True)
 
 
 def _power_problem(machines, seed, zeta):
@@ -247,8 +254,10 @@ def _power_summary(out, floors=(0.15, 0.20)):
     floor design checked on the higher floor's problem, exact norm).  Records of part
     "power_bfgs" (BFGS and PBIL + BFGS run again) replace those methods' entries of "power"."""
     recs = [json.loads(x) for x in open(out) if x.strip()]
-    table = {}
+    table, cont = {}, {}
     for r in recs:
+        if r.get("part") == "power_bfgs_cont" and "bfgs" in r:
+            cont[(r["machines"], r["seed"], round(r["zeta"], 4))] = r["bfgs"]
         if r.get("part") not in ("power", "power_bfgs"):
             continue
         key = (r["machines"], r["seed"], round(r["zeta"], 4))
@@ -259,6 +268,7 @@ def _power_summary(out, floors=(0.15, 0.20)):
                 row[m] = {**r[m], "_part": r["part"]}
     lo, hi = floors
     lines, worse, worse1, total = [], 0, 0, 0
+    cworse = cworse1 = ctotal = 0
     for (mach, seed, z) in sorted(table):
         if z != round(hi, 4) or (mach, seed, round(lo, 4)) not in table:
             continue
@@ -279,20 +289,30 @@ def _power_summary(out, floors=(0.15, 0.20)):
                 cells.append("-")
                 continue
             v = e["exact"]
-            total += 1
+            total += math.isfinite(ref)  # (no reference: no 0.15 design meets 0.20)
             worse += v > ref * (1 + 1e-6)
             worse1 += v > ref * 1.01
             cells.append(f"{v:.6g} ({e['seconds']:.0f} s)")
+        c = cont.get((mach, seed, z))
+        if c is None:
+            cells.append("-")
+        else:
+            ctotal += math.isfinite(ref)
+            cworse += c["exact"] > ref * (1 + 1e-6)
+            cworse1 += c["exact"] > ref * 1.01
+            cells.append(f"{c['exact']:.6g} ({c['seconds']:.0f} s)")
         lines.append(f"| {mach}, {seed} | " + " | ".join(
             f"{low[m]['exact']:.6g}" if m in low else "-" for m in METHODS_POWER) +
             f" | {ref:.6g} | " + " | ".join(cells) + " |")
     print("| machines, seed | " + " | ".join(f"{m} at {lo}" for m in METHODS_POWER) +
           f" | best {lo} design meeting {hi} | " +
-          " | ".join(f"{m} at {hi}" for m in METHODS_POWER) + " |")
-    print("|---" * (2 + 2 * len(METHODS_POWER)) + "|")
+          " | ".join(f"{m} at {hi}" for m in METHODS_POWER) +
+          f" | bfgs, continuation, at {hi} |")
+    print("|---" * (3 + 2 * len(METHODS_POWER)) + "|")
     print("\n".join(lines))
     print(f"at {hi}: {worse} of {total} endings above the best {lo} design that meets {hi}, "
-          f"{worse1} more than 1 % above")
+          f"{worse1} more than 1 % above; BFGS with continuation: {cworse} of {ctotal} above, "
+          f"{cworse1} more than 1 % above")
 
 
 METHODS_POWER = ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt")
@@ -308,6 +328,13 @@ def main(argv=None):
     ap.add_argument("--sizes", default="4,8,12,20,30,60")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=0, help="power: the first seed")
+    ap.add_argument("--methods", default=",".join(METHODS_POWER),
+                    help="power: which of " + ",".join(METHODS_POWER))
+    ap.add_argument("--bfgs-options", default="{}",
+                    help='power: BFGS options as JSON, e.g. \'{"continuation": 0.75}\'')
+    ap.add_argument("--record-part", default="power",
+                    help='power: the records\' "part" (power; power_bfgs: BFGS runs that '
+                         'replace those of "power"; power_bfgs_cont: BFGS with continuation)')
     ap.add_argument("--machines", default="4")
     ap.add_argument("--floors", default="0.15,0.20")
     ap.add_argument("--out", default=None)
