@@ -99,7 +99,8 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                         "default: every thesis problem and generated instance but the tier-3 one "
                         "(power/m16/s3)")
     p.add_argument("--solvers", default=None,
-                   help="comma-separated: ipopt, pbil, pbil+ipopt, cmaes, de (default all)")
+                   help="comma-separated: ipopt, bfgs, pbil, pbil+ipopt, pbil+bfgs, cmaes, de "
+                        "(default all)")
     p.add_argument("--seeds", type=_int_arg(1), default=None, help="seeds 0..N-1 (default 20)")
     p.add_argument("--first-seed", type=_int_arg(0), default=0)
     p.add_argument("--budget", type=_int_arg(1, MAX_BUDGET), default=None,

@@ -12,7 +12,6 @@ import html
 import json
 import math
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 
@@ -351,7 +350,8 @@ def _fig_wall(plt, rows, path, solvers):
 # ------------------------------------------------------------------------------------------------
 def write_report(records, out, *, references=None, planned: int | None = None,
                  quick: bool = False, notes: list[str] | None = None,
-                 title="Benchmark: IPOPT multistart (SQP) vs PBIL, CMA-ES, DE and PBIL + IPOPT"
+                 title="Benchmark: IPOPT multistart (SQP) and BFGS vs PBIL, CMA-ES, DE and the PBIL "
+                       "hybrids"
                  ) -> dict:
     """Write the report of ``records`` under ``out``; return the paths.  ``references``
     (``{problem: [reference dicts]}``) defaults to `problems.references` of every thesis
@@ -429,7 +429,10 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
           "overshoot is dropped). `pbil`: the thesis PBIL (the case's settings where the thesis "
           "gives them, else population 30, 22 bits), generations = budget / population. "
           "`pbil+ipopt`: `PBIL.hybrid` (log-uniform search of positive parameters) with 60 % of "
-          "the budget, then the IPOPT polish of its best 3 candidates with the rest. `cmaes` "
+          "the budget, then the IPOPT polish of its best 3 candidates with the rest. `bfgs`: "
+          "seeded Sobol starts like `ipopt`, each a BFGS-SQP run on the exact norm (one "
+          "evaluation = one call of the exact oracle, with all its gradients); `pbil+bfgs`: "
+          "`pbil+ipopt` with the BFGS polish. `cmaes` "
           "(IPOP restarts, seeded random start) and `de` (scipy): `evaluations=budget`.\n"
           "- f* (best known) = the lowest objective over all solvers and seeds among runs whose "
           "design is **certified** (feasible, and the sampled objective agrees with the exact "

@@ -45,7 +45,7 @@ __all__ = ["SOLVERS", "DEFAULT_SOLVERS", "run_solver", "MIN_START"]
 
 #: every solver the benchmark can run; DEFAULT_SOLVERS: the ones a plan without --solvers runs
 SOLVERS = ["ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"]
-DEFAULT_SOLVERS = ["ipopt", "pbil", "pbil+ipopt", "cmaes", "de"]
+DEFAULT_SOLVERS = list(SOLVERS)
 MIN_START = 12
 POLISH_SHARE = 0.4
 
