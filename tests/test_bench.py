@@ -49,6 +49,13 @@ def test_plan_orders_tiers_then_seeds():
     assert [(t["tier"], t["seed"]) for t in sched] == [(0, 0), (2, 0), (0, 1), (2, 1)]
     with pytest.raises(ValueError, match="TIER:FIRST-LAST"):
         plan(SMALL, "pbil", 1, schedule="zero")
+    # a budget sweep: every task at each scale, its scale recorded; --budget is unscaled
+    sw = plan(["smib/thesis"], "pbil", 1, budget_scale=[0.1, 1, 10])
+    assert [(t["budget"], t["budget_scale"]) for t in sw] == \
+        [(300, 0.1), (3000, 1.0), (30000, 10.0)]
+    assert [t["budget_scale"] for t in plan(["smib/thesis"], "pbil", 1, budget=50)] == [None]
+    with pytest.raises(ValueError, match="budget scale"):
+        plan(SMALL, "pbil", 1, budget_scale=[1, -2])
 
 
 def test_resumed_sweep_equals_uninterrupted(tmp_path, small_tasks, uninterrupted):
@@ -151,9 +158,17 @@ def test_problem_names_and_families():
     assert [p.name for p in P.resolve("smib")] == ["smib/thesis", "smib/well_posed"]
     assert [p.name for p in P.resolve("sof,sof/n4m2p1/s1")] == P.SOF  # each once
     bp = P.get("sof/n9m2p3/s11")
-    assert bp.family == "sof" and bp.budget > 0
+    assert bp.family == "sof" and bp.n_params == 6
     prob = P.build("sof/n9m2p3/s11")
     assert prob.n_params == 6 and prob.name == "sof/n9m2p3/s11"
+    assert bp.budget == P.BUDGET_PER_PARAMETER * prob.n_params == 3000  # the stated rule
+    # the thesis' own PBIL budgets (population x generations of the thesis scripts)
+    assert {n: P.get(n).budget for n in ("smib/thesis", "wscc_3m9b/constrained",
+                                         "eskom_2pss/well_posed", "eskom_pss_gov/thesis",
+                                         "ch3_siso/thesis")} == \
+        {"smib/thesis": 3000, "wscc_3m9b/constrained": 3000, "eskom_2pss/well_posed": 6400,
+         "eskom_pss_gov/thesis": 6400, "ch3_siso/thesis": 9000}
+    assert P.get("power/m3/s2").n_params == 15 and P.get("power/m3/s2").budget == 7500
     assert P.get("power/m3/s2").family == "power"
     with pytest.raises(ho.ModelError, match="sof/n<states>"):
         P.get("sof/12")
@@ -246,6 +261,13 @@ def test_bench_parser_and_quick_plan():
     tasks = _tasks(a)
     assert len(tasks) == 3 * 2 * 4 and {t["budget"] for t in tasks} == {77}
     assert a.scheduler == "local"
+    a = _parser().parse_args(["bench", "--quick", "--budget-scale", "0.5,1,0.5", "--out", "y"])
+    tasks = _tasks(a)  # the quick plan's own budgets, scaled
+    assert a.budget_scale == [0.5, 1.0]
+    assert sorted({t["budget"] for t in tasks if t["problem"] == "smib/thesis"}) == [200, 400]
+    for bad in ("0", "1,,2", "inf", "-1", "x"):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["bench", "--budget-scale", bad, "--out", "y"])
     with pytest.raises(SystemExit):
         _parser().parse_args(["bench", "--seeds", "many", "--out", "y"])
     with pytest.raises(SystemExit):  # --out is required: nothing is written unasked

@@ -37,11 +37,11 @@ def _full_problems() -> str:
 FULL_SCHEDULE = "0:0-19,1:0-9,2:0-2,1:10-19,2:3-19"
 FULL_RUN_NOTES = (
     "Design of the default run (`hinf-opt bench --out DIR`): 9 thesis problems, 7 `random_sof` "
-    "and 3 `power_system_problem` instances, 5 solvers, 20 seeds (1900 runs), 2 local worker "
-    "processes on a 2-core machine. Budgets follow the cost of one IPOPT evaluation with its "
-    "Jacobian, measured on this machine: about 4 ms on SMIB/3M9B (budget 2000 per run), 5-20 ms "
-    "on SOF up to 40 states (800-1000), 0.09 s at 60 states (600), 0.03 s for 4 machines "
-    "(1000), 0.7 s for 8 machines (300), 0.4-0.7 s on ch3_siso and the Eskom cases (300-400). "
+    "and 3 `power_system_problem` instances, 7 solvers, 20 seeds (2660 runs). Budgets at the "
+    "thesis' scale: each thesis case gets the thesis' own PBIL budget, population x generations "
+    "(3M9B 3000, Eskom 6400, ch. 3 9000; SMIB 3000), each generated instance 500 evaluations "
+    "per parameter (SOF 1000-8000, 2 machines 5000, 4 machines 10000, 8 machines 20000); "
+    "`--budget-scale 0.1,1,10` sweeps them. "
     "The cheap problems (tiers 0 and 1: SMIB, 3M9B, SOF up to 40 states, 2 and 4 machines) come "
     "first, the expensive ones (tier 2: ch3_siso, the four Eskom variants, SOF 60 states, "
     "8 machines) next, in the order `--schedule " + FULL_SCHEDULE + "` (tier 0 with every seed, "
@@ -83,6 +83,15 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _scales(text: str) -> list[float]:
+    """``"0.1,1,10"`` -> [0.1, 1.0, 10.0] (each a finite number > 0; duplicates once)."""
+    parts = [t.strip() for t in text.split(",")]
+    if not parts or any(not t for t in parts):
+        raise argparse.ArgumentTypeError(f"expected numbers > 0 separated by commas, got "
+                                         f"{text!r}")
+    return list(dict.fromkeys(_positive_float(t) for t in parts))
+
+
 def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``bench`` sub-command to an argparse ``subparsers`` object; return its parser."""
     p = subparsers.add_parser(
@@ -105,9 +114,10 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--first-seed", type=_int_arg(0), default=0)
     p.add_argument("--budget", type=_int_arg(1, MAX_BUDGET), default=None,
                    help="evaluations per run for every problem (default: each problem's own)")
-    p.add_argument("--budget-scale", type=_positive_float, default=None,
-                   help="multiply every problem's default budget (a number > 0; not with "
-                        "--budget)")
+    p.add_argument("--budget-scale", type=_scales, default=None, metavar="SCALE[,SCALE...]",
+                   help="multiply every problem's default budget (numbers > 0; several, e.g. "
+                        "0.1,1,10, make a budget sweep: every run at each scale, and the report "
+                        "shows success and ERT per scale; not with --budget)")
     p.add_argument("--schedule", default=None,
                    help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
                         f"default for the full run: {FULL_SCHEDULE}")
@@ -146,7 +156,7 @@ def _tasks(args):
     if args.budget is not None and args.budget_scale is not None:
         raise HinfOptError("--budget-scale scales the problems' own budgets; it has no effect "
                            "with --budget: give one of them")
-    scale = 1.0 if args.budget_scale is None else args.budget_scale
+    scale = [1.0] if args.budget_scale is None else args.budget_scale
     if args.quick:
         problems = args.problems if args.problems is not None else ",".join(QUICK_BUDGETS)
         return plan(problems, args.solvers if args.solvers is not None else QUICK_SOLVERS,

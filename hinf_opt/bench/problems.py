@@ -17,7 +17,16 @@ Names (a family name selects the family's default instances):
   in it.
 
 Every problem has a default evaluation budget (`BenchProblem.budget`), the same for every
-solver on it.
+solver on it, at the thesis' scale:
+
+- a thesis case: the thesis' own PBIL budget, population x generations of the case's thesis
+  PBIL settings (3M9B 30 x 100 = 3000, Eskom 80 x 80 = 6400, ch. 3 60 x 150 = 9000); SMIB,
+  whose thesis design is SQP's, gets 3000 (30 x 100, as 3M9B);
+- a generated instance and a COMPleib file: ``BUDGET_PER_PARAMETER`` (500) x the number of
+  parameters (SOF and COMPleib: inputs x outputs gains; power: 5 per machine, one two-stage
+  lead-lag PSS each).
+
+``--budget-scale`` multiplies these, ``--budget`` replaces them.
 """
 
 from __future__ import annotations
@@ -40,64 +49,98 @@ __all__ = ["BenchProblem", "THESIS", "SOF", "POWER", "FAMILIES", "resolve", "get
 class BenchProblem:
     """A benchmark problem: ``name`` (unique, rebuilds it), ``family``, default ``budget``
     (objective evaluations per run), ``tier`` (0 cheap .. 2 expensive: the order a sweep runs
-    them in) and ``pbil`` (the thesis script's PBIL settings, where there are some)."""
+    them in), ``pbil`` (the thesis script's PBIL settings, where there are some) and
+    ``n_params`` (known from the name for the generated families and COMPleib files; None for
+    the thesis cases)."""
 
     name: str
     family: str
     budget: int
     tier: int = 0
     pbil: dict = field(default_factory=dict, compare=False, hash=False)
+    n_params: int | None = field(default=None, compare=False)
 
     def build(self):
         return build(self.name)
 
 
-#: thesis problems: (budget in objective evaluations per run for every solver, tier).  The
-#: thesis PBIL budgets are 3000 (3M9B), 6400 (Eskom), 9000 (ch. 3); ours are smaller where one
-#: IPOPT evaluation (with its Jacobian) costs 0.4-0.7 s on this machine (ch3_siso, Eskom).  The
+#: evaluations per parameter of the generated families' and COMPleib files' budgets
+BUDGET_PER_PARAMETER = 500
+#: SMIB's budget (the thesis has no PBIL run on it: 30 x 100, as 3M9B)
+THESIS_DEFAULT_BUDGET = 3000
+
+#: thesis problems: {name: tier} (0 cheap .. 2 expensive: one IPOPT evaluation with its
+#: Jacobian costs 0.4-0.7 s on ch3_siso and Eskom).  Their budgets: `_thesis_budget`.  The
 #: Eskom "thesis" variants are degenerate (every design scores W1(0) ~ 999.8: only feasibility
 #: counts); they run with the other expensive problems (tier 2).
-_THESIS_BUDGETS = {
-    "smib/thesis": (2000, 0), "smib/well_posed": (2000, 0),
-    "wscc_3m9b/constrained": (2000, 0), "wscc_3m9b/well_posed": (2000, 0),
-    "ch3_siso/thesis": (400, 2),
-    "eskom_2pss/well_posed": (300, 2), "eskom_pss_gov/well_posed": (300, 2),
-    "eskom_2pss/thesis": (300, 2), "eskom_pss_gov/thesis": (300, 2),
+_THESIS_TIERS = {
+    "smib/thesis": 0, "smib/well_posed": 0,
+    "wscc_3m9b/constrained": 0, "wscc_3m9b/well_posed": 0,
+    "ch3_siso/thesis": 2,
+    "eskom_2pss/well_posed": 2, "eskom_pss_gov/well_posed": 2,
+    "eskom_2pss/thesis": 2, "eskom_pss_gov/thesis": 2,
 }
-THESIS = list(_THESIS_BUDGETS)
+THESIS = list(_THESIS_TIERS)
 
-#: the default generated instances: {name: (budget, tier)}; the budgets follow the cost of one
-#: IPOPT evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines)
+#: the default generated instances: {name: tier}; the tiers follow the cost of one IPOPT
+#: evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines)
 _GENERATED = {
-    "sof/n4m2p1/s1": (500, 0), "sof/n8m2p2/s2": (800, 0), "sof/n12m2p3/s3": (1000, 1),
-    "sof/n20m3p2/s4": (1000, 1), "sof/n30m2p2/s5": (800, 1), "sof/n40m3p3/s6": (800, 1),
-    "sof/n60m4p4/s7": (600, 2),
-    "power/m2/s1": (1000, 1), "power/m4/s1": (1000, 1), "power/m8/s2": (300, 2),
-    "power/m16/s3": (200, 3),
+    "sof/n4m2p1/s1": 0, "sof/n8m2p2/s2": 0, "sof/n12m2p3/s3": 1,
+    "sof/n20m3p2/s4": 1, "sof/n30m2p2/s5": 1, "sof/n40m3p3/s6": 1,
+    "sof/n60m4p4/s7": 2,
+    "power/m2/s1": 1, "power/m4/s1": 1, "power/m8/s2": 2,
+    "power/m16/s3": 3,
 }
 SOF = [n for n in _GENERATED if n.startswith("sof/")]
 POWER = [n for n in _GENERATED if n.startswith("power/")]
 FAMILIES = {"thesis": THESIS, "sof": SOF, "power": POWER}
 
+#: parameters per machine of a ``power/`` instance (LeadLag(stages=2): kG, T1..T4)
+POWER_PARAMS_PER_MACHINE = 5
+
 _SOF_RE = re.compile(r"^sof/n(\d+)m(\d+)p(\d+)/s(\d+)$")
 _POWER_RE = re.compile(r"^power/m(\d+)/s(\d+)$")
 
 
-def _sof_budget(n: int, m: int, p: int) -> tuple[int, int]:
-    budget = 1000 if n <= 20 else (800 if n <= 40 else 600)
-    return budget, 0 if n <= 8 else (1 if n <= 40 else 2)
+def _sof_tier(n: int) -> int:
+    return 0 if n <= 8 else (1 if n <= 40 else 2)
+
+
+def _thesis_budget(settings: dict) -> int:
+    """The thesis' PBIL budget (population x generations) of a variant's thesis settings, else
+    `THESIS_DEFAULT_BUDGET`."""
+    pop, gens = settings.get("population"), settings.get("generations")
+    if pop and gens:
+        return int(pop) * int(gens)
+    return THESIS_DEFAULT_BUDGET
+
+
+def _thesis(name: str, case, variant: str, tier: int) -> BenchProblem:
+    from ..thesis import thesis_pbil_settings
+
+    pb = thesis_pbil_settings(case, variant)
+    return BenchProblem(name, "thesis", _thesis_budget(pb), tier, pb)
+
+
+@functools.lru_cache(maxsize=64)
+def _compleib_params(path: str, mtime_ns: int, size: int) -> int:
+    from ..loaders import load_compleib
+
+    gp = load_compleib(path, data=_read_compleib(path))
+    return len(gp.controls) * len(gp.measurements)
+
+
+def _generated(name: str, family: str, n_params: int, tier: int) -> BenchProblem:
+    return BenchProblem(name, family, BUDGET_PER_PARAMETER * n_params, tier, n_params=n_params)
 
 
 def get(name: str) -> BenchProblem:
     """The `BenchProblem` of one problem name (no family names here)."""
-    if name in _THESIS_BUDGETS:
-        budget, tier = _THESIS_BUDGETS[name]
+    if name in _THESIS_TIERS:
         from .. import cases
-        from ..thesis import thesis_pbil_settings
 
         case, variant = name.split("/")
-        return BenchProblem(name, "thesis", budget, tier,
-                            thesis_pbil_settings(cases.load(case), variant))
+        return _thesis(name, cases.load(case), variant, _THESIS_TIERS[name])
     if "/" in name and not name.startswith(("sof/", "power/", "compleib:")):
         from .. import cases
 
@@ -107,29 +150,25 @@ def get(name: str) -> BenchProblem:
             if variant not in c.variants():
                 raise ModelError(f"problem '{name}': case '{case}' has no variant "
                                  f"'{variant}'; variants: {', '.join(c.variants())}")
-            from ..thesis import thesis_pbil_settings
-
-            return BenchProblem(name, "thesis", 600, 2, thesis_pbil_settings(c, variant))
-    if name in _GENERATED:
-        budget, tier = _GENERATED[name]
-        return BenchProblem(name, name.split("/")[0], budget, tier)
+            return _thesis(name, c, variant, 2)
     m = _SOF_RE.match(name)
     if m:
         n, mi, pi, _ = (int(g) for g in m.groups())
-        budget, tier = _sof_budget(n, mi, pi)
-        return BenchProblem(name, "sof", budget, tier)
+        return _generated(name, "sof", mi * pi, _GENERATED.get(name, _sof_tier(n)))
     m = _POWER_RE.match(name)
     if m:
         machines = int(m.group(1))
-        budget = {2: 1000, 4: 1000, 8: 300}.get(machines, 200)
-        return BenchProblem(name, "power", budget, 1 if machines <= 4 else 2)
+        return _generated(name, "power", POWER_PARAMS_PER_MACHINE * machines,
+                          _GENERATED.get(name, 1 if machines <= 4 else 2))
     if name.startswith("compleib:"):
         path = name[len("compleib:"):]
         if not os.path.isfile(path):
             raise ModelError(f"problem '{name}': " + (
                 f"'{path}' is not a regular file" if os.path.exists(path) else
                 f"no such file '{path}'"))
-        return BenchProblem(name, "compleib", 1000, 1)
+        st = os.stat(path)
+        return _generated(name, "compleib", _compleib_params(path, st.st_mtime_ns, st.st_size),
+                          1)
     raise ModelError(f"unknown benchmark problem '{name}': expected a family ({', '.join(FAMILIES)}"
                      f", compleib:<path or dir>), a thesis case/variant ({', '.join(THESIS)}), "
                      "sof/n<states>m<inputs>p<outputs>/s<seed> or power/m<machines>/s<seed>")

@@ -89,7 +89,8 @@ def _record_problem(rec) -> str | None:
             return f"'{k}' is {json.dumps(v)[:40]}, not {'a string' if t is str else 'an integer'}"
     if rec["seed"] < 0 or rec["budget"] < 1:
         return "a negative seed or a budget below 1"
-    for k in ("objective", "hinf_exact", "min_damping", "violation", "wall_time_s"):
+    for k in ("objective", "hinf_exact", "min_damping", "violation", "wall_time_s",
+              "cpu_time_s", "budget_scale"):
         v = rec.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             return f"'{k}' is {json.dumps(v)[:40]}, not a number"
@@ -269,19 +270,22 @@ def parse_schedule(text: str | None) -> list[tuple[int, int, int]]:
 MAX_BUDGET = 10 ** 9
 
 
-def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale: float = 1.0,
+def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=1.0,
          budget: int | None = None, budgets: dict | None = None,
          schedule: str | None = None) -> list[dict]:
-    """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "tier"}`` in run
-    order.  ``problems``: names or family names (see `problems.resolve`); ``solvers``: names in
-    `SOLVERS` (default `DEFAULT_SOLVERS`); ``budgets`` (``{problem: evaluations}``) or
-    ``budget`` override the problems' budgets, ``budget_scale`` (> 0) multiplies the default
-    ones.
+    """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "budget_scale",
+    "tier"}`` in run order.  ``problems``: names or family names (see `problems.resolve`);
+    ``solvers``: names in `SOLVERS` (default `DEFAULT_SOLVERS`); ``budgets``
+    (``{problem: evaluations}``) replace the problems' default budgets, ``budget_scale`` (a
+    number > 0, or several: a budget sweep) multiplies them (the defaults or ``budgets``);
+    ``budget`` (every problem, unscaled: its tasks' ``budget_scale`` is None) replaces both.
+    A budget that two scales round to is one task (the first scale's).
 
-    Order: tier by tier, within a tier seed by seed.  ``schedule`` ("TIER:FIRST-LAST,...")
-    puts the named (tier, seed range) stages first, in the order given (the rest follows in
-    the default order): e.g. "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then
-    tier 1 with 10 seeds and tier 2 with 3 before the remaining seeds."""
+    Order: tier by tier, within a tier seed by seed (and within a seed problem by problem,
+    scale by scale).  ``schedule`` ("TIER:FIRST-LAST,...") puts the named (tier, seed range)
+    stages first, in the order given (the rest follows in the default order): e.g.
+    "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then tier 1 with 10 seeds and
+    tier 2 with 3 before the remaining seeds."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
     if isinstance(first_seed, bool) or not isinstance(first_seed, int) or first_seed < 0:
@@ -289,12 +293,18 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int)
                                or not 1 <= budget <= MAX_BUDGET):
         raise ValueError(f"budget must be an integer from 1 to {MAX_BUDGET}, got {budget!r}")
-    try:
-        scale_ok = float(budget_scale) > 0 and math.isfinite(float(budget_scale))
-    except (TypeError, ValueError):
-        scale_ok = False
-    if not scale_ok:
-        raise ValueError(f"budget scale must be a finite number > 0, got {budget_scale!r}")
+    scales = list(budget_scale) if isinstance(budget_scale, (list, tuple)) else [budget_scale]
+    for sc in scales:
+        try:
+            scale_ok = (not isinstance(sc, bool) and float(sc) > 0
+                        and math.isfinite(float(sc)))
+        except (TypeError, ValueError):
+            scale_ok = False
+        if not scale_ok:
+            raise ValueError(f"budget scale must be a finite number > 0, got {sc!r}")
+    if not scales:
+        raise ValueError("no budget scale given")
+    scales = list(dict.fromkeys(float(sc) for sc in scales))
     probs = P.resolve(problems)
     if not probs:
         raise ValueError("no problem given (e.g. --problems smib/thesis,sof)")
@@ -307,23 +317,26 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
                          f"{', '.join(SOLVERS)}")
     if not solvers:
         raise ValueError(f"no solver given: expected some of {', '.join(SOLVERS)}")
-    tasks = []
+    tasks, seen = [], set()
     for tier in sorted({p.tier for p in probs}):
         for seed in range(first_seed, first_seed + int(seeds)):
             for p in (q for q in probs if q.tier == tier):
-                if budgets and p.name in budgets:
-                    b = int(budgets[p.name])
-                elif budget is not None:
-                    b = int(budget)
-                else:
-                    b = max(1, int(round(p.budget * float(budget_scale))))
-                if b > MAX_BUDGET:
-                    raise ValueError(f"budget scale {budget_scale:g} gives {p.name} a budget "
-                                     f"of {float(b):.3g} evaluations per run, more than "
-                                     f"{MAX_BUDGET}")
-                for s in solvers:
-                    tasks.append({"problem": p.name, "family": p.family, "solver": s,
-                                  "seed": seed, "budget": b, "tier": tier})
+                for sc in ([None] if budget is not None else scales):
+                    if budget is not None:
+                        b = int(budget)
+                    else:
+                        base = budgets[p.name] if budgets and p.name in budgets else p.budget
+                        b = max(1, int(round(base * sc)))
+                    if b > MAX_BUDGET:
+                        raise ValueError(f"budget scale {sc:g} gives {p.name} a budget "
+                                         f"of {float(b):.3g} evaluations per run, more than "
+                                         f"{MAX_BUDGET}")
+                    for s in solvers:
+                        t = {"problem": p.name, "family": p.family, "solver": s,
+                             "seed": seed, "budget": b, "budget_scale": sc, "tier": tier}
+                        if task_key(t) not in seen:
+                            seen.add(task_key(t))
+                            tasks.append(t)
     stages = parse_schedule(schedule)
     if stages:
         def stage(t):
@@ -361,11 +374,13 @@ def run_task(task: dict) -> dict:
     from .. import interrupts
 
     os.environ.setdefault("HINF_OPT_THREADS", "1")
-    bp = P.get(task["problem"])
     t0 = time.perf_counter()
     n_params = None
     digest = None
+    family = task.get("family")
     try:
+        bp = P.get(task["problem"])  # a COMPleib file gone since the plan: a failed run
+        family = bp.family
         prob, digest = P.build_with_digest(task["problem"])
         n_params = int(prob.n_params)
         want = task.get("data_sha256")
@@ -384,8 +399,9 @@ def run_task(task: dict) -> dict:
             out = _error_fields(task, exc, t1)
     if interrupts.last_signal() is not None:  # the solver stopped early: not a finished run
         raise KeyboardInterrupt(interrupts.signal_name(interrupts.last_signal()))
-    rec = {"problem": task["problem"], "family": bp.family, "solver": task["solver"],
-           "seed": int(task["seed"]), "n_params": n_params, **out,
+    rec = {"problem": task["problem"], "family": family, "solver": task["solver"],
+           "seed": int(task["seed"]), "n_params": n_params,
+           "budget_scale": task.get("budget_scale"), **out,
            "build_time_s": build_s, "host_pid": os.getpid(), "data_sha256": digest}
     return _finite(rec)
 
