@@ -48,7 +48,8 @@ def test_reverdict_recomputes_the_stored_verdicts(tmp_path, capsys):
     out.mkdir()
     recs = _records()
     (out / "runs.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
-    assert main(["bench", "--out", str(out), "--reverdict", "--no-report"]) == 0
+    assert main(["bench", "--out", str(out), "--budget", "400", "--reverdict",
+                 "--no-report"]) == 0
     err = capsys.readouterr().err
     assert "re-verdict: 3 of 4 runs recomputed, 3 changed" in err
     new = [json.loads(ln) for ln in (out / "runs.jsonl").read_text().splitlines()]
@@ -71,7 +72,8 @@ def test_reverdict_recomputes_the_stored_verdicts(tmp_path, capsys):
     assert bad["reverdict"]["status"] == "feasible_stalled"
     assert new[3] == recs[3]  # a failed run has no design to judge
     # idempotent
-    assert main(["bench", "--out", str(out), "--reverdict", "--no-report"]) == 0
+    assert main(["bench", "--out", str(out), "--budget", "400", "--reverdict",
+                 "--no-report"]) == 0
     assert "3 of 4 runs recomputed, 0 changed" in capsys.readouterr().err
     assert [json.loads(ln) for ln in (out / "runs.jsonl").read_text().splitlines()] == new
 
@@ -81,12 +83,14 @@ def test_reverdict_refuses_what_is_not_a_runs_file(tmp_path, capsys):
     out.mkdir()
     (out / ".hinf_opt_bench").write_text("x\n")
     (out / "runs.jsonl").write_text("my notes\n")
-    assert main(["bench", "--out", str(out), "--reverdict", "--no-report"]) == 2
+    assert main(["bench", "--out", str(out), "--budget", "400", "--reverdict",
+                 "--no-report"]) == 2
     assert "not the marker hinf-opt bench writes" in capsys.readouterr().err
     assert (out / "runs.jsonl").read_text() == "my notes\n"
     from hinf_opt.bench.runner import _MARKER_TEXT
 
     (out / ".hinf_opt_bench").write_bytes(_MARKER_TEXT)  # our folder, but not our runs file
-    assert main(["bench", "--out", str(out), "--reverdict", "--no-report"]) == 2
+    assert main(["bench", "--out", str(out), "--budget", "400", "--reverdict",
+                 "--no-report"]) == 2
     assert "not written by hinf-opt bench" in capsys.readouterr().err
     assert (out / "runs.jsonl").read_text() == "my notes\n"
