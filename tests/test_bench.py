@@ -11,14 +11,14 @@ import pytest
 import hinf_opt as ho
 from hinf_opt.bench import metrics as M
 from hinf_opt.bench import problems as P
-from hinf_opt.bench.runner import TABLE_FIELDS, RunStore, plan, sweep, task_key
+from hinf_opt.bench.runner import RunStore, plan, sweep, table_view, task_key
 
 SMALL = ["smib/thesis", "sof/n4m2p1/s1"]
 
 
 def table(records):
     """The comparable part of the records (no timings), keyed and sorted."""
-    return sorted((task_key(r), json.dumps({k: r.get(k) for k in TABLE_FIELDS}, sort_keys=True))
+    return sorted((task_key(r), json.dumps(table_view(r), sort_keys=True))
                   for r in records)
 
 
@@ -66,8 +66,10 @@ def test_resumed_sweep_equals_uninterrupted(tmp_path, small_tasks, uninterrupted
                   "wall_time_s", "certified", "hinf_exact", "trace"):
             assert k in r
         assert r["evaluations"] <= r["budget"] == 40
-        ev = [e for e, _ in r["trace"]]
-        fs = [f for _, f in r["trace"]]
+        ev = [p[0] for p in r["trace"]]
+        fs = [p[1] for p in r["trace"]]
+        secs = [p[2] for p in r["trace"]]  # CPU seconds since the run started, in order
+        assert secs == sorted(secs) and all(0 <= t <= r["cpu_time_s"] for t in secs)
         assert ev == sorted(ev) and fs == sorted(fs, reverse=True)
         if r["feasible"]:  # the run's design is its trace's best
             assert fs and min(fs) <= r["objective"] * (1 + 1e-9)
@@ -150,6 +152,35 @@ def test_metrics_by_hand():
     fam = {r["solver"]: r for r in M.family_rows(recs, 0.01)}
     assert fam["a"]["success"] == pytest.approx(1 / 3) and fam["a"]["ert"] == 240.0
     assert fam["a"]["ert_budget_fraction"] == pytest.approx(2.4)
+
+
+def test_seconds_metrics_by_hand():
+    """ERT and ECDF in CPU seconds; a record of an older version (pairs, no cpu_time_s) loads,
+    counts in evaluations and is left out of the seconds."""
+    from hinf_opt.bench.runner import _parse_line
+
+    a0 = dict(_rec("a", 0, [[10, 2.0, 0.5], [40, 1.0, 2.0]], 100), cpu_time_s=5.0)
+    a1 = dict(_rec("a", 1, [[5, 1.5, 0.1], [90, 1.04, 3.0]], 100), cpu_time_s=4.0)
+    old = _rec("a", 2, [[20, 1.0]], 100)  # no seconds
+    assert [M.timed(r) for r in (a0, a1, old)] == [True, True, False]
+    for r in (a0, a1, old, dict(a0, trace=[[10, 2.0, None]])):  # null seconds: unknown
+        assert _parse_line(json.dumps(r).encode())[0] == r
+    assert not M.timed(dict(a0, trace=[[10, 2.0, None]]))
+    runs = [a0, a1, old]
+    assert M.success_ert(runs, 1.01) == (pytest.approx(2 / 3), (40 + 100 + 20) / 2, 2)
+    # seconds at 1 %: a0 at 2.0 s, a1 fails after 4.0 s; the old run is left out
+    assert M.ert_seconds(runs, 1.01) == (6.0, 2)
+    assert M.ert_seconds(runs, 1.05) == (2.5, 2)  # (2.0 + 3.0) / 2
+    assert M.ert_seconds(runs, 0.5) == (math.inf, 2)
+    assert math.isnan(M.ert_seconds([old], 1.01)[0])
+    np.testing.assert_allclose(M.ecdf(runs, [1.01, 1.05], [1.9, 2.0, 3.0], currency="seconds"),
+                               [0, 2 / 4, 3 / 4])
+    fam = M.family_rows(runs, 0.01)[0]
+    assert fam["ert_s"] == 6.0 and fam["untimed"] == 1 and fam["ert"] == 80.0
+    row = M.summary_rows(runs)[0]
+    assert row["ert_s_0.01"] == 6.0 and row["untimed"] == 1 and row["median_cpu_s"] == 4.5
+    # an f* given from outside (e.g. over every budget of a sweep) sets the targets
+    assert M.summary_rows(runs, fstars={"p": (1.5, "certified")})[0]["success_0.01"] == 1.0
 
 
 # ----------------------------------------------------------------------------------------------

@@ -49,9 +49,9 @@ def lines(path):
 
 
 def table(records):
-    from hinf_opt.bench.runner import TABLE_FIELDS, task_key
+    from hinf_opt.bench.runner import table_view, task_key
 
-    return sorted((task_key(r), json.dumps({k: r.get(k) for k in TABLE_FIELDS}, sort_keys=True))
+    return sorted((task_key(r), json.dumps(table_view(r), sort_keys=True))
                   for r in records)
 
 

@@ -48,7 +48,7 @@ from ..safeio import OutputError, OutputFolder, OutputLock
 from . import problems as P
 from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
 
-__all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS",
+__all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS", "table_view",
            "claim_out_dir", "open_out_dir", "BenchOutputError", "BenchRunError", "MARKER",
            "RUNS", "REPORT_MARK"]
 
@@ -102,10 +102,12 @@ def _record_problem(rec) -> str | None:
         return f"'evaluations' is {json.dumps(ev)[:40]}, not a count"
     tr = rec.get("trace", [])
     if not isinstance(tr, list) or not all(
-            isinstance(p, list) and len(p) == 2 and all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) for x in p)
+            isinstance(p, list) and len(p) in (2, 3) and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in p[:2])
+            and (len(p) == 2 or p[2] is None or (isinstance(p[2], (int, float))
+                                                 and not isinstance(p[2], bool)))
             for p in tr):
-        return "'trace' is not a list of [evaluations, objective] pairs"
+        return "'trace' is not a list of [evaluations, objective(, seconds)] points"
     for k in ("status", "family", "error", "data_sha256"):
         if rec.get(k) is not None and not isinstance(rec[k], str):
             return f"'{k}' is {json.dumps(rec[k])[:40]}, not a string"
@@ -241,9 +243,17 @@ def lock_out_dir(folder: OutputFolder) -> OutputLock:
     return lock
 
 
-#: the fields that make "the same table" (everything but timings)
+#: the fields that make "the same table" (everything but timings: see `table_view`)
 TABLE_FIELDS = ("problem", "solver", "seed", "budget", "objective", "feasible", "certified",
                 "hinf_exact", "min_damping", "evaluations", "trace")
+
+
+def table_view(rec: dict) -> dict:
+    """The deterministic part of a record: its `TABLE_FIELDS`, the trace without its seconds
+    (CPU seconds differ from run to run; evaluations and objectives do not)."""
+    d = {k: rec.get(k) for k in TABLE_FIELDS}
+    d["trace"] = [list(p[:2]) for p in rec.get("trace") or []]
+    return d
 
 
 def task_key(t: dict) -> tuple:

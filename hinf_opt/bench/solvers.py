@@ -27,9 +27,14 @@ is ``pbil+ipopt`` with the BFGS polish.  ``cmaes`` and ``de`` take ``evaluations
 the problem's x0); DE's popsize (15 x n_params by default) shrinks when two generations would not
 fit the budget.
 
-Trace: ``[[evaluations, best feasible objective so far], ...]`` at every improvement (per
-evaluation for the population methods; at the end of each start for IPOPT and of the polish for
-``pbil+ipopt``).
+Trace: ``[[evaluations, best feasible objective so far, seconds], ...]`` at every improvement
+(per evaluation for the population methods; at the end of each start for IPOPT and BFGS and of
+the polish for the hybrids).  ``seconds``: CPU seconds of the worker process since the run
+started (``time.process_time``: one run per process at a time, as the local workers and
+``dask worker --nthreads 1`` run them, makes it the run's own CPU time; the problem's build,
+cached per process, is not in it); ``cpu_time_s`` is the run's total.  ``wall_time_s`` is its
+wall-clock time (``time.perf_counter``).  Records of older versions have ``[evaluations,
+best]`` pairs and no ``cpu_time_s``: their seconds are unknown.
 """
 
 from __future__ import annotations
@@ -55,8 +60,9 @@ class _Traced:
     the best feasible objective against the evaluation count, and the best unit point by
     feasibility rules (feasible by objective, then by violation)."""
 
-    def __init__(self, problem, limit: int | None = None):
+    def __init__(self, problem, limit: int | None = None, clock=None):
         self._problem = problem
+        self._clock = clock or (lambda: 0.0)
         self.n = 0
         self.limit = limit
         self.best = math.inf
@@ -81,7 +87,7 @@ class _Traced:
                 self.best_key, self.best_u = key, np.array(U[i], float)
             if v[i] <= 0 and f[i] < self.best:
                 self.best = float(f[i])
-                self.trace.append([self.n, self.best])
+                self.trace.append([self.n, self.best, self._clock()])
         return r
 
     def __getattr__(self, name):
@@ -98,16 +104,21 @@ def _pbil_kwargs(bp) -> tuple[int, dict]:
 def run_solver(problem, bp, solver: str, seed: int, budget: int) -> dict:
     """Run ``solver`` on ``problem`` (the built `BenchProblem` ``bp``) with ``budget``
     evaluations; return the run's record fields (no problem/solver/seed keys)."""
-    t0 = time.perf_counter()
-    if solver in ("ipopt", "bfgs"):
-        out = _ipopt(problem, seed, budget, local=solver)
-    elif solver in ("pbil", "pbil+ipopt", "pbil+bfgs"):
-        out = _pbil(problem, bp, seed, budget, hybrid=solver != "pbil",
-                    polish_solver="bfgs" if solver == "pbil+bfgs" else "ipopt")
-    elif solver in ("cmaes", "de"):
-        out = _population(problem, solver, seed, budget)
-    else:
+    if solver not in SOLVERS:
         raise ValueError(f"unknown solver '{solver}': expected one of {', '.join(SOLVERS)}")
+    t0, c0 = time.perf_counter(), time.process_time()
+
+    def clock() -> float:  # CPU seconds of this process since the run started
+        return round(time.process_time() - c0, 6)
+
+    if solver in ("ipopt", "bfgs"):
+        out = _ipopt(problem, seed, budget, clock, local=solver)
+    elif solver in ("pbil", "pbil+ipopt", "pbil+bfgs"):
+        out = _pbil(problem, bp, seed, budget, clock, hybrid=solver != "pbil",
+                    polish_solver="bfgs" if solver == "pbil+bfgs" else "ipopt")
+    else:
+        out = _population(problem, solver, seed, budget, clock)
+    out["cpu_time_s"] = clock()
     out["wall_time_s"] = time.perf_counter() - t0
     return out
 
@@ -122,7 +133,7 @@ def _fields(res, trace, evaluations, budget, **extra) -> dict:
     return d
 
 
-def _ipopt(problem, seed, budget, local="ipopt"):
+def _ipopt(problem, seed, budget, clock, local="ipopt"):
     from ..solvers import BFGS, IpoptMultistart
 
     cls = BFGS if local == "bfgs" else IpoptMultistart
@@ -151,7 +162,7 @@ def _ipopt(problem, seed, budget, local="ipopt"):
                        "objective": float(r.objective), "feasible": bool(r.feasible)})
         if r.feasible and r.objective < best:
             best, best_res = float(r.objective), r
-            trace.append([used, best])
+            trace.append([used, best, clock()])
         if best_res is None and (fallback is None or r.violation < fallback.violation):
             fallback = r
     res = best_res or fallback
@@ -161,7 +172,7 @@ def _ipopt(problem, seed, budget, local="ipopt"):
                                   message="budget below one start", evaluations=used,
                                   wall_time_s=0.0, seed=seed)
         if res.feasible:
-            trace.append([used, float(res.objective)])
+            trace.append([used, float(res.objective), clock()])
     return _fields(res, trace, used, budget, starts=len(starts), dropped_starts=dropped,
                    start_outcomes=starts, **_warned(warned))
 
@@ -172,7 +183,7 @@ def _warned(counts) -> dict:
     return {"casadi_warnings": counts} if counts else {}
 
 
-def _pbil(problem, bp, seed, budget, hybrid, polish_solver="ipopt"):
+def _pbil(problem, bp, seed, budget, clock, hybrid, polish_solver="ipopt"):
     from ..solvers import PBIL
 
     pop, kw = _pbil_kwargs(bp)
@@ -187,7 +198,7 @@ def _pbil(problem, bp, seed, budget, hybrid, polish_solver="ipopt"):
     else:
         gens = max(1, budget // pop)
         solver = PBIL(population=pop, generations=gens, seed=seed, progress=False, **kw)
-    traced = _Traced(problem, limit=pop * gens)
+    traced = _Traced(problem, limit=pop * gens, clock=clock)
     res = solver.solve(traced)
     trace = list(traced.trace)
     evals = int(res.evaluations)
@@ -199,15 +210,15 @@ def _pbil(problem, bp, seed, budget, hybrid, polish_solver="ipopt"):
         return _fields(res, trace, pop * gens, budget, population=pop, generations=gens,
                        polish_over_budget=evals)
     if hybrid and res.feasible and res.objective < traced.best:
-        trace.append([evals, float(res.objective)])
+        trace.append([evals, float(res.objective), clock()])
     return _fields(res, trace, evals, budget, population=pop, generations=gens,
                    **_warned(res.extra.get("casadi_warnings")))
 
 
-def _population(problem, solver, seed, budget):
+def _population(problem, solver, seed, budget, clock):
     from ..solvers import CMAES, DifferentialEvolution
 
-    traced = _Traced(problem, limit=budget)
+    traced = _Traced(problem, limit=budget, clock=clock)
     if solver == "cmaes":
         rng = np.random.default_rng([int(seed), 7])
         x0_saved = np.array(problem.x0, float)
