@@ -265,6 +265,40 @@ def test_compleib_source(tmp_path):
     ev = prob.evaluate(theta)
     assert ev.feasible
     np.testing.assert_allclose(ev.objective, want, rtol=1e-8)
+    # the gains' bounds: +-10 unless a gain bound is given, and said
+    assert P.bounds_summary(prob) == {"n_params": nu * ny, "lower": [-10.0, -10.0],
+                                      "upper": [10.0, 10.0]}
+    wide = P.build(name, gain_bound=25.0)
+    assert list(wide.lower) == [-25.0] * (nu * ny) and list(wide.upper) == [25.0] * (nu * ny)
+    np.testing.assert_allclose(wide.evaluate(theta).objective, want, rtol=1e-8)
+    assert P.get(name).n_params == nu * ny and P.get(name).budget == 500 * nu * ny
+
+
+def test_gain_bound_reaches_the_static_gain_problems_only():
+    from hinf_opt.bench.runner import run_task
+
+    tasks = plan(["smib/thesis", "sof/n4m2p1/s1"], "pbil", 1, budget=20, gain_bound=3)
+    assert [t.get("gain_bound") for t in tasks] == [None, 3.0]
+    assert task_key(tasks[1]) == ("sof/n4m2p1/s1", "pbil", 0, 20, 3.0)  # other runs
+    assert task_key(plan(["sof/n4m2p1/s1"], "pbil", 1, budget=20)[0]) == \
+        ("sof/n4m2p1/s1", "pbil", 0, 20)
+    rec = run_task(tasks[1])
+    assert rec["gain_bound"] == 3.0 and rec["status"] != "error"
+    assert rec["bounds"] == {"n_params": 2, "lower": [-3.0, -3.0], "upper": [3.0, 3.0]}
+    assert all(abs(x) <= 3.0 for x in rec["theta"])
+    own = P.bounds_summary(P.build("sof/n4m2p1/s1"))  # random_sof's own: max(10, 5 max|K0|)
+    assert own["upper"][0] >= 10.0 and own["lower"][0] == -own["upper"][0]
+    with pytest.raises(ValueError, match="no gain bound|static-gain problems"):
+        plan(["smib/thesis"], "pbil", 1, gain_bound=3)
+    for bad in (0, -1.0, math.inf, math.nan, True):
+        with pytest.raises(ValueError, match="gain bound"):
+            plan(["sof/n4m2p1/s1"], "pbil", 1, gain_bound=bad)
+    with pytest.raises(ho.ModelError, match="no static gains"):
+        P.build("smib/thesis", gain_bound=3)
+    for bad in ("0", "nan", "-2", "big"):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["bench", "--gain-bound", bad, "--out", "y"])
+    assert _parser().parse_args(["bench", "--gain-bound", "50", "--out", "y"]).gain_bound == 50
 
 
 # ----------------------------------------------------------------------------------------------

@@ -3,7 +3,6 @@ take over what is not ours, write atomically and wholly, lock the output) and pr
 worker outlives the sweep, no wait without end); each test names the attack it covers."""
 
 import errno
-import io
 import json
 import os
 import select

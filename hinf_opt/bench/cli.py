@@ -118,6 +118,12 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
                    help="multiply every problem's default budget (numbers > 0; several, e.g. "
                         "0.1,1,10, make a budget sweep: every run at each scale, and the report "
                         "shows success and ERT per scale; not with --budget)")
+    p.add_argument("--gain-bound", type=_positive_float, default=None, metavar="G",
+                   help="bound every static gain of the SOF and COMPleib problems to [-G, G] "
+                        "(a number > 0; default: a random_sof instance's own bound, max(10, "
+                        "ceil(5 max|K0|)), and 10 for COMPleib files); the thesis cases and "
+                        "power systems keep their own bounds; the report's budget table shows "
+                        "every problem's")
     p.add_argument("--schedule", default=None,
                    help="run order, TIER:FIRST-LAST stages first (e.g. 0:0-19,1:0-9,2:0-2); "
                         f"default for the full run: {FULL_SCHEDULE}")
@@ -162,11 +168,12 @@ def _tasks(args):
         return plan(problems, args.solvers if args.solvers is not None else QUICK_SOLVERS,
                     seeds if seeds is not None else QUICK_SEEDS, first_seed=args.first_seed,
                     budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
-                    budget_scale=scale)
+                    budget_scale=scale, gain_bound=args.gain_bound)
     return plan(args.problems if args.problems is not None else _full_problems(),
                 args.solvers, seeds if seeds is not None else 20,
                 first_seed=args.first_seed, budget=args.budget, budget_scale=scale,
-                schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE)
+                schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE,
+                gain_bound=args.gain_bound)
 
 
 def _say(text: str) -> None:

@@ -12,9 +12,16 @@ Names (a family name selects the family's default instances):
   PSS per machine, light and heavy loading, ``Damping(0.15, band=(0.6, 16))`` and ``Stable(1e-4)``
   both with ``exclude_fixed=True``); ``power`` selects `POWER`.
 - ``compleib:<path>``: a COMPleib-format .mat file (`hinf_opt.loaders.load_compleib`), static
-  output feedback with gains in [-gain_bound, gain_bound], the sampled norm of w -> z on a grid
-  covering the plant's poles, ``Stable(1e-3)``; ``compleib:<directory>`` selects every ``*.mat``
-  in it.
+  output feedback with gains in [-gain_bound, gain_bound] (default `COMPLEIB_GAIN_BOUND`), the
+  sampled norm of w -> z on a grid covering the plant's poles, ``Stable(1e-3)``;
+  ``compleib:<directory>`` selects every ``*.mat`` in it.
+
+Gain bounds.  The static-gain problems (``sof/`` and ``compleib:``, `takes_gain_bound`) take a
+``gain_bound`` (``hinf-opt bench --gain-bound``): every gain in [-gain_bound, gain_bound].
+Without one, a ``sof/`` instance keeps `random_sof`'s own bound, max(10, ceil(5 max |K0|)) for
+its known stabilising gain K0, and a COMPleib file gets +-`COMPLEIB_GAIN_BOUND`.  The thesis
+cases and the power systems keep their own bounds (the thesis' and `families.PSS_BOUNDS`);
+`bounds_summary` says what any problem's are, and the benchmark report shows them.
 
 Every problem has a default evaluation budget (`BenchProblem.budget`), the same for every
 solver on it, at the thesis' scale:
@@ -42,7 +49,11 @@ import numpy as np
 from ..errors import ModelError
 
 __all__ = ["BenchProblem", "THESIS", "SOF", "POWER", "FAMILIES", "resolve", "get", "build",
-           "build_with_digest", "data_digest", "references", "full_order_reference"]
+           "build_with_digest", "data_digest", "references", "full_order_reference",
+           "takes_gain_bound", "bounds_summary", "COMPLEIB_GAIN_BOUND", "BUDGET_PER_PARAMETER"]
+
+#: the gain bound of a COMPleib problem without ``gain_bound``
+COMPLEIB_GAIN_BOUND = 10.0
 
 
 @dataclass(frozen=True)
@@ -262,10 +273,44 @@ def _power_data(machines: int, seed: int):
     return d, _sha256_arrays(*arrays, d["grid"])
 
 
-@functools.lru_cache(maxsize=8)
-def build_with_digest(name: str):
+def takes_gain_bound(name: str) -> bool:
+    """Whether problem ``name`` is a static-gain problem that takes a ``gain_bound``."""
+    return name.startswith("compleib:") or bool(_SOF_RE.match(name))
+
+
+def _check_gain_bound(name: str, gain_bound):
+    if gain_bound is None:
+        return None
+    if not takes_gain_bound(name):
+        raise ModelError(f"problem '{name}': no static gains, so no gain bound (its bounds "
+                         "are its own: see the report's budget table)")
+    try:
+        g = float(gain_bound)
+    except (TypeError, ValueError):
+        g = math.nan
+    if isinstance(gain_bound, bool) or not (g > 0 and math.isfinite(g)):
+        raise ModelError(f"gain bound must be a finite number > 0, got {gain_bound!r}")
+    return g
+
+
+def bounds_summary(problem) -> dict:
+    """``{"n_params", "lower": [min, max], "upper": [min, max]}`` of a `hinf_opt.Problem`'s
+    parameter bounds."""
+    lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
+    return {"n_params": int(lo.size), "lower": [float(lo.min()), float(lo.max())],
+            "upper": [float(hi.min()), float(hi.max())]}
+
+
+def build_with_digest(name: str, gain_bound: float | None = None):
     """(the `hinf_opt.Problem` of a benchmark problem name, `data_digest` of the very data it
-    was built from); cached per process."""
+    was built from); cached per process.  ``gain_bound``: every static gain in
+    [-gain_bound, gain_bound] (``sof/`` and ``compleib:`` problems only; None: the problem's
+    own bound, see the module docstring)."""
+    return _build_with_digest(name, _check_gain_bound(name, gain_bound))
+
+
+@functools.lru_cache(maxsize=8)
+def _build_with_digest(name: str, gain_bound: float | None):
     import hashlib
 
     import hinf_opt as ho
@@ -274,12 +319,15 @@ def build_with_digest(name: str):
     m = _SOF_RE.match(name)
     if m:
         from ..families import random_sof
+        from ..structures import StaticGain
 
         n, mi, pi, seed = (int(g) for g in m.groups())
         sof = random_sof(seed, n, mi, pi)
         gp = sof.plant
-        return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
-                                                            grid=sof.grid),
+        loop = sof.loop if gain_bound is None else sof.loop.with_structure(
+            StaticGain(mi, pi, D=(-gain_bound, gain_bound)))
+        return ho.Problem(gp, [loop], objective=ho.Hinf(gp.exogenous, gp.performance,
+                                                        grid=sof.grid),
                           constraints=[ho.Stable(1e-3)], name=name), \
             _sha256_arrays(*_plant_arrays(gp), sof.grid)
     m = _POWER_RE.match(name)
@@ -294,18 +342,22 @@ def build_with_digest(name: str):
     if name.startswith("compleib:"):
         path = name[len("compleib:"):]
         data = _read_compleib(path)
-        return compleib_problem(path, name=name, data=data), hashlib.sha256(data).hexdigest()
+        return compleib_problem(path, name=name, data=data,
+                                gain_bound=COMPLEIB_GAIN_BOUND if gain_bound is None
+                                else gain_bound), hashlib.sha256(data).hexdigest()
     case, variant = name.split("/", 1)
     c, digest = ho.cases.load_with_digest(case)
     return c.problem(variant), digest
 
 
-def build(name: str):
-    """The `hinf_opt.Problem` of a benchmark problem name (cached per process)."""
-    return build_with_digest(name)[0]
+def build(name: str, gain_bound: float | None = None):
+    """The `hinf_opt.Problem` of a benchmark problem name (cached per process); ``gain_bound``:
+    see `build_with_digest`."""
+    return build_with_digest(name, gain_bound)[0]
 
 
-def compleib_problem(path, *, name=None, gain_bound: float = 10.0, margin: float = 1e-3,
+def compleib_problem(path, *, name=None, gain_bound: float = COMPLEIB_GAIN_BOUND,
+                     margin: float = 1e-3,
                      data: bytes | None = None):
     """Static output feedback on a COMPleib-format file: gains in [-gain_bound, gain_bound],
     minimise the sampled norm of w -> z on 300 log-spaced frequencies from a tenth of the

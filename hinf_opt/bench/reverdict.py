@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import stat
-from pathlib import Path
 
 from . import problems as P
 
@@ -59,12 +58,13 @@ def reverdict(records, *, problems: dict | None = None) -> tuple[list[dict], dic
             out.append(rec)
             continue
         name = rec.get("problem")
-        if name not in problems:
+        key = name if rec.get("gain_bound") is None else (name, rec["gain_bound"])
+        if key not in problems:
             try:
-                problems[name] = P.build(name)
+                problems[key] = P.build(name, rec.get("gain_bound"))
             except Exception as exc:  # noqa: BLE001 - a problem that no longer builds
-                problems[name] = exc
-        prob = problems[name]
+                problems[key] = exc
+        prob = problems[key]
         if isinstance(prob, Exception):
             skipped.append((name, f"{type(prob).__name__}: {prob}"))
             out.append(rec)

@@ -90,7 +90,7 @@ def _record_problem(rec) -> str | None:
     if rec["seed"] < 0 or rec["budget"] < 1:
         return "a negative seed or a budget below 1"
     for k in ("objective", "hinf_exact", "min_damping", "violation", "wall_time_s",
-              "cpu_time_s", "budget_scale"):
+              "cpu_time_s", "budget_scale", "gain_bound"):
         v = rec.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             return f"'{k}' is {json.dumps(v)[:40]}, not a number"
@@ -257,7 +257,11 @@ def table_view(rec: dict) -> dict:
 
 
 def task_key(t: dict) -> tuple:
-    return (t["problem"], t["solver"], int(t["seed"]), int(t["budget"]))
+    """(problem, solver, seed, budget), and the gain bound where a task has one (runs with
+    another gain bound are other runs; a record without one has the problem's own)."""
+    k = (t["problem"], t["solver"], int(t["seed"]), int(t["budget"]))
+    gb = t.get("gain_bound")
+    return k if gb is None else k + (float(gb),)
 
 
 def parse_schedule(text: str | None) -> list[tuple[int, int, int]]:
@@ -282,14 +286,17 @@ MAX_BUDGET = 10 ** 9
 
 def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=1.0,
          budget: int | None = None, budgets: dict | None = None,
-         schedule: str | None = None) -> list[dict]:
+         schedule: str | None = None, gain_bound: float | None = None) -> list[dict]:
     """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "budget_scale",
     "tier"}`` in run order.  ``problems``: names or family names (see `problems.resolve`);
     ``solvers``: names in `SOLVERS` (default `DEFAULT_SOLVERS`); ``budgets``
     (``{problem: evaluations}``) replace the problems' default budgets, ``budget_scale`` (a
     number > 0, or several: a budget sweep) multiplies them (the defaults or ``budgets``);
     ``budget`` (every problem, unscaled: its tasks' ``budget_scale`` is None) replaces both.
-    A budget that two scales round to is one task (the first scale's).
+    A budget that two scales round to is one task (the first scale's).  ``gain_bound`` (a
+    finite number > 0): every static gain in [-gain_bound, gain_bound] on the problems that
+    have static gains (`problems.takes_gain_bound`: ``sof/``, ``compleib:``; their tasks carry
+    ``"gain_bound"``); an error when no problem of the plan has any.
 
     Order: tier by tier, within a tier seed by seed (and within a seed problem by problem,
     scale by scale).  ``schedule`` ("TIER:FIRST-LAST,...") puts the named (tier, seed range)
@@ -318,6 +325,19 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
     probs = P.resolve(problems)
     if not probs:
         raise ValueError("no problem given (e.g. --problems smib/thesis,sof)")
+    if gain_bound is not None:
+        try:
+            gb_ok = (not isinstance(gain_bound, bool) and float(gain_bound) > 0
+                     and math.isfinite(float(gain_bound)))
+        except (TypeError, ValueError):
+            gb_ok = False
+        if not gb_ok:
+            raise ValueError(f"gain bound must be a finite number > 0, got {gain_bound!r}")
+        if not any(P.takes_gain_bound(p.name) for p in probs):
+            raise ValueError("a gain bound applies to the static-gain problems (sof/..., "
+                             "compleib:...) and this plan has none: leave it out (the other "
+                             "problems' bounds are their own; the report shows them)")
+        gain_bound = float(gain_bound)
     solvers = list(DEFAULT_SOLVERS) if solvers is None else \
         ([s.strip() for s in solvers.split(",") if s.strip()] if isinstance(solvers, str)
          else list(solvers))
@@ -344,6 +364,8 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
                     for s in solvers:
                         t = {"problem": p.name, "family": p.family, "solver": s,
                              "seed": seed, "budget": b, "budget_scale": sc, "tier": tier}
+                        if gain_bound is not None and P.takes_gain_bound(p.name):
+                            t["gain_bound"] = gain_bound
                         if task_key(t) not in seen:
                             seen.add(task_key(t))
                             tasks.append(t)
@@ -387,12 +409,14 @@ def run_task(task: dict) -> dict:
     t0 = time.perf_counter()
     n_params = None
     digest = None
+    bounds = None
     family = task.get("family")
     try:
         bp = P.get(task["problem"])  # a COMPleib file gone since the plan: a failed run
         family = bp.family
-        prob, digest = P.build_with_digest(task["problem"])
+        prob, digest = P.build_with_digest(task["problem"], task.get("gain_bound"))
         n_params = int(prob.n_params)
+        bounds = P.bounds_summary(prob)
         want = task.get("data_sha256")
         if want is not None and digest != want:
             raise HinfOptError(f"the data of {task['problem']} changed during the sweep "
@@ -412,6 +436,7 @@ def run_task(task: dict) -> dict:
     rec = {"problem": task["problem"], "family": family, "solver": task["solver"],
            "seed": int(task["seed"]), "n_params": n_params,
            "budget_scale": task.get("budget_scale"), **out,
+           "gain_bound": task.get("gain_bound"), "bounds": bounds,
            "build_time_s": build_s, "host_pid": os.getpid(), "data_sha256": digest}
     return _finite(rec)
 
