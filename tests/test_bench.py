@@ -341,7 +341,7 @@ def test_bench_parser_and_quick_plan():
 
 @pytest.mark.slow
 def test_report_files(tmp_path, uninterrupted):
-    from hinf_opt.bench.report import write_report
+    from hinf_opt.bench.report import _fmt, write_report
 
     _, recs = uninterrupted
     paths = write_report(recs, tmp_path, planned=20)
@@ -349,13 +349,41 @@ def test_report_files(tmp_path, uninterrupted):
     assert "## Headline: success rate and ERT at the 1 % target" in md
     assert "| thesis | ipopt |" in md and "| sof | pbil |" in md
     assert "8 are not done yet" in md
+    assert "no CPU seconds" not in md  # every run has its seconds
+    # the headline's ERT in seconds is the metrics' pooled ERT in seconds
+    fam = {(r["family"], r["solver"]): r for r in M.family_rows(recs)}
+    line = next(ln for ln in md.splitlines() if ln.startswith("| sof | pbil |"))
+    assert line.split(" | ")[6] == _fmt(fam[("sof", "pbil")]["ert_s"], 3)
+    # the budget table: budgets, runs and the parameter bounds of every problem
+    bt = md.split("## Budgets and parameter bounds", 1)[1]
+    assert "| smib/thesis | thesis | 5 | 40 | 6 | ipopt 3, pbil 3 | 0 | 20 .. 100 |" in bt
+    assert "| sof/n4m2p1/s1 | sof | 2 | 40 | 6 | ipopt 3, pbil 3 | -10 | 10 |" in bt
     html = paths["html"].read_text()
     assert html.count("data:image/png;base64,") == md.count("![")  # self-contained
-    for f in ("ecdf_families", "objectives_thesis", "ecdf_sof", "wall_time"):
+    for f in ("ecdf_families", "ecdf_families_seconds", "objectives_thesis", "ecdf_sof",
+              "ecdf_seconds_sof", "ecdf_seconds_thesis", "wall_time"):
         assert (tmp_path / "figures" / f"{f}.png").stat().st_size > 5000
+    assert not (tmp_path / "figures" / "budget_sweep.png").exists()  # one budget: no sweep
     rows = json.loads((tmp_path / "summary.json").read_text())["problems"]
     assert {(r["problem"], r["solver"]) for r in rows} == \
         {(p, s) for p in SMALL for s in ("ipopt", "pbil")}
+    # a budget sweep, half of it records of an older version (no seconds): the sweep section,
+    # the untimed runs said and left out of the seconds, the targets over every scale
+    old = [{**{k: v for k, v in r.items() if k != "cpu_time_s"}, "budget_scale": 0.5,
+            "trace": [p[:2] for p in r["trace"]]} for r in recs]
+    new = [{**r, "budget_scale": 1.0} for r in recs]
+    out2 = tmp_path / "sweep"
+    paths = write_report(old + new, out2)
+    md = paths["markdown"].read_text()
+    assert f"{len(old)} of {len(old) + len(new)} runs have no CPU seconds" in md
+    assert "## Budget sweep" in md and "scale 0.5: success 1 %" in md and "scale 1: " in md
+    assert "tables and figures below are at budget scale 1," in md
+    assert (out2 / "figures" / "budget_sweep.png").stat().st_size > 5000
+    summ = json.loads((out2 / "summary.json").read_text())
+    sw = {(r["family"], r["solver"], r["budget_scale"]): r for r in summ["budget_sweep"]}
+    assert sw[("sof", "pbil", 0.5)]["ert_s"] is None and sw[("sof", "pbil", 0.5)]["untimed"] == 3
+    assert sw[("sof", "pbil", 1.0)]["untimed"] == 0
+    assert summ["budget_scale"] == 1.0
 
 
 # ----------------------------------------------------------------------------------------------

@@ -49,6 +49,12 @@ def _fmt(v, digits=4):
     return f"{v:.{digits}g}"
 
 
+def _secs(v):
+    """Seconds with their unit where finite ("inf" and "-" alone)."""
+    t = _fmt(v, 3)
+    return t + " s" if v is not None and math.isfinite(float(v)) else t
+
+
 def _pct(v):
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.0f} %"
 
@@ -165,22 +171,40 @@ def _title(fig, text, legend=False):
     fig.suptitle("\n".join(lines), fontsize=9)  # the figure's constrained layout places it
 
 
-def _problem_panels(plt, recs, height):
+def _title_height(n_problems, text) -> float:
+    """Inches the wrapped `_title` of a figure of ``n_problems`` panels takes."""
+    import textwrap
+
+    w = 4.6 * _grid(n_problems)[1]
+    return 0.17 * len(textwrap.wrap(text, width=max(40, int(w * 11.5))))
+
+
+def _problem_panels(plt, recs, height, extra=0.0):
     """One panel per problem of a family: (runs by problem and solver, figure, axes, and per
-    problem (axis, name, every run of it))."""
+    problem (axis, name, every run of it)); ``extra``: inches added (a legend, a title)."""
     g = M.group(recs)
     rows, cols = _grid(len(g))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, height * rows), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, height * rows + extra),
+                             squeeze=False, layout="constrained")
     panels = [(ax, prob, [r for rs in g[prob].values() for r in rs])
               for ax, prob in zip(axes.flat, g)]
     return g, fig, axes, panels
 
 
-def _fig_objectives(plt, fam, recs, refs, path, solvers):
-    g, fig, axes, panels = _problem_panels(plt, recs, 3.7)
+def _legend_cols(n_labels, n_cols):
+    return min(n_labels, {1: 2, 2: 3}.get(n_cols, 4))
+
+
+def _fig_objectives(plt, fam, recs, refs, path, solvers, fstars=None):
+    title = (f"{FAMILY_TITLES.get(fam, fam)}: final objective per run relative to the best "
+             "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
+             + ("dash-dot: thesis designs; " if fam == "thesis" else "")
+             + "solid: the verified lower bound for any controller, where positive; "
+             + "n/N under each solver: feasible runs / runs; infeasible runs are not drawn)")
+    g, fig, axes, panels = _problem_panels(plt, recs, 3.7,
+                                           extra=_title_height(len(M.group(recs)), title))
     for ax, prob, allruns in panels:
-        fstar, src = M.best_known(allruns)
+        fstar, src = (fstars or {}).get(prob) or M.best_known(allruns)
         rel = math.isfinite(fstar) and fstar > 0
         top = 1.0
         plotted = []
@@ -220,6 +244,10 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
                         ha="right", va="top")
                 continue
             ok = ref.get("meets_floor")
+            if rel and yv < 0.98:  # a thesis design below every run: said, not drawn
+                notes.append(f"thesis {ref['name']} at {yv:.3g} f*"
+                             + ("" if ok in (None, True) else " (below floor)"))
+                continue
             ax.axhline(yv, color="0.2", ls="-.", lw=0.9, zorder=2)
             ax.text(-0.45, yv, f"thesis {ref['name']}" + ("" if ok in (None, True) else
                                                          " (below floor)"),
@@ -249,65 +277,122 @@ def _fig_objectives(plt, fam, recs, refs, path, solvers):
         ax.grid(True, axis="y", which="both", alpha=0.25)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
-    _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: final objective per run relative to the best "
-           "known f* (dots: seeds; bar: median; dotted / dashed: the 1 % and 5 % targets; "
-           + ("dash-dot: thesis designs; " if fam == "thesis" else "")
-           + "solid: the verified lower bound for any controller, where positive; "
-           + "n/N under each solver: feasible runs / runs; infeasible runs are not drawn)")
+    _title(fig, title)
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
-def _fig_ecdf(plt, fam, recs, path, solvers):
-    g, fig, axes, panels = _problem_panels(plt, recs, 3.4)
+def _seconds_range(runs):
+    """(lo, hi) CPU seconds for a seconds axis over the timed ``runs`` (None: none timed)."""
+    tr = [r for r in runs if M.timed(r)]
+    if not tr:
+        return None
+    hi = max(max(M.used_seconds(r) for r in tr), 1e-3)
+    pts = [p[2] for r in tr for p in r.get("trace") or [] if p[2] > 0]
+    lo = min(pts) if pts else hi / 1e3
+    lo = min(lo, hi / 10)
+    return 10 ** math.floor(math.log10(lo)), hi * 1.05
+
+
+def _fig_ecdf(plt, fam, recs, path, solvers, currency="evaluations", fstars=None):
+    n_leg = len(solvers)
+    n_probs = len(M.group(recs))
+    ncol = _legend_cols(n_leg, _grid(n_probs)[1])
+    what = ("evaluations (dotted: budget)" if currency == "evaluations" else
+            "CPU seconds of one worker (time.process_time of the run; dot: the solver's "
+            "median run time, its budget spent)")
+    title = (f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDFs over {what}, targets "
+             f"f* (1 + eps) for eps in {', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)}")
+    g, fig, axes, panels = _problem_panels(plt, recs, 3.4,
+                                           extra=0.25 * math.ceil(n_leg / ncol) + 0.3
+                                           + _title_height(n_probs, title))
     for ax, prob, allruns in panels:
-        fstar, _ = M.best_known(allruns)
+        fstar = ((fstars or {}).get(prob) or M.best_known(allruns))[0]
         tg = [M.target(fstar, e) for e in M.ECDF_PRECISIONS]
-        budget = max(int(r.get("budget") or 1) for r in allruns)
-        x = np.logspace(0, math.log10(budget), 200)
+        if currency == "evaluations":
+            budget = max(int(r.get("budget") or 1) for r in allruns)
+            x = np.logspace(0, math.log10(max(budget, 2)), 200)
+            ax.axvline(budget, color="0.5", ls=":", lw=0.8)
+            ax.set_xlabel("evaluations", fontsize=8)
+        else:
+            rng = _seconds_range(allruns)
+            ax.set_xlabel("CPU seconds", fontsize=8)
+            if rng is None:
+                ax.text(0.5, 0.5, "no run has seconds\n(records of an older version)",
+                        ha="center", va="center", fontsize=8, transform=ax.transAxes)
+                x = None
+            else:
+                x = np.logspace(math.log10(rng[0]), math.log10(rng[1]), 200)
         for s in solvers:
             runs = g[prob].get(s, [])
-            if runs:
-                ax.step(x, M.ecdf(runs, tg, x), where="post", color=COLORS.get(s, "k"),
-                        label=s, lw=1.4)
-        ax.axvline(budget, color="0.5", ls=":", lw=0.8)
-        ax.set_xscale("log")
+            if runs and x is not None:
+                y = M.ecdf(runs, tg, x, currency=currency)
+                if not np.all(np.isnan(y)):
+                    ax.step(x, y, where="post", color=COLORS.get(s, "k"), label=s, lw=1.4)
+                    if currency == "seconds":  # where the solver's budget ends, in seconds
+                        end = float(np.median([M.used_seconds(r) for r in runs
+                                               if M.timed(r)]))
+                        ax.plot([end], [float(np.interp(end, x, y))], "o", ms=4,
+                                color=COLORS.get(s, "k"))
+        if x is not None:
+            ax.set_xscale("log")
         ax.set_ylim(-0.02, 1.02)
         ax.set_title(prob, fontsize=9)
-        ax.set_xlabel("evaluations", fontsize=8)
         ax.set_ylabel("fraction of (run, target)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.25)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, [LABELS.get(s, s) for s in labels], loc="outside lower center",
-               ncol=min(len(labels), 2 if axes.shape[1] == 1 else (3 if axes.shape[1] == 2 else 5)), fontsize=8)
-    _title(fig, f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDFs, targets f* (1 + eps) for eps in "
-           f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)} (dotted: budget)", legend=True)
+    handles, labels = [], []
+    for ax, _, _ in panels:  # every solver drawn on some panel, once
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    order = sorted(range(len(labels)), key=lambda i: solvers.index(labels[i])
+                   if labels[i] in solvers else 99)
+    if handles:
+        fig.legend([handles[i] for i in order], [LABELS.get(labels[i], labels[i]) for i in order],
+                   loc="outside lower center", ncol=_legend_cols(len(labels), axes.shape[1]),
+                   fontsize=8)
+    _title(fig, title, legend=True)
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
-def _fig_family_ecdf(plt, fams, path, solvers):
+def _fig_family_ecdf(plt, fams, path, solvers, currency="evaluations", fstars=None):
     n = len(fams)
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 3.6), squeeze=False,
+    fig, axes = plt.subplots(1, n, figsize=(max(4.6 * n, 7.0), 4.0), squeeze=False,
                              layout="constrained")
-    x = np.logspace(-3, 0, 200)
+    if currency == "evaluations":
+        x = np.logspace(-3, 0, 200)
     for ax, (fam, recs) in zip(axes.flat, fams.items()):
         g = M.group(recs)
+        if currency == "seconds":
+            rng = _seconds_range(recs)
+            if rng is None:
+                ax.text(0.5, 0.5, "no run has seconds\n(records of an older version)",
+                        ha="center", va="center", fontsize=8, transform=ax.transAxes)
+                ax.set_title(f"{FAMILY_TITLES.get(fam, fam)}\n({len(g)} problems)", fontsize=9)
+                continue
+            x = np.logspace(math.log10(rng[0]), math.log10(rng[1]), 200)
         for s in solvers:
             curve = np.zeros_like(x)
             pairs = 0
-            for by in g.values():
+            for prob, by in g.items():
                 runs = by.get(s, [])
+                if currency == "seconds":
+                    runs = [r for r in runs if M.timed(r)]
                 if not runs:
                     continue
                 allruns = [r for rs in by.values() for r in rs]
-                fstar, _ = M.best_known(allruns)
+                fstar = ((fstars or {}).get(prob) or M.best_known(allruns))[0]
                 tg = [M.target(fstar, e) for e in M.ECDF_PRECISIONS]
                 k = len(runs) * len(tg)
-                curve += k * M.ecdf(runs, tg, x, scale=[r.get("budget") or 1 for r in runs])
+                if currency == "evaluations":
+                    curve += k * M.ecdf(runs, tg, x, scale=[r.get("budget") or 1 for r in runs])
+                else:
+                    curve += k * M.ecdf(runs, tg, x, currency="seconds")
                 pairs += k
             if pairs:
                 ax.step(x, curve / pairs, where="post", color=COLORS.get(s, "k"),
@@ -315,20 +400,71 @@ def _fig_family_ecdf(plt, fams, path, solvers):
         ax.set_xscale("log")
         ax.set_ylim(-0.02, 1.02)
         ax.set_title(f"{FAMILY_TITLES.get(fam, fam)}\n({len(g)} problems)", fontsize=9)
-        ax.set_xlabel("evaluations / budget", fontsize=8)
+        ax.set_xlabel("evaluations / budget" if currency == "evaluations" else
+                      "CPU seconds (one worker)", fontsize=8)
         ax.set_ylabel("fraction of (problem, run, target)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.25)
-    axes.flat[0].legend(fontsize=7, loc="upper left")
-    _title(fig, "Runtime ECDFs aggregated over each family (targets f* (1 + eps), eps = "
-           f"{', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)})")
+    handles, labels = [], []
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", fontsize=7,
+                   ncol=min(len(labels), 4))
+    _title(fig, "Runtime ECDFs aggregated over each family, over "
+           + ("evaluations / budget" if currency == "evaluations" else
+              "CPU seconds of one worker")
+           + f" (targets f* (1 + eps), eps = {', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)})")
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _fig_sweep(plt, sweep_rows, fams, scales, path, solvers):
+    """Success at the 1 % target against the budget scale, one panel per family."""
+    n = len(fams)
+    fig, axes = plt.subplots(1, n, figsize=(max(4.6 * n, 7.0), 3.9), squeeze=False,
+                             layout="constrained")
+    xs = [sc for sc in scales if sc is not None]
+    for ax, fam in zip(axes.flat, fams):
+        for i, s in enumerate(solvers):
+            pts = [(r["budget_scale"], r["success"]) for r in sweep_rows
+                   if r["family"] == fam and r["solver"] == s and r["budget_scale"] is not None]
+            if pts:
+                pts.sort()
+                dodge = 1 + 0.025 * (i - (len(solvers) - 1) / 2)  # ties stay visible
+                ax.plot([p[0] * dodge for p in pts], [p[1] for p in pts], "o-",
+                        color=COLORS.get(s, "k"), label=LABELS.get(s, s), lw=1.4, ms=4)
+        ax.set_xscale("log")
+        ax.set_xticks(xs)
+        ax.set_xticklabels([f"{v:g}" for v in xs], fontsize=7)
+        ax.minorticks_off()
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(FAMILY_TITLES.get(fam, fam), fontsize=9)
+        ax.set_xlabel("budget scale (x the default budgets)", fontsize=8)
+        ax.set_ylabel("success at the 1 % target", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(True, which="both", alpha=0.25)
+    handles, labels = [], []
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", fontsize=7,
+                   ncol=min(len(labels), 4))
+    _title(fig, "Budget sweep: pooled success at the 1 % target (f* over every budget) per "
+           "family against the budget scale")
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
 
 
 def _fig_wall(plt, rows, path, solvers):
     probs = list(dict.fromkeys(r["problem"] for r in rows))
-    fig, ax = plt.subplots(figsize=(max(7.0, 0.5 * len(probs) + 3.5), 4.4), layout="constrained")
+    fig, ax = plt.subplots(figsize=(max(8.5, 0.5 * len(probs) + 3.5), 4.6), layout="constrained")
     w = 0.8 / max(1, len(solvers))
     for i, s in enumerate(solvers):
         v = [next((r["median_wall_s"] for r in rows if r["problem"] == p and r["solver"] == s),
@@ -339,9 +475,14 @@ def _fig_wall(plt, rows, path, solvers):
     ax.set_xticks(range(len(probs)))
     ax.set_xticklabels(probs, rotation=55, ha="right", fontsize=7)
     ax.set_ylabel("median wall time per run (s)", fontsize=8)
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
     fig.suptitle("Wall time per run at equal evaluation budgets (one core per run, shared "
                  "machine)", fontsize=9)
-    fig.legend(fontsize=7, loc="outside lower center", ncol=5)
+    fig.legend(fontsize=7, loc="outside lower center", ncol=4)
     ax.grid(True, axis="y", which="both", alpha=0.25)
     fig.savefig(path, dpi=110, format="png")
     plt.close(fig)
@@ -377,6 +518,57 @@ def write_report(records, out, *, references=None, planned: int | None = None,
             lock.release()
 
 
+def _scale_text(sc) -> str:
+    return "as planned" if sc is None else f"{sc:g}"
+
+
+def _labelled(records) -> list[dict]:
+    """Runs with a gain bound of their own are another problem: ``name [gains +-G]``."""
+    out = []
+    for r in records:
+        gb = r.get("gain_bound")
+        out.append(r if gb is None else {**r, "problem": f"{r['problem']} [gains +-{gb:g}]",
+                                         "base_problem": r["problem"]})
+    return out
+
+
+def _bounds_text(b) -> tuple[str, str]:
+    if not b:
+        return "-", "-"
+    lo, hi = b["lower"], b["upper"]
+    return ((_fmt(lo[0]) if lo[0] == lo[1] else f"{_fmt(lo[0])} .. {_fmt(lo[1])}"),
+            (_fmt(hi[0]) if hi[0] == hi[1] else f"{_fmt(hi[0])} .. {_fmt(hi[1])}"))
+
+
+def _budget_rows(P, records, solvers) -> list[dict]:
+    """Per problem: family, parameters, budgets (evaluations, one per budget scale), runs (and
+    runs per solver), gain bound, the parameter bounds summary (from the runs' records, else
+    from the problem built here)."""
+    out = []
+    by = defaultdict(list)
+    for r in records:
+        by[r["problem"]].append(r)
+    for prob, runs in by.items():
+        base = runs[0].get("base_problem", prob)
+        gb = runs[0].get("gain_bound")
+        b = next((r["bounds"] for r in runs if isinstance(r.get("bounds"), dict)), None)
+        if b is None:
+            try:
+                b = P.bounds_summary(P.build(base, gb))
+            except Exception:  # noqa: BLE001 - a problem that no longer builds: unknown
+                b = None
+        per = defaultdict(int)
+        for r in runs:
+            per[r["solver"]] += 1
+        budgets = sorted({int(r.get("budget") or 0) for r in runs})
+        out.append({"problem": prob, "family": runs[0].get("family", prob.split("/")[0]),
+                    "n_params": (b or {}).get("n_params") or runs[0].get("n_params"),
+                    "budgets": budgets, "runs": len(runs),
+                    "runs_per_solver": {s: per[s] for s in solvers if per[s]},
+                    "gain_bound": gb, "bounds": b})
+    return out
+
+
 def _write_report(plt, P, folder, records, references, planned, quick, notes, title, mark,
                   check_targets):
     import io
@@ -390,40 +582,67 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
             return pngs.setdefault(f"figures/{name}", io.BytesIO())
 
     figs = _Figs()
-    records = [r for r in records if r.get("status") != "error"] + \
+    records = _labelled([r for r in records if r.get("status") != "error"]) + \
         [r for r in records if r.get("status") == "error"]
     solvers = _solvers_in(records)
+    # a budget sweep: the targets (f*) over every budget; the main tables and figures at the
+    # default budgets (scale 1) where the sweep has them, else at its largest scale
+    scales = sorted({r.get("budget_scale") for r in records},
+                    key=lambda v: (v is None, v or 0))
+    numeric = [sc for sc in scales if sc is not None]
+    main = scales[0] if len(scales) == 1 else (1.0 if 1.0 in numeric else
+                                               (max(numeric) if numeric else None))
+    fstars = M.best_known_by_problem(records)
+    all_records = records
+    if len(scales) > 1:
+        records = [r for r in records if r.get("budget_scale") == main]
     fams = _families(records)
-    rows = M.summary_rows(records)
-    frows = M.family_rows(records, 0.01)
-    frows5 = {(r["family"], r["solver"]): r for r in M.family_rows(records, 0.05)}
+    rows = M.summary_rows(records, fstars=fstars)
+    frows = M.family_rows(records, 0.01, fstars=fstars)
+    frows5 = {(r["family"], r["solver"]): r for r in M.family_rows(records, 0.05, fstars=fstars)}
     if references is None:
         references = {}
-        for prob in dict.fromkeys(r["problem"] for r in records):
+        for prob, base in dict.fromkeys((r["problem"], r.get("base_problem", r["problem"]))
+                                        for r in all_records):
             try:
-                references[prob] = P.references(prob)
+                references[prob] = P.references(base)
             except Exception as exc:  # a reference that cannot be computed is reported
                 references[prob] = [{"kind": "error", "name": str(exc)}]
 
     doc = _Doc()
     doc.h(1, title)
-    n_probs = len({r["problem"] for r in records})
-    seeds = sorted({r["seed"] for r in records})
+    n_probs = len({r["problem"] for r in all_records})
+    seeds = sorted({r["seed"] for r in all_records})
     doc.p(f"Generated {_dt.datetime.now(_dt.timezone.utc):%Y-%m-%d %H:%M} UTC from "
-          f"{len(records)} runs: {n_probs} problems, solvers {', '.join(solvers)}, seeds "
-          f"{_seed_text(seeds)}." + (f" The sweep planned {planned} runs; "
-                                     f"{planned - len(records)} are not done yet (the sweep "
-                                     "resumes where it stopped)." if planned else "")
+          f"{len(all_records)} runs: {n_probs} problems, solvers {', '.join(solvers)}, seeds "
+          f"{_seed_text(seeds)}"
+          + (f", budget scales {', '.join(_scale_text(sc) for sc in scales)}"
+             if len(scales) > 1 or main is not None else "") + "."
+          + (f" The sweep planned {planned} runs; "
+             f"{planned - len(all_records)} are not done yet (the sweep "
+             "resumes where it stopped)." if planned else "")
           + (" This is a `--quick` smoke run: budgets and seeds are far too small for "
-             "conclusions." if quick else ""))
+             "conclusions." if quick else "")
+          + (f" A budget sweep: the tables and figures below are at budget scale "
+             f"{_scale_text(main)}, the section 'Budget sweep' compares the scales; the "
+             "targets (f*) are over every scale's runs." if len(scales) > 1 else ""))
+    n_untimed = M.untimed([r for r in all_records if r.get("status") != "error"])
+    if n_untimed:
+        doc.p(f"{n_untimed} of {len(all_records)} runs have no CPU seconds (records of an older "
+              "version: their trace has evaluations only): they are left out of the ECDFs over "
+              "seconds and of every ERT in seconds, and counted everywhere else.")
     doc.h(2, "How to read it")
-    doc.p("- Every solver gets the same budget of objective evaluations on a problem. One "
+    doc.p("- Every solver gets the same budget of objective evaluations on a problem (the budget "
+          "table below). One "
           "evaluation = the sampled objective and the constraints at one point: one row of a "
           "population (PBIL, CMA-ES, DE), one call of IPOPT's constraint function or of its "
           "Jacobian, or of every objective row (the active-set check at each IPOPT iterate); the "
           "epigraph objective and its gradient are free. A Jacobian thus counts "
-          "as one evaluation: at equal evaluations IPOPT gets its derivatives for nothing, and "
-          "the wall time shows what they cost.\n"
+          "as one evaluation: at equal evaluations IPOPT gets its derivatives for nothing; the "
+          "seconds show what they cost.\n"
+          "- Two currencies: evaluations, and CPU seconds of one worker (`time.process_time` of "
+          "the worker process from the run's start, one run per process; the problem's build is "
+          "not counted). Each trace point carries both, so every ECDF and ERT comes in both.\n"
           "- `ipopt`: seeded Sobol starts (not the problem's x0) one after another until the "
           "budget is spent (each start stopped before it passes what is left; a start that would "
           "overshoot is dropped). `pbil`: the thesis PBIL (the case's settings where the thesis "
@@ -434,34 +653,61 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
           "evaluation = one call of the exact oracle, with all its gradients); `pbil+bfgs`: "
           "`pbil+ipopt` with the BFGS polish. `cmaes` "
           "(IPOP restarts, seeded random start) and `de` (scipy): `evaluations=budget`.\n"
-          "- f* (best known) = the lowest objective over all solvers and seeds among runs whose "
+          "- f* (best known) = the lowest objective over all solvers, seeds and budgets among "
+          "runs whose "
           "design is **certified** (feasible, and the sampled objective agrees with the exact "
           "H-infinity norm); where no run is certified, the lowest feasible objective (the "
           "tables say which). Targets: f* (1 + 1 %) and f* (1 + 5 %).\n"
           "- success = the run's best feasible objective reaches the target within the budget; "
-          "ERT (COCO's aRT) = evaluations spent by all runs until success (or their whole "
-          "budget when they fail) / successes; inf when no run succeeds. The trace of a "
-          "population method has a point per evaluation; IPOPT's has one at the end of each "
-          "start (its iterates inside a start need not be feasible), so its ERT counts whole "
-          "starts, and `pbil+ipopt`'s polish counts as one block at its end.\n"
+          "ERT (COCO's aRT) = evaluations (or CPU seconds) spent by all runs until success (or "
+          "their whole budget when they fail) / successes; inf when no run succeeds. The trace "
+          "of a population method has a point per evaluation; IPOPT's and BFGS's have one at "
+          "the end of each start (their iterates inside a start need not be feasible), so their "
+          "ERT counts whole starts, and a hybrid's polish counts as one block at its end.\n"
           "- best / median / worst: the final objective over seeds, an infeasible run counting "
           "as inf.")
     for n in notes or []:
         doc.p(n)
 
+    brows = _budget_rows(P, all_records, solvers)
+    doc.h(2, "Budgets and parameter bounds")
+    btab = []
+    for b in brows:
+        lo, hi = _bounds_text(b["bounds"])
+        btab.append([b["problem"], b["family"], _fmt(b["n_params"]),
+                     " / ".join(str(v) for v in b["budgets"]), b["runs"],
+                     ", ".join(f"{s} {n}" for s, n in b["runs_per_solver"].items()),
+                     lo, hi])
+    doc.table(["problem", "family", "parameters", "budget (evaluations per run)", "runs",
+               "runs per solver", "lower bounds (min .. max)", "upper bounds (min .. max)"],
+              btab)
+    doc.p("Default budgets: a thesis case gets the thesis' own PBIL budget (population x "
+          "generations: 3M9B 3000, Eskom 6400, ch. 3 9000; SMIB 3000), a generated instance or "
+          f"COMPleib file {P.BUDGET_PER_PARAMETER} evaluations per parameter; `--budget-scale` "
+          "multiplies them (several budgets per problem: a budget sweep), `--budget` replaces "
+          "them. Bounds: every parameter is searched in [lower, upper]; the static gains of the "
+          "SOF instances keep `random_sof`'s own bound (max(10, ceil(5 max |K0|)) for its known "
+          f"stabilising gain K0) and COMPleib gains +-{P.COMPLEIB_GAIN_BOUND:g} unless "
+          "`--gain-bound G` sets +-G (a problem run with its own gain bound is listed as "
+          "`name [gains +-G]`); the thesis cases and power systems keep their own bounds. A "
+          "design on a bound is a hint that the bound, not the problem, limits it.")
+
     doc.h(2, "Headline: success rate and ERT at the 1 % target, per family and solver")
     doc.table(["family", "solver", "problems", "runs", "success 1 %", "ERT 1 % (evals)",
-               "ERT 1 % / budget", "solved problems", "success 5 %"],
+               "ERT 1 % (CPU s)", "ERT 1 % / budget", "solved problems", "success 5 %"],
               [[r["family"], r["solver"], r["problems"], r["runs"], _pct(r["success"]),
-                _fmt(r["ert"], 3), _fmt(r["ert_budget_fraction"], 2),
+                _fmt(r["ert"], 3), _fmt(r["ert_s"], 3), _fmt(r["ert_budget_fraction"], 2),
                 f"{r['solved_problems']}/{r['problems']}",
                 _pct(frows5[(r["family"], r["solver"])]["success"])]
                for r in sorted(frows, key=lambda r: (list(fams).index(r["family"])
                                                      if r["family"] in fams else 9,
                                                      solvers.index(r["solver"])))])
     doc.p("Pooled over the family's problems (each problem's own f* and budget): success = all "
-          "successful runs / all runs; ERT = all evaluations spent / all successes; ERT / budget "
-          "pools each run's evaluations divided by its problem's budget.")
+          "successful runs / all runs; ERT = all evaluations spent / all successes; ERT in CPU "
+          "seconds = all CPU seconds spent (to the success, or the whole run) / all successes, "
+          "over the runs that have seconds; ERT / budget pools each run's evaluations divided "
+          "by its problem's budget."
+          + (f" Budget scale {_scale_text(main)}." if len(scales) > 1 else ""))
     doc.h(2, "Who wins where (1 % target)")
     win = []
     for prob in dict.fromkeys(r["problem"] for r in rows):
@@ -471,16 +717,62 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
         a = rank[0]
         b = rank[1] if len(rank) > 1 else None
         win.append([prob, a["runs"], f"{a['solver']} ({_pct(a['success_0.01'])}, ERT "
-                    f"{_fmt(a['ert_0.01'], 3)})",
+                    f"{_fmt(a['ert_0.01'], 3)}, {_fmt(a['ert_s_0.01'], 3)} s)",
                     "-" if b is None else f"{b['solver']} ({_pct(b['success_0.01'])}, ERT "
-                    f"{_fmt(b['ert_0.01'], 3)})",
+                    f"{_fmt(b['ert_0.01'], 3)}, {_fmt(b['ert_s_0.01'], 3)} s)",
                     ", ".join(f"{r['solver']} {_pct(r['success_0.01'])}" for r in mine)])
-    doc.table(["problem", "runs per solver", "best (success, ERT)", "second", "all"], win)
-    doc.p("Ranked by success rate at the 1 % target, then ERT, then median objective.")
-    _fig_family_ecdf(plt, fams, figs / "ecdf_families.png", solvers)
+    doc.table(["problem", "runs per solver", "best (success, ERT evals, ERT s)", "second",
+               "all"], win)
+    doc.p("Ranked by success rate at the 1 % target, then ERT in evaluations, then median "
+          "objective.")
+    _fig_family_ecdf(plt, fams, figs / "ecdf_families.png", solvers, fstars=fstars)
     doc.img("figures/ecdf_families.png", "Runtime ECDFs aggregated over each family: the "
             "fraction of (problem, run, target) triples reached against the fraction of the "
             "budget spent (log scale); higher and further left is better.")
+    _fig_family_ecdf(plt, fams, figs / "ecdf_families_seconds.png", solvers,
+                     currency="seconds", fstars=fstars)
+    doc.img("figures/ecdf_families_seconds.png", "Runtime ECDFs aggregated over each family "
+            "against CPU seconds of one worker (log scale): what a user waits for; higher and "
+            "further left is better.")
+
+    sweep_rows = []
+    if len(scales) > 1:
+        doc.h(2, "Budget sweep: how the ranking changes with the budget")
+        for sc in scales:
+            at = [r for r in all_records if r.get("budget_scale") == sc]
+            for fr in M.family_rows(at, 0.01, fstars=fstars):
+                sweep_rows.append({**fr, "budget_scale": sc})
+        fam_order = list(_families(all_records))
+        tab, ranks = [], []
+        cell = {(r["family"], r["solver"], r["budget_scale"]): r for r in sweep_rows}
+        for fam in fam_order:
+            for s in solvers:
+                got = [cell.get((fam, s, sc)) for sc in scales]
+                if not any(got):
+                    continue
+                tab.append([fam, s] + ["-" if r is None else
+                                       f"{_pct(r['success'])}, {_fmt(r['ert'], 3)}, "
+                                       f"{_secs(r['ert_s'])} ({r['runs']})" for r in got])
+            for sc in scales:
+                here = [r for r in sweep_rows if r["family"] == fam and r["budget_scale"] == sc]
+                if not here:
+                    continue
+                won = sorted((r for r in here if r["success"]),
+                             key=lambda r: (-r["success"], r["ert_s"]
+                                            if not math.isnan(r["ert_s"]) else r["ert"]))
+                none = [r["solver"] for r in sorted(here, key=lambda r: solvers.index(r["solver"]))
+                        if not r["success"]]
+                ranks.append([fam, _scale_text(sc),
+                              " > ".join(f"{r['solver']} ({_pct(r['success'])}, "
+                                         f"{_secs(r['ert_s'])})" for r in won) or "-",
+                              ", ".join(none) or "-"])
+        doc.table(["family", "solver"] + [f"scale {_scale_text(sc)}: success 1 %, ERT evals, "
+                                          "ERT CPU s (runs)" for sc in scales], tab)
+        doc.table(["family", "budget scale", "ranking (success at 1 %, then ERT in CPU s)",
+                   "no success"], ranks)
+        _fig_sweep(plt, sweep_rows, fam_order, scales, figs / "budget_sweep.png", solvers)
+        doc.img("figures/budget_sweep.png", "Pooled success at the 1 % target per family "
+                "against the budget scale (the same targets at every scale).")
 
     for fam, recs in fams.items():
         doc.h(2, FAMILY_TITLES.get(fam, fam))
@@ -490,11 +782,12 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
             table.append([r["problem"], r["solver"], r["runs"], _pct(r["feasible_rate"]),
                           _pct(r["certified_rate"]), _fmt(r["best"]), _fmt(r["median"]),
                           _fmt(r["worst"]), _pct(r["success_0.01"]), _fmt(r["ert_0.01"], 3),
-                          _pct(r["success_0.05"]), _fmt(r["ert_0.05"], 3),
+                          _fmt(r["ert_s_0.01"], 3), _pct(r["success_0.05"]),
+                          _fmt(r["ert_0.05"], 3), _fmt(r["median_cpu_s"], 3),
                           _fmt(r["median_wall_s"], 3)])
         doc.table(["problem", "solver", "runs", "feasible", "certified", "best", "median",
-                   "worst", "success 1 %", "ERT 1 %", "success 5 %", "ERT 5 %",
-                   "wall s (median)"], table)
+                   "worst", "success 1 %", "ERT 1 %", "ERT 1 % (s)", "success 5 %", "ERT 5 %",
+                   "CPU s (median)", "wall s (median)"], table)
         probs = list(dict.fromkeys(r["problem"] for r in frows_p))
         info = []
         for prob in probs:
@@ -511,18 +804,24 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
         doc.table(["problem", "parameters", "budget", "f*", "f* from", "reference designs "
                    "(objective on the variant's grid)"], info)
         ftag = fam.replace("/", "_")
-        _fig_objectives(plt, fam, recs, references, figs / f"objectives_{ftag}.png", solvers)
+        _fig_objectives(plt, fam, recs, references, figs / f"objectives_{ftag}.png", solvers,
+                        fstars=fstars)
         doc.img(f"figures/objectives_{ftag}.png",
                 f"{FAMILY_TITLES.get(fam, fam)}: final objective of every run relative to f*.")
-        _fig_ecdf(plt, fam, recs, figs / f"ecdf_{ftag}.png", solvers)
+        _fig_ecdf(plt, fam, recs, figs / f"ecdf_{ftag}.png", solvers, fstars=fstars)
         doc.img(f"figures/ecdf_{ftag}.png",
                 f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDF per problem (fraction of (run, "
                 "target) pairs reached against evaluations, log scale).")
+        _fig_ecdf(plt, fam, recs, figs / f"ecdf_seconds_{ftag}.png", solvers,
+                  currency="seconds", fstars=fstars)
+        doc.img(f"figures/ecdf_seconds_{ftag}.png",
+                f"{FAMILY_TITLES.get(fam, fam)}: runtime ECDF per problem against CPU seconds "
+                "of one worker (log scale).")
 
     doc.h(2, "Wall time")
     _fig_wall(plt, rows, figs / "wall_time.png", solvers)
     doc.img("figures/wall_time.png", "Median wall time per run at equal evaluation budgets.")
-    errs = [r for r in records if r.get("status") == "error"]
+    errs = [r for r in all_records if r.get("status") == "error"]
     if errs:
         doc.h(2, "Runs that failed")
         doc.table(["problem", "solver", "seed", "error"],
@@ -532,6 +831,8 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
     md = mark + "\n" + doc.markdown()
     page = doc.html(pngs, title).replace("<!DOCTYPE html>", "<!DOCTYPE html>" + mark, 1)
     summary = json.dumps({"problems": _clean(rows), "families": _clean(frows),
+                          "budget_scale": main, "budget_sweep": _clean(sweep_rows),
+                          "budgets": _clean(brows), "untimed_runs": n_untimed,
                           "references": _clean(references)}, indent=1)
     with folder.sub("figures") as fdir:
         for name, buf in pngs.items():
@@ -541,7 +842,7 @@ def _write_report(plt, P, folder, records, references, planned, quick, notes, ti
     folder.write("summary.json", summary)
     return {"markdown": out / "report.md", "html": out / "report.html",
             "figures": sorted(str(out / n) for n in pngs), "rows": rows,
-            "family_rows": frows}
+            "family_rows": frows, "budget_rows": brows, "sweep_rows": sweep_rows}
 
 
 def _clean(o):
