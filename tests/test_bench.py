@@ -101,16 +101,34 @@ def test_store_rejects_a_corrupt_middle_line(tmp_path):
         st.load()
 
 
+def _deterministic_rows(records):
+    """The family table without its seconds (CPU seconds differ from run to run)."""
+    return [{k: v for k, v in r.items() if k != "ert_s"} for r in M.family_rows(records)]
+
+
 @pytest.mark.slow
-def test_dask_runner_equals_local(tmp_path, small_tasks, uninterrupted):
+def test_dask_runner_equals_local(tmp_path):
+    """A small budget sweep (two scales; gradient and population solvers) gives the same
+    table run locally with 1 and with 2 worker processes and on a Dask LocalCluster of 2 worker
+    processes with one thread each (as `dask worker ADDRESS --nworkers 2 --nthreads 1` runs
+    them); about 12 s, most of it the Dask workers' start and imports."""
     distributed = pytest.importorskip("distributed")
-    _, full = uninterrupted
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+    tasks = plan(SMALL, "ipopt,bfgs,pbil,cmaes", 1, budget_scale=[0.01, 0.02])
+    assert len(tasks) == 2 * 4 * 2 and {t["budget"] for t in tasks} == {10, 20, 30, 60}
+    one = sweep(tasks, tmp_path / "local1", workers=1, progress=False)
+    two = sweep(tasks, tmp_path / "local2", workers=2, progress=False)
+    assert len(one) == len(tasks) and table(two) == table(one)
+    assert len({r["host_pid"] for r in two}) == 2  # two worker processes ran them
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
-        recs = sweep(small_tasks, tmp_path, scheduler=client, progress=False)
-    assert table(recs) == table(full)
-    assert table(RunStore(tmp_path / "runs.jsonl").load()) == table(full)
+        recs = sweep(tasks, tmp_path / "dask", scheduler=client, progress=False)
+    assert len({r["host_pid"] for r in recs}) == 2 and \
+        not {r["host_pid"] for r in recs} & {r["host_pid"] for r in one + two}
+    assert table(recs) == table(one)
+    assert table(RunStore(tmp_path / "dask" / "runs.jsonl").load()) == table(one)
+    assert _deterministic_rows(recs) == _deterministic_rows(one) == _deterministic_rows(two)
+    assert all(M.timed(r) for r in recs + two)  # seconds recorded (not compared: they vary)
 
 
 # ----------------------------------------------------------------------------------------------
