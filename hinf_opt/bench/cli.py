@@ -261,8 +261,11 @@ def run(args) -> int:
             if not args.no_report:
                 from .report import write_report
 
+                default_run = not args.quick and all(
+                    getattr(args, k) is None for k in ("problems", "solvers", "budget",
+                                                       "budget_scale", "gain_bound"))
                 paths = write_report(records, folder, quick=args.quick, planned=len(tasks),
-                                     notes=None if args.quick else [FULL_RUN_NOTES])
+                                     notes=[FULL_RUN_NOTES] if default_run else None)
                 _say(f"report: {paths['markdown']} and {paths['html']}")
         finally:
             lock.release()
