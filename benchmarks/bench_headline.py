@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """Put the benchmark report's headline table (per family and solver: success rate and ERT at
-the 1 % target) into README.md between the bench-headline markers.
+the 1 % target, in evaluations and, for runs that have them, in CPU seconds) into README.md
+between the bench-headline markers.
 
     python benchmarks/bench_headline.py [--runs benchmarks/results/full/runs.jsonl] [--readme README.md]
 """
@@ -19,12 +20,16 @@ def table(records) -> str:
     seeds = {}
     for r in records:
         seeds.setdefault(r["family"], set()).add(r["seed"])
-    lines = ["| family | solver | problems | runs | success at 1 % | ERT at 1 % (evaluations) |",
-             "|---|---|---|---|---|---|"]
+    secs = M.untimed(records) < len(records)  # runs with CPU seconds: their ERT too
+    lines = ["| family | solver | problems | runs | success at 1 % | ERT at 1 % (evaluations) |"
+             + (" ERT at 1 % (CPU s) |" if secs else ""),
+             "|---|---|---|---|---|---|" + ("---|" if secs else "")]
     for r in rows:
         ert = "inf" if math.isinf(r["ert"]) else f"{r['ert']:.3g}"
+        ert_s = "-" if math.isnan(r["ert_s"]) else (
+            "inf" if math.isinf(r["ert_s"]) else f"{r['ert_s']:.3g}")
         lines.append(f"| {r['family']} | {r['solver']} | {r['problems']} | {r['runs']} | "
-                     f"{100 * r['success']:.0f} % | {ert} |")
+                     f"{100 * r['success']:.0f} % | {ert} |" + (f" {ert_s} |" if secs else ""))
     return "\n".join(lines)
 
 
