@@ -31,7 +31,8 @@ solver on it, at the thesis' scale:
   whose thesis design is SQP's, gets 3000 (30 x 100, as 3M9B);
 - a generated instance and a COMPleib file: ``BUDGET_PER_PARAMETER`` (500) x the number of
   parameters (SOF and COMPleib: inputs x outputs gains; power: 5 per machine, one two-stage
-  lead-lag PSS each).
+  lead-lag PSS each); a COMPleib file that cannot be read gets `COMPLEIB_UNREADABLE_BUDGET`
+  (its runs fail, each a record saying why).
 
 ``--budget-scale`` multiplies these, ``--budget`` replaces them.
 """
@@ -133,11 +134,20 @@ def _thesis(name: str, case, variant: str, tier: int) -> BenchProblem:
     return BenchProblem(name, "thesis", _thesis_budget(pb), tier, pb)
 
 
+#: the budget of a COMPleib file that cannot be read (its runs fail and say why)
+COMPLEIB_UNREADABLE_BUDGET = 1000
+
+
 @functools.lru_cache(maxsize=64)
-def _compleib_params(path: str, mtime_ns: int, size: int) -> int:
+def _compleib_params(path: str, mtime_ns: int, size: int) -> int | None:
+    """The number of gains of a COMPleib file (None when it cannot be read: a bad file is a
+    failed run, not a failed plan)."""
     from ..loaders import load_compleib
 
-    gp = load_compleib(path, data=_read_compleib(path))
+    try:
+        gp = load_compleib(path, data=_read_compleib(path))
+    except Exception:  # noqa: BLE001 - the run reports it (run_task builds the problem)
+        return None
     return len(gp.controls) * len(gp.measurements)
 
 
@@ -178,8 +188,10 @@ def get(name: str) -> BenchProblem:
                 f"'{path}' is not a regular file" if os.path.exists(path) else
                 f"no such file '{path}'"))
         st = os.stat(path)
-        return _generated(name, "compleib", _compleib_params(path, st.st_mtime_ns, st.st_size),
-                          1)
+        n = _compleib_params(path, st.st_mtime_ns, st.st_size)
+        if n is None:
+            return BenchProblem(name, "compleib", COMPLEIB_UNREADABLE_BUDGET, 1)
+        return _generated(name, "compleib", n, 1)
     raise ModelError(f"unknown benchmark problem '{name}': expected a family ({', '.join(FAMILIES)}"
                      f", compleib:<path or dir>), a thesis case/variant ({', '.join(THESIS)}), "
                      "sof/n<states>m<inputs>p<outputs>/s<seed> or power/m<machines>/s<seed>")
