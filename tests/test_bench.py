@@ -11,14 +11,14 @@ import pytest
 import hinf_opt as ho
 from hinf_opt.bench import metrics as M
 from hinf_opt.bench import problems as P
-from hinf_opt.bench.runner import TABLE_FIELDS, RunStore, plan, sweep, task_key
+from hinf_opt.bench.runner import RunStore, plan, sweep, table_view, task_key
 
 SMALL = ["smib/thesis", "sof/n4m2p1/s1"]
 
 
 def table(records):
     """The comparable part of the records (no timings), keyed and sorted."""
-    return sorted((task_key(r), json.dumps({k: r.get(k) for k in TABLE_FIELDS}, sort_keys=True))
+    return sorted((task_key(r), json.dumps(table_view(r), sort_keys=True))
                   for r in records)
 
 
@@ -49,6 +49,13 @@ def test_plan_orders_tiers_then_seeds():
     assert [(t["tier"], t["seed"]) for t in sched] == [(0, 0), (2, 0), (0, 1), (2, 1)]
     with pytest.raises(ValueError, match="TIER:FIRST-LAST"):
         plan(SMALL, "pbil", 1, schedule="zero")
+    # a budget sweep: every task at each scale, its scale recorded; --budget is unscaled
+    sw = plan(["smib/thesis"], "pbil", 1, budget_scale=[0.1, 1, 10])
+    assert [(t["budget"], t["budget_scale"]) for t in sw] == \
+        [(300, 0.1), (3000, 1.0), (30000, 10.0)]
+    assert [t["budget_scale"] for t in plan(["smib/thesis"], "pbil", 1, budget=50)] == [None]
+    with pytest.raises(ValueError, match="budget scale"):
+        plan(SMALL, "pbil", 1, budget_scale=[1, -2])
 
 
 def test_resumed_sweep_equals_uninterrupted(tmp_path, small_tasks, uninterrupted):
@@ -59,8 +66,10 @@ def test_resumed_sweep_equals_uninterrupted(tmp_path, small_tasks, uninterrupted
                   "wall_time_s", "certified", "hinf_exact", "trace"):
             assert k in r
         assert r["evaluations"] <= r["budget"] == 40
-        ev = [e for e, _ in r["trace"]]
-        fs = [f for _, f in r["trace"]]
+        ev = [p[0] for p in r["trace"]]
+        fs = [p[1] for p in r["trace"]]
+        secs = [p[2] for p in r["trace"]]  # CPU seconds since the run started, in order
+        assert secs == sorted(secs) and all(0 <= t <= r["cpu_time_s"] for t in secs)
         assert ev == sorted(ev) and fs == sorted(fs, reverse=True)
         if r["feasible"]:  # the run's design is its trace's best
             assert fs and min(fs) <= r["objective"] * (1 + 1e-9)
@@ -92,16 +101,34 @@ def test_store_rejects_a_corrupt_middle_line(tmp_path):
         st.load()
 
 
+def _deterministic_rows(records):
+    """The family table without its seconds (CPU seconds differ from run to run)."""
+    return [{k: v for k, v in r.items() if k != "ert_s"} for r in M.family_rows(records)]
+
+
 @pytest.mark.slow
-def test_dask_runner_equals_local(tmp_path, small_tasks, uninterrupted):
+def test_dask_runner_equals_local(tmp_path):
+    """A small budget sweep (two scales; gradient and population solvers) gives the same
+    table run locally with 1 and with 2 worker processes and on a Dask LocalCluster of 2 worker
+    processes with one thread each (as `dask worker ADDRESS --nworkers 2 --nthreads 1` runs
+    them); about 12 s, most of it the Dask workers' start and imports."""
     distributed = pytest.importorskip("distributed")
-    _, full = uninterrupted
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+    tasks = plan(SMALL, "ipopt,bfgs,pbil,cmaes", 1, budget_scale=[0.01, 0.02])
+    assert len(tasks) == 2 * 4 * 2 and {t["budget"] for t in tasks} == {10, 20, 30, 60}
+    one = sweep(tasks, tmp_path / "local1", workers=1, progress=False)
+    two = sweep(tasks, tmp_path / "local2", workers=2, progress=False)
+    assert len(one) == len(tasks) and table(two) == table(one)
+    assert len({r["host_pid"] for r in two}) == 2  # two worker processes ran them
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster, \
             distributed.Client(cluster) as client:
-        recs = sweep(small_tasks, tmp_path, scheduler=client, progress=False)
-    assert table(recs) == table(full)
-    assert table(RunStore(tmp_path / "runs.jsonl").load()) == table(full)
+        recs = sweep(tasks, tmp_path / "dask", scheduler=client, progress=False)
+    assert len({r["host_pid"] for r in recs}) == 2 and \
+        not {r["host_pid"] for r in recs} & {r["host_pid"] for r in one + two}
+    assert table(recs) == table(one)
+    assert table(RunStore(tmp_path / "dask" / "runs.jsonl").load()) == table(one)
+    assert _deterministic_rows(recs) == _deterministic_rows(one) == _deterministic_rows(two)
+    assert all(M.timed(r) for r in recs + two)  # seconds recorded (not compared: they vary)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -145,15 +172,52 @@ def test_metrics_by_hand():
     assert fam["a"]["ert_budget_fraction"] == pytest.approx(2.4)
 
 
+def test_seconds_metrics_by_hand():
+    """ERT and ECDF in CPU seconds; a record of an older version (pairs, no cpu_time_s) loads,
+    counts in evaluations and is left out of the seconds."""
+    from hinf_opt.bench.runner import _parse_line
+
+    a0 = dict(_rec("a", 0, [[10, 2.0, 0.5], [40, 1.0, 2.0]], 100), cpu_time_s=5.0)
+    a1 = dict(_rec("a", 1, [[5, 1.5, 0.1], [90, 1.04, 3.0]], 100), cpu_time_s=4.0)
+    old = _rec("a", 2, [[20, 1.0]], 100)  # no seconds
+    assert [M.timed(r) for r in (a0, a1, old)] == [True, True, False]
+    for r in (a0, a1, old, dict(a0, trace=[[10, 2.0, None]])):  # null seconds: unknown
+        assert _parse_line(json.dumps(r).encode())[0] == r
+    assert not M.timed(dict(a0, trace=[[10, 2.0, None]]))
+    runs = [a0, a1, old]
+    assert M.success_ert(runs, 1.01) == (pytest.approx(2 / 3), (40 + 100 + 20) / 2, 2)
+    # seconds at 1 %: a0 at 2.0 s, a1 fails after 4.0 s; the old run is left out
+    assert M.ert_seconds(runs, 1.01) == (6.0, 2)
+    assert M.ert_seconds(runs, 1.05) == (2.5, 2)  # (2.0 + 3.0) / 2
+    assert M.ert_seconds(runs, 0.5) == (math.inf, 2)
+    assert math.isnan(M.ert_seconds([old], 1.01)[0])
+    np.testing.assert_allclose(M.ecdf(runs, [1.01, 1.05], [1.9, 2.0, 3.0], currency="seconds"),
+                               [0, 2 / 4, 3 / 4])
+    fam = M.family_rows(runs, 0.01)[0]
+    assert fam["ert_s"] == 6.0 and fam["untimed"] == 1 and fam["ert"] == 80.0
+    row = M.summary_rows(runs)[0]
+    assert row["ert_s_0.01"] == 6.0 and row["untimed"] == 1 and row["median_cpu_s"] == 4.5
+    # an f* given from outside (e.g. over every budget of a sweep) sets the targets
+    assert M.summary_rows(runs, fstars={"p": (1.5, "certified")})[0]["success_0.01"] == 1.0
+
+
 # ----------------------------------------------------------------------------------------------
 def test_problem_names_and_families():
     assert [p.name for p in P.resolve("thesis")] == P.THESIS
     assert [p.name for p in P.resolve("smib")] == ["smib/thesis", "smib/well_posed"]
     assert [p.name for p in P.resolve("sof,sof/n4m2p1/s1")] == P.SOF  # each once
     bp = P.get("sof/n9m2p3/s11")
-    assert bp.family == "sof" and bp.budget > 0
+    assert bp.family == "sof" and bp.n_params == 6
     prob = P.build("sof/n9m2p3/s11")
     assert prob.n_params == 6 and prob.name == "sof/n9m2p3/s11"
+    assert bp.budget == P.BUDGET_PER_PARAMETER * prob.n_params == 3000  # the stated rule
+    # the thesis' own PBIL budgets (population x generations of the thesis scripts)
+    assert {n: P.get(n).budget for n in ("smib/thesis", "wscc_3m9b/constrained",
+                                         "eskom_2pss/well_posed", "eskom_pss_gov/thesis",
+                                         "ch3_siso/thesis")} == \
+        {"smib/thesis": 3000, "wscc_3m9b/constrained": 3000, "eskom_2pss/well_posed": 6400,
+         "eskom_pss_gov/thesis": 6400, "ch3_siso/thesis": 9000}
+    assert P.get("power/m3/s2").n_params == 15 and P.get("power/m3/s2").budget == 7500
     assert P.get("power/m3/s2").family == "power"
     with pytest.raises(ho.ModelError, match="sof/n<states>"):
         P.get("sof/12")
@@ -220,6 +284,40 @@ def test_compleib_source(tmp_path):
     ev = prob.evaluate(theta)
     assert ev.feasible
     np.testing.assert_allclose(ev.objective, want, rtol=1e-8)
+    # the gains' bounds: +-10 unless a gain bound is given, and said
+    assert P.bounds_summary(prob) == {"n_params": nu * ny, "lower": [-10.0, -10.0],
+                                      "upper": [10.0, 10.0]}
+    wide = P.build(name, gain_bound=25.0)
+    assert list(wide.lower) == [-25.0] * (nu * ny) and list(wide.upper) == [25.0] * (nu * ny)
+    np.testing.assert_allclose(wide.evaluate(theta).objective, want, rtol=1e-8)
+    assert P.get(name).n_params == nu * ny and P.get(name).budget == 500 * nu * ny
+
+
+def test_gain_bound_reaches_the_static_gain_problems_only():
+    from hinf_opt.bench.runner import run_task
+
+    tasks = plan(["smib/thesis", "sof/n4m2p1/s1"], "pbil", 1, budget=20, gain_bound=3)
+    assert [t.get("gain_bound") for t in tasks] == [None, 3.0]
+    assert task_key(tasks[1]) == ("sof/n4m2p1/s1", "pbil", 0, 20, 3.0)  # other runs
+    assert task_key(plan(["sof/n4m2p1/s1"], "pbil", 1, budget=20)[0]) == \
+        ("sof/n4m2p1/s1", "pbil", 0, 20)
+    rec = run_task(tasks[1])
+    assert rec["gain_bound"] == 3.0 and rec["status"] != "error"
+    assert rec["bounds"] == {"n_params": 2, "lower": [-3.0, -3.0], "upper": [3.0, 3.0]}
+    assert all(abs(x) <= 3.0 for x in rec["theta"])
+    own = P.bounds_summary(P.build("sof/n4m2p1/s1"))  # random_sof's own: max(10, 5 max|K0|)
+    assert own["upper"][0] >= 10.0 and own["lower"][0] == -own["upper"][0]
+    with pytest.raises(ValueError, match="no gain bound|static-gain problems"):
+        plan(["smib/thesis"], "pbil", 1, gain_bound=3)
+    for bad in (0, -1.0, math.inf, math.nan, True):
+        with pytest.raises(ValueError, match="gain bound"):
+            plan(["sof/n4m2p1/s1"], "pbil", 1, gain_bound=bad)
+    with pytest.raises(ho.ModelError, match="no static gains"):
+        P.build("smib/thesis", gain_bound=3)
+    for bad in ("0", "nan", "-2", "big"):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["bench", "--gain-bound", bad, "--out", "y"])
+    assert _parser().parse_args(["bench", "--gain-bound", "50", "--out", "y"]).gain_bound == 50
 
 
 # ----------------------------------------------------------------------------------------------
@@ -247,6 +345,13 @@ def test_bench_parser_and_quick_plan():
     tasks = _tasks(a)
     assert len(tasks) == 3 * 2 * 4 and {t["budget"] for t in tasks} == {77}
     assert a.scheduler == "local"
+    a = _parser().parse_args(["bench", "--quick", "--budget-scale", "0.5,1,0.5", "--out", "y"])
+    tasks = _tasks(a)  # the quick plan's own budgets, scaled
+    assert a.budget_scale == [0.5, 1.0]
+    assert sorted({t["budget"] for t in tasks if t["problem"] == "smib/thesis"}) == [200, 400]
+    for bad in ("0", "1,,2", "inf", "-1", "x"):
+        with pytest.raises(SystemExit):
+            _parser().parse_args(["bench", "--budget-scale", bad, "--out", "y"])
     with pytest.raises(SystemExit):
         _parser().parse_args(["bench", "--seeds", "many", "--out", "y"])
     with pytest.raises(SystemExit):  # --out is required: nothing is written unasked
@@ -255,7 +360,7 @@ def test_bench_parser_and_quick_plan():
 
 @pytest.mark.slow
 def test_report_files(tmp_path, uninterrupted):
-    from hinf_opt.bench.report import write_report
+    from hinf_opt.bench.report import _fmt, write_report
 
     _, recs = uninterrupted
     paths = write_report(recs, tmp_path, planned=20)
@@ -263,13 +368,41 @@ def test_report_files(tmp_path, uninterrupted):
     assert "## Headline: success rate and ERT at the 1 % target" in md
     assert "| thesis | ipopt |" in md and "| sof | pbil |" in md
     assert "8 are not done yet" in md
+    assert "no CPU seconds" not in md  # every run has its seconds
+    # the headline's ERT in seconds is the metrics' pooled ERT in seconds
+    fam = {(r["family"], r["solver"]): r for r in M.family_rows(recs)}
+    line = next(ln for ln in md.splitlines() if ln.startswith("| sof | pbil |"))
+    assert line.split(" | ")[6] == _fmt(fam[("sof", "pbil")]["ert_s"], 3)
+    # the budget table: budgets, runs and the parameter bounds of every problem
+    bt = md.split("## Budgets and parameter bounds", 1)[1]
+    assert "| smib/thesis | thesis | 5 | 40 | 6 | ipopt 3, pbil 3 | 0 | 20 .. 100 |" in bt
+    assert "| sof/n4m2p1/s1 | sof | 2 | 40 | 6 | ipopt 3, pbil 3 | -10 | 10 |" in bt
     html = paths["html"].read_text()
     assert html.count("data:image/png;base64,") == md.count("![")  # self-contained
-    for f in ("ecdf_families", "objectives_thesis", "ecdf_sof", "wall_time"):
+    for f in ("ecdf_families", "ecdf_families_seconds", "objectives_thesis", "ecdf_sof",
+              "ecdf_seconds_sof", "ecdf_seconds_thesis", "wall_time"):
         assert (tmp_path / "figures" / f"{f}.png").stat().st_size > 5000
+    assert not (tmp_path / "figures" / "budget_sweep.png").exists()  # one budget: no sweep
     rows = json.loads((tmp_path / "summary.json").read_text())["problems"]
     assert {(r["problem"], r["solver"]) for r in rows} == \
         {(p, s) for p in SMALL for s in ("ipopt", "pbil")}
+    # a budget sweep, half of it records of an older version (no seconds): the sweep section,
+    # the untimed runs said and left out of the seconds, the targets over every scale
+    old = [{**{k: v for k, v in r.items() if k != "cpu_time_s"}, "budget_scale": 0.5,
+            "trace": [p[:2] for p in r["trace"]]} for r in recs]
+    new = [{**r, "budget_scale": 1.0} for r in recs]
+    out2 = tmp_path / "sweep"
+    paths = write_report(old + new, out2)
+    md = paths["markdown"].read_text()
+    assert f"{len(old)} of {len(old) + len(new)} runs have no CPU seconds" in md
+    assert "## Budget sweep" in md and "scale 0.5: success 1 %" in md and "scale 1: " in md
+    assert "tables and figures below are at budget scale 1," in md
+    assert (out2 / "figures" / "budget_sweep.png").stat().st_size > 5000
+    summ = json.loads((out2 / "summary.json").read_text())
+    sw = {(r["family"], r["solver"], r["budget_scale"]): r for r in summ["budget_sweep"]}
+    assert sw[("sof", "pbil", 0.5)]["ert_s"] is None and sw[("sof", "pbil", 0.5)]["untimed"] == 3
+    assert sw[("sof", "pbil", 1.0)]["untimed"] == 0
+    assert summ["budget_scale"] == 1.0
 
 
 # ----------------------------------------------------------------------------------------------

@@ -3,7 +3,6 @@ take over what is not ours, write atomically and wholly, lock the output) and pr
 worker outlives the sweep, no wait without end); each test names the attack it covers."""
 
 import errno
-import io
 import json
 import os
 import select
@@ -49,9 +48,9 @@ def lines(path):
 
 
 def table(records):
-    from hinf_opt.bench.runner import TABLE_FIELDS, task_key
+    from hinf_opt.bench.runner import table_view, task_key
 
-    return sorted((task_key(r), json.dumps({k: r.get(k) for k in TABLE_FIELDS}, sort_keys=True))
+    return sorted((task_key(r), json.dumps(table_view(r), sort_keys=True))
                   for r in records)
 
 

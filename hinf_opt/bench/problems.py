@@ -12,12 +12,29 @@ Names (a family name selects the family's default instances):
   PSS per machine, light and heavy loading, ``Damping(0.15, band=(0.6, 16))`` and ``Stable(1e-4)``
   both with ``exclude_fixed=True``); ``power`` selects `POWER`.
 - ``compleib:<path>``: a COMPleib-format .mat file (`hinf_opt.loaders.load_compleib`), static
-  output feedback with gains in [-gain_bound, gain_bound], the sampled norm of w -> z on a grid
-  covering the plant's poles, ``Stable(1e-3)``; ``compleib:<directory>`` selects every ``*.mat``
-  in it.
+  output feedback with gains in [-gain_bound, gain_bound] (default `COMPLEIB_GAIN_BOUND`), the
+  sampled norm of w -> z on a grid covering the plant's poles, ``Stable(1e-3)``;
+  ``compleib:<directory>`` selects every ``*.mat`` in it.
+
+Gain bounds.  The static-gain problems (``sof/`` and ``compleib:``, `takes_gain_bound`) take a
+``gain_bound`` (``hinf-opt bench --gain-bound``): every gain in [-gain_bound, gain_bound].
+Without one, a ``sof/`` instance keeps `random_sof`'s own bound, max(10, ceil(5 max |K0|)) for
+its known stabilising gain K0, and a COMPleib file gets +-`COMPLEIB_GAIN_BOUND`.  The thesis
+cases and the power systems keep their own bounds (the thesis' and `families.PSS_BOUNDS`);
+`bounds_summary` says what any problem's are, and the benchmark report shows them.
 
 Every problem has a default evaluation budget (`BenchProblem.budget`), the same for every
-solver on it.
+solver on it, at the thesis' scale:
+
+- a thesis case: the thesis' own PBIL budget, population x generations of the case's thesis
+  PBIL settings (3M9B 30 x 100 = 3000, Eskom 80 x 80 = 6400, ch. 3 60 x 150 = 9000); SMIB,
+  whose thesis design is SQP's, gets 3000 (30 x 100, as 3M9B);
+- a generated instance and a COMPleib file: ``BUDGET_PER_PARAMETER`` (500) x the number of
+  parameters (SOF and COMPleib: inputs x outputs gains; power: 5 per machine, one two-stage
+  lead-lag PSS each); a COMPleib file that cannot be read gets `COMPLEIB_UNREADABLE_BUDGET`
+  (its runs fail, each a record saying why).
+
+``--budget-scale`` multiplies these, ``--budget`` replaces them.
 """
 
 from __future__ import annotations
@@ -33,71 +50,118 @@ import numpy as np
 from ..errors import ModelError
 
 __all__ = ["BenchProblem", "THESIS", "SOF", "POWER", "FAMILIES", "resolve", "get", "build",
-           "build_with_digest", "data_digest", "references", "full_order_reference"]
+           "build_with_digest", "data_digest", "references", "full_order_reference",
+           "takes_gain_bound", "bounds_summary", "COMPLEIB_GAIN_BOUND", "BUDGET_PER_PARAMETER"]
+
+#: the gain bound of a COMPleib problem without ``gain_bound``
+COMPLEIB_GAIN_BOUND = 10.0
 
 
 @dataclass(frozen=True)
 class BenchProblem:
     """A benchmark problem: ``name`` (unique, rebuilds it), ``family``, default ``budget``
     (objective evaluations per run), ``tier`` (0 cheap .. 2 expensive: the order a sweep runs
-    them in) and ``pbil`` (the thesis script's PBIL settings, where there are some)."""
+    them in), ``pbil`` (the thesis script's PBIL settings, where there are some) and
+    ``n_params`` (known from the name for the generated families and COMPleib files; None for
+    the thesis cases)."""
 
     name: str
     family: str
     budget: int
     tier: int = 0
     pbil: dict = field(default_factory=dict, compare=False, hash=False)
+    n_params: int | None = field(default=None, compare=False)
 
     def build(self):
         return build(self.name)
 
 
-#: thesis problems: (budget in objective evaluations per run for every solver, tier).  The
-#: thesis PBIL budgets are 3000 (3M9B), 6400 (Eskom), 9000 (ch. 3); ours are smaller where one
-#: IPOPT evaluation (with its Jacobian) costs 0.4-0.7 s on this machine (ch3_siso, Eskom).  The
+#: evaluations per parameter of the generated families' and COMPleib files' budgets
+BUDGET_PER_PARAMETER = 500
+#: SMIB's budget (the thesis has no PBIL run on it: 30 x 100, as 3M9B)
+THESIS_DEFAULT_BUDGET = 3000
+
+#: thesis problems: {name: tier} (0 cheap .. 2 expensive: one IPOPT evaluation with its
+#: Jacobian costs 0.4-0.7 s on ch3_siso and Eskom).  Their budgets: `_thesis_budget`.  The
 #: Eskom "thesis" variants are degenerate (every design scores W1(0) ~ 999.8: only feasibility
 #: counts); they run with the other expensive problems (tier 2).
-_THESIS_BUDGETS = {
-    "smib/thesis": (2000, 0), "smib/well_posed": (2000, 0),
-    "wscc_3m9b/constrained": (2000, 0), "wscc_3m9b/well_posed": (2000, 0),
-    "ch3_siso/thesis": (400, 2),
-    "eskom_2pss/well_posed": (300, 2), "eskom_pss_gov/well_posed": (300, 2),
-    "eskom_2pss/thesis": (300, 2), "eskom_pss_gov/thesis": (300, 2),
+_THESIS_TIERS = {
+    "smib/thesis": 0, "smib/well_posed": 0,
+    "wscc_3m9b/constrained": 0, "wscc_3m9b/well_posed": 0,
+    "ch3_siso/thesis": 2,
+    "eskom_2pss/well_posed": 2, "eskom_pss_gov/well_posed": 2,
+    "eskom_2pss/thesis": 2, "eskom_pss_gov/thesis": 2,
 }
-THESIS = list(_THESIS_BUDGETS)
+THESIS = list(_THESIS_TIERS)
 
-#: the default generated instances: {name: (budget, tier)}; the budgets follow the cost of one
-#: IPOPT evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines)
+#: the default generated instances: {name: tier}; the tiers follow the cost of one IPOPT
+#: evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines)
 _GENERATED = {
-    "sof/n4m2p1/s1": (500, 0), "sof/n8m2p2/s2": (800, 0), "sof/n12m2p3/s3": (1000, 1),
-    "sof/n20m3p2/s4": (1000, 1), "sof/n30m2p2/s5": (800, 1), "sof/n40m3p3/s6": (800, 1),
-    "sof/n60m4p4/s7": (600, 2),
-    "power/m2/s1": (1000, 1), "power/m4/s1": (1000, 1), "power/m8/s2": (300, 2),
-    "power/m16/s3": (200, 3),
+    "sof/n4m2p1/s1": 0, "sof/n8m2p2/s2": 0, "sof/n12m2p3/s3": 1,
+    "sof/n20m3p2/s4": 1, "sof/n30m2p2/s5": 1, "sof/n40m3p3/s6": 1,
+    "sof/n60m4p4/s7": 2,
+    "power/m2/s1": 1, "power/m4/s1": 1, "power/m8/s2": 2,
+    "power/m16/s3": 3,
 }
 SOF = [n for n in _GENERATED if n.startswith("sof/")]
 POWER = [n for n in _GENERATED if n.startswith("power/")]
 FAMILIES = {"thesis": THESIS, "sof": SOF, "power": POWER}
 
+#: parameters per machine of a ``power/`` instance (LeadLag(stages=2): kG, T1..T4)
+POWER_PARAMS_PER_MACHINE = 5
+
 _SOF_RE = re.compile(r"^sof/n(\d+)m(\d+)p(\d+)/s(\d+)$")
 _POWER_RE = re.compile(r"^power/m(\d+)/s(\d+)$")
 
 
-def _sof_budget(n: int, m: int, p: int) -> tuple[int, int]:
-    budget = 1000 if n <= 20 else (800 if n <= 40 else 600)
-    return budget, 0 if n <= 8 else (1 if n <= 40 else 2)
+def _sof_tier(n: int) -> int:
+    return 0 if n <= 8 else (1 if n <= 40 else 2)
+
+
+def _thesis_budget(settings: dict) -> int:
+    """The thesis' PBIL budget (population x generations) of a variant's thesis settings, else
+    `THESIS_DEFAULT_BUDGET`."""
+    pop, gens = settings.get("population"), settings.get("generations")
+    if pop and gens:
+        return int(pop) * int(gens)
+    return THESIS_DEFAULT_BUDGET
+
+
+def _thesis(name: str, case, variant: str, tier: int) -> BenchProblem:
+    from ..thesis import thesis_pbil_settings
+
+    pb = thesis_pbil_settings(case, variant)
+    return BenchProblem(name, "thesis", _thesis_budget(pb), tier, pb)
+
+
+#: the budget of a COMPleib file that cannot be read (its runs fail and say why)
+COMPLEIB_UNREADABLE_BUDGET = 1000
+
+
+@functools.lru_cache(maxsize=64)
+def _compleib_params(path: str, mtime_ns: int, size: int) -> int | None:
+    """The number of gains of a COMPleib file (None when it cannot be read: a bad file is a
+    failed run, not a failed plan)."""
+    from ..loaders import load_compleib
+
+    try:
+        gp = load_compleib(path, data=_read_compleib(path))
+    except Exception:  # noqa: BLE001 - the run reports it (run_task builds the problem)
+        return None
+    return len(gp.controls) * len(gp.measurements)
+
+
+def _generated(name: str, family: str, n_params: int, tier: int) -> BenchProblem:
+    return BenchProblem(name, family, BUDGET_PER_PARAMETER * n_params, tier, n_params=n_params)
 
 
 def get(name: str) -> BenchProblem:
     """The `BenchProblem` of one problem name (no family names here)."""
-    if name in _THESIS_BUDGETS:
-        budget, tier = _THESIS_BUDGETS[name]
+    if name in _THESIS_TIERS:
         from .. import cases
-        from ..thesis import thesis_pbil_settings
 
         case, variant = name.split("/")
-        return BenchProblem(name, "thesis", budget, tier,
-                            thesis_pbil_settings(cases.load(case), variant))
+        return _thesis(name, cases.load(case), variant, _THESIS_TIERS[name])
     if "/" in name and not name.startswith(("sof/", "power/", "compleib:")):
         from .. import cases
 
@@ -107,29 +171,27 @@ def get(name: str) -> BenchProblem:
             if variant not in c.variants():
                 raise ModelError(f"problem '{name}': case '{case}' has no variant "
                                  f"'{variant}'; variants: {', '.join(c.variants())}")
-            from ..thesis import thesis_pbil_settings
-
-            return BenchProblem(name, "thesis", 600, 2, thesis_pbil_settings(c, variant))
-    if name in _GENERATED:
-        budget, tier = _GENERATED[name]
-        return BenchProblem(name, name.split("/")[0], budget, tier)
+            return _thesis(name, c, variant, 2)
     m = _SOF_RE.match(name)
     if m:
         n, mi, pi, _ = (int(g) for g in m.groups())
-        budget, tier = _sof_budget(n, mi, pi)
-        return BenchProblem(name, "sof", budget, tier)
+        return _generated(name, "sof", mi * pi, _GENERATED.get(name, _sof_tier(n)))
     m = _POWER_RE.match(name)
     if m:
         machines = int(m.group(1))
-        budget = {2: 1000, 4: 1000, 8: 300}.get(machines, 200)
-        return BenchProblem(name, "power", budget, 1 if machines <= 4 else 2)
+        return _generated(name, "power", POWER_PARAMS_PER_MACHINE * machines,
+                          _GENERATED.get(name, 1 if machines <= 4 else 2))
     if name.startswith("compleib:"):
         path = name[len("compleib:"):]
         if not os.path.isfile(path):
             raise ModelError(f"problem '{name}': " + (
                 f"'{path}' is not a regular file" if os.path.exists(path) else
                 f"no such file '{path}'"))
-        return BenchProblem(name, "compleib", 1000, 1)
+        st = os.stat(path)
+        n = _compleib_params(path, st.st_mtime_ns, st.st_size)
+        if n is None:
+            return BenchProblem(name, "compleib", COMPLEIB_UNREADABLE_BUDGET, 1)
+        return _generated(name, "compleib", n, 1)
     raise ModelError(f"unknown benchmark problem '{name}': expected a family ({', '.join(FAMILIES)}"
                      f", compleib:<path or dir>), a thesis case/variant ({', '.join(THESIS)}), "
                      "sof/n<states>m<inputs>p<outputs>/s<seed> or power/m<machines>/s<seed>")
@@ -223,10 +285,44 @@ def _power_data(machines: int, seed: int):
     return d, _sha256_arrays(*arrays, d["grid"])
 
 
-@functools.lru_cache(maxsize=8)
-def build_with_digest(name: str):
+def takes_gain_bound(name: str) -> bool:
+    """Whether problem ``name`` is a static-gain problem that takes a ``gain_bound``."""
+    return name.startswith("compleib:") or bool(_SOF_RE.match(name))
+
+
+def _check_gain_bound(name: str, gain_bound):
+    if gain_bound is None:
+        return None
+    if not takes_gain_bound(name):
+        raise ModelError(f"problem '{name}': no static gains, so no gain bound (its bounds "
+                         "are its own: see the report's budget table)")
+    try:
+        g = float(gain_bound)
+    except (TypeError, ValueError):
+        g = math.nan
+    if isinstance(gain_bound, bool) or not (g > 0 and math.isfinite(g)):
+        raise ModelError(f"gain bound must be a finite number > 0, got {gain_bound!r}")
+    return g
+
+
+def bounds_summary(problem) -> dict:
+    """``{"n_params", "lower": [min, max], "upper": [min, max]}`` of a `hinf_opt.Problem`'s
+    parameter bounds."""
+    lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
+    return {"n_params": int(lo.size), "lower": [float(lo.min()), float(lo.max())],
+            "upper": [float(hi.min()), float(hi.max())]}
+
+
+def build_with_digest(name: str, gain_bound: float | None = None):
     """(the `hinf_opt.Problem` of a benchmark problem name, `data_digest` of the very data it
-    was built from); cached per process."""
+    was built from); cached per process.  ``gain_bound``: every static gain in
+    [-gain_bound, gain_bound] (``sof/`` and ``compleib:`` problems only; None: the problem's
+    own bound, see the module docstring)."""
+    return _build_with_digest(name, _check_gain_bound(name, gain_bound))
+
+
+@functools.lru_cache(maxsize=8)
+def _build_with_digest(name: str, gain_bound: float | None):
     import hashlib
 
     import hinf_opt as ho
@@ -235,12 +331,15 @@ def build_with_digest(name: str):
     m = _SOF_RE.match(name)
     if m:
         from ..families import random_sof
+        from ..structures import StaticGain
 
         n, mi, pi, seed = (int(g) for g in m.groups())
         sof = random_sof(seed, n, mi, pi)
         gp = sof.plant
-        return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
-                                                            grid=sof.grid),
+        loop = sof.loop if gain_bound is None else sof.loop.with_structure(
+            StaticGain(mi, pi, D=(-gain_bound, gain_bound)))
+        return ho.Problem(gp, [loop], objective=ho.Hinf(gp.exogenous, gp.performance,
+                                                        grid=sof.grid),
                           constraints=[ho.Stable(1e-3)], name=name), \
             _sha256_arrays(*_plant_arrays(gp), sof.grid)
     m = _POWER_RE.match(name)
@@ -255,18 +354,22 @@ def build_with_digest(name: str):
     if name.startswith("compleib:"):
         path = name[len("compleib:"):]
         data = _read_compleib(path)
-        return compleib_problem(path, name=name, data=data), hashlib.sha256(data).hexdigest()
+        return compleib_problem(path, name=name, data=data,
+                                gain_bound=COMPLEIB_GAIN_BOUND if gain_bound is None
+                                else gain_bound), hashlib.sha256(data).hexdigest()
     case, variant = name.split("/", 1)
     c, digest = ho.cases.load_with_digest(case)
     return c.problem(variant), digest
 
 
-def build(name: str):
-    """The `hinf_opt.Problem` of a benchmark problem name (cached per process)."""
-    return build_with_digest(name)[0]
+def build(name: str, gain_bound: float | None = None):
+    """The `hinf_opt.Problem` of a benchmark problem name (cached per process); ``gain_bound``:
+    see `build_with_digest`."""
+    return build_with_digest(name, gain_bound)[0]
 
 
-def compleib_problem(path, *, name=None, gain_bound: float = 10.0, margin: float = 1e-3,
+def compleib_problem(path, *, name=None, gain_bound: float = COMPLEIB_GAIN_BOUND,
+                     margin: float = 1e-3,
                      data: bytes | None = None):
     """Static output feedback on a COMPleib-format file: gains in [-gain_bound, gain_bound],
     minimise the sampled norm of w -> z on 300 log-spaced frequencies from a tenth of the

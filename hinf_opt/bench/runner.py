@@ -49,7 +49,7 @@ from .. import config
 from . import problems as P
 from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
 
-__all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS",
+__all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS", "table_view",
            "claim_out_dir", "open_out_dir", "BenchOutputError", "BenchRunError", "MARKER",
            "RUNS", "REPORT_MARK"]
 
@@ -90,7 +90,8 @@ def _record_problem(rec) -> str | None:
             return f"'{k}' is {json.dumps(v)[:40]}, not {'a string' if t is str else 'an integer'}"
     if rec["seed"] < 0 or rec["budget"] < 1:
         return "a negative seed or a budget below 1"
-    for k in ("objective", "hinf_exact", "min_damping", "violation", "wall_time_s"):
+    for k in ("objective", "hinf_exact", "min_damping", "violation", "wall_time_s",
+              "cpu_time_s", "budget_scale", "gain_bound"):
         v = rec.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             return f"'{k}' is {json.dumps(v)[:40]}, not a number"
@@ -102,10 +103,12 @@ def _record_problem(rec) -> str | None:
         return f"'evaluations' is {json.dumps(ev)[:40]}, not a count"
     tr = rec.get("trace", [])
     if not isinstance(tr, list) or not all(
-            isinstance(p, list) and len(p) == 2 and all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) for x in p)
+            isinstance(p, list) and len(p) in (2, 3) and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in p[:2])
+            and (len(p) == 2 or p[2] is None or (isinstance(p[2], (int, float))
+                                                 and not isinstance(p[2], bool)))
             for p in tr):
-        return "'trace' is not a list of [evaluations, objective] pairs"
+        return "'trace' is not a list of [evaluations, objective(, seconds)] points"
     for k in ("status", "family", "error", "data_sha256"):
         if rec.get(k) is not None and not isinstance(rec[k], str):
             return f"'{k}' is {json.dumps(rec[k])[:40]}, not a string"
@@ -241,13 +244,25 @@ def lock_out_dir(folder: OutputFolder) -> OutputLock:
     return lock
 
 
-#: the fields that make "the same table" (everything but timings)
+#: the fields that make "the same table" (everything but timings: see `table_view`)
 TABLE_FIELDS = ("problem", "solver", "seed", "budget", "objective", "feasible", "certified",
                 "hinf_exact", "min_damping", "evaluations", "trace")
 
 
+def table_view(rec: dict) -> dict:
+    """The deterministic part of a record: its `TABLE_FIELDS`, the trace without its seconds
+    (CPU seconds differ from run to run; evaluations and objectives do not)."""
+    d = {k: rec.get(k) for k in TABLE_FIELDS}
+    d["trace"] = [list(p[:2]) for p in rec.get("trace") or []]
+    return d
+
+
 def task_key(t: dict) -> tuple:
-    return (t["problem"], t["solver"], int(t["seed"]), int(t["budget"]))
+    """(problem, solver, seed, budget), and the gain bound where a task has one (runs with
+    another gain bound are other runs; a record without one has the problem's own)."""
+    k = (t["problem"], t["solver"], int(t["seed"]), int(t["budget"]))
+    gb = t.get("gain_bound")
+    return k if gb is None else k + (float(gb),)
 
 
 def parse_schedule(text: str | None) -> list[tuple[int, int, int]]:
@@ -270,19 +285,25 @@ def parse_schedule(text: str | None) -> list[tuple[int, int, int]]:
 MAX_BUDGET = 10 ** 9
 
 
-def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale: float = 1.0,
+def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=1.0,
          budget: int | None = None, budgets: dict | None = None,
-         schedule: str | None = None) -> list[dict]:
-    """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "tier"}`` in run
-    order.  ``problems``: names or family names (see `problems.resolve`); ``solvers``: names in
-    `SOLVERS` (default `DEFAULT_SOLVERS`); ``budgets`` (``{problem: evaluations}``) or
-    ``budget`` override the problems' budgets, ``budget_scale`` (> 0) multiplies the default
-    ones.
+         schedule: str | None = None, gain_bound: float | None = None) -> list[dict]:
+    """The sweep's tasks ``{"problem", "family", "solver", "seed", "budget", "budget_scale",
+    "tier"}`` in run order.  ``problems``: names or family names (see `problems.resolve`);
+    ``solvers``: names in `SOLVERS` (default `DEFAULT_SOLVERS`); ``budgets``
+    (``{problem: evaluations}``) replace the problems' default budgets, ``budget_scale`` (a
+    number > 0, or several: a budget sweep) multiplies them (the defaults or ``budgets``);
+    ``budget`` (every problem, unscaled: its tasks' ``budget_scale`` is None) replaces both.
+    A budget that two scales round to is one task (the first scale's).  ``gain_bound`` (a
+    finite number > 0): every static gain in [-gain_bound, gain_bound] on the problems that
+    have static gains (`problems.takes_gain_bound`: ``sof/``, ``compleib:``; their tasks carry
+    ``"gain_bound"``); an error when no problem of the plan has any.
 
-    Order: tier by tier, within a tier seed by seed.  ``schedule`` ("TIER:FIRST-LAST,...")
-    puts the named (tier, seed range) stages first, in the order given (the rest follows in
-    the default order): e.g. "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then
-    tier 1 with 10 seeds and tier 2 with 3 before the remaining seeds."""
+    Order: tier by tier, within a tier seed by seed (and within a seed problem by problem,
+    scale by scale).  ``schedule`` ("TIER:FIRST-LAST,...") puts the named (tier, seed range)
+    stages first, in the order given (the rest follows in the default order): e.g.
+    "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then tier 1 with 10 seeds and
+    tier 2 with 3 before the remaining seeds."""
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
         raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
     if isinstance(first_seed, bool) or not isinstance(first_seed, int) or first_seed < 0:
@@ -290,15 +311,34 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int)
                                or not 1 <= budget <= MAX_BUDGET):
         raise ValueError(f"budget must be an integer from 1 to {MAX_BUDGET}, got {budget!r}")
-    try:
-        scale_ok = float(budget_scale) > 0 and math.isfinite(float(budget_scale))
-    except (TypeError, ValueError):
-        scale_ok = False
-    if not scale_ok:
-        raise ValueError(f"budget scale must be a finite number > 0, got {budget_scale!r}")
+    scales = list(budget_scale) if isinstance(budget_scale, (list, tuple)) else [budget_scale]
+    for sc in scales:
+        try:
+            scale_ok = (not isinstance(sc, bool) and float(sc) > 0
+                        and math.isfinite(float(sc)))
+        except (TypeError, ValueError):
+            scale_ok = False
+        if not scale_ok:
+            raise ValueError(f"budget scale must be a finite number > 0, got {sc!r}")
+    if not scales:
+        raise ValueError("no budget scale given")
+    scales = list(dict.fromkeys(float(sc) for sc in scales))
     probs = P.resolve(problems)
     if not probs:
         raise ValueError("no problem given (e.g. --problems smib/thesis,sof)")
+    if gain_bound is not None:
+        try:
+            gb_ok = (not isinstance(gain_bound, bool) and float(gain_bound) > 0
+                     and math.isfinite(float(gain_bound)))
+        except (TypeError, ValueError):
+            gb_ok = False
+        if not gb_ok:
+            raise ValueError(f"gain bound must be a finite number > 0, got {gain_bound!r}")
+        if not any(P.takes_gain_bound(p.name) for p in probs):
+            raise ValueError("a gain bound applies to the static-gain problems (sof/..., "
+                             "compleib:...) and this plan has none: leave it out (the other "
+                             "problems' bounds are their own; the report shows them)")
+        gain_bound = float(gain_bound)
     solvers = list(DEFAULT_SOLVERS) if solvers is None else \
         ([s.strip() for s in solvers.split(",") if s.strip()] if isinstance(solvers, str)
          else list(solvers))
@@ -308,23 +348,28 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale:
                          f"{', '.join(SOLVERS)}")
     if not solvers:
         raise ValueError(f"no solver given: expected some of {', '.join(SOLVERS)}")
-    tasks = []
+    tasks, seen = [], set()
     for tier in sorted({p.tier for p in probs}):
         for seed in range(first_seed, first_seed + int(seeds)):
             for p in (q for q in probs if q.tier == tier):
-                if budgets and p.name in budgets:
-                    b = int(budgets[p.name])
-                elif budget is not None:
-                    b = int(budget)
-                else:
-                    b = max(1, int(round(p.budget * float(budget_scale))))
-                if b > MAX_BUDGET:
-                    raise ValueError(f"budget scale {budget_scale:g} gives {p.name} a budget "
-                                     f"of {float(b):.3g} evaluations per run, more than "
-                                     f"{MAX_BUDGET}")
-                for s in solvers:
-                    tasks.append({"problem": p.name, "family": p.family, "solver": s,
-                                  "seed": seed, "budget": b, "tier": tier})
+                for sc in ([None] if budget is not None else scales):
+                    if budget is not None:
+                        b = int(budget)
+                    else:
+                        base = budgets[p.name] if budgets and p.name in budgets else p.budget
+                        b = max(1, int(round(base * sc)))
+                    if b > MAX_BUDGET:
+                        raise ValueError(f"budget scale {sc:g} gives {p.name} a budget "
+                                         f"of {float(b):.3g} evaluations per run, more than "
+                                         f"{MAX_BUDGET}")
+                    for s in solvers:
+                        t = {"problem": p.name, "family": p.family, "solver": s,
+                             "seed": seed, "budget": b, "budget_scale": sc, "tier": tier}
+                        if gain_bound is not None and P.takes_gain_bound(p.name):
+                            t["gain_bound"] = gain_bound
+                        if task_key(t) not in seen:
+                            seen.add(task_key(t))
+                            tasks.append(t)
     stages = parse_schedule(schedule)
     if stages:
         def stage(t):
@@ -363,13 +408,17 @@ def run_task(task: dict) -> dict:
 
     if config.defaults["threads"] is None:  # one thread per task unless the user chose
         config.set_defaults(threads=1)
-    bp = P.get(task["problem"])
     t0 = time.perf_counter()
     n_params = None
     digest = None
+    bounds = None
+    family = task.get("family")
     try:
-        prob, digest = P.build_with_digest(task["problem"])
+        bp = P.get(task["problem"])  # a COMPleib file gone since the plan: a failed run
+        family = bp.family
+        prob, digest = P.build_with_digest(task["problem"], task.get("gain_bound"))
         n_params = int(prob.n_params)
+        bounds = P.bounds_summary(prob)
         want = task.get("data_sha256")
         if want is not None and digest != want:
             raise HinfOptError(f"the data of {task['problem']} changed during the sweep "
@@ -386,8 +435,10 @@ def run_task(task: dict) -> dict:
             out = _error_fields(task, exc, t1)
     if interrupts.last_signal() is not None:  # the solver stopped early: not a finished run
         raise KeyboardInterrupt(interrupts.signal_name(interrupts.last_signal()))
-    rec = {"problem": task["problem"], "family": bp.family, "solver": task["solver"],
-           "seed": int(task["seed"]), "n_params": n_params, **out,
+    rec = {"problem": task["problem"], "family": family, "solver": task["solver"],
+           "seed": int(task["seed"]), "n_params": n_params,
+           "budget_scale": task.get("budget_scale"), **out,
+           "gain_bound": task.get("gain_bound"), "bounds": bounds,
            "build_time_s": build_s, "host_pid": os.getpid(), "data_sha256": digest}
     return _finite(rec)
 
