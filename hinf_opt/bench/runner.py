@@ -45,7 +45,7 @@ from pathlib import Path
 
 from ..errors import HinfOptError
 from ..safeio import OutputError, OutputFolder, OutputLock
-from .. import config
+from .. import config, interrupts
 from . import problems as P
 from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
 
@@ -404,7 +404,6 @@ def run_task(task: dict) -> dict:
     """Run one task (in whatever process); return its record.  A problem that cannot be built
     (a model error, a changed file) or a solver that fails is a record with status "error",
     not the end of the sweep."""
-    from .. import interrupts
 
     if config.defaults["threads"] is None:  # one thread per task unless the user chose
         config.set_defaults(threads=1)
@@ -695,9 +694,10 @@ def _init_worker(parent_pid: int):
     init_worker(parent_pid, signal.SIGKILL, own_group=True)
 
 
-def _kill_workers(ex) -> None:
-    """SIGKILL every worker of the executor and its process group; reap them."""
-    procs = list(getattr(ex, "_processes", {}).values())
+def _kill_workers(children) -> None:
+    """SIGKILL every worker (``children``: `interrupts.NewChildren` made just before the
+    executor) and its process group; reap them."""
+    procs = children.processes()
     for proc in procs:
         pid = proc.pid
         if pid is None:
@@ -725,6 +725,7 @@ def _run_local(todo, done, workers):
     from concurrent.futures.process import BrokenProcessPool
 
     ctx = mp.get_context("fork")
+    children = interrupts.NewChildren()
     ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(os.getpid(),))
     clean = False
@@ -744,7 +745,7 @@ def _run_local(todo, done, workers):
         clean = True
     finally:
         if not clean:  # an error, a failed append, SIGINT/SIGTERM: end the workers now
-            _kill_workers(ex)
+            _kill_workers(children)
         ex.shutdown(wait=True, cancel_futures=True)
 
 
