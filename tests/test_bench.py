@@ -132,19 +132,21 @@ def test_dask_runner_equals_local(tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------
-def _rec(solver, seed, trace, evals, budget=100, feasible=True, certified=True, obj=None):
+def _rec(solver, seed, trace, evals, budget=100, feasible=True, certified=True, obj=None,
+         exact=None):
     return {"problem": "p", "family": "f", "solver": solver, "seed": seed, "budget": budget,
             "evaluations": evals, "trace": trace, "feasible": feasible, "certified": certified,
             "objective": obj if obj is not None else (trace[-1][1] if trace else None),
-            "wall_time_s": 1.0, "n_params": 2}
+            "hinf_exact": exact, "wall_time_s": 1.0, "n_params": 2}
 
 
 def test_metrics_by_hand():
     recs = [_rec("a", 0, [[10, 2.0], [40, 1.0]], 100),      # f* = 1.0 (certified)
             _rec("a", 1, [[5, 1.5], [90, 1.04]], 100),      # 5 % at 90, not 1 %
             _rec("a", 2, [], 100, feasible=False),          # never feasible
-            _rec("b", 0, [[50, 0.9]], 60, certified=False),  # lower but uncertified
-            _rec("b", 1, [[120, 1.005]], 150, budget=100)]   # reached only past its budget
+            _rec("b", 0, [[50, 0.9]], 60, certified=False, exact=1.005),  # uncertified,
+            _rec("b", 1, [[120, 1.005]], 150, budget=100),   # reached only past its budget
+            _rec("c", 0, [[30, 0.9]], 80, certified=False, exact=1.5)]  # exact norm too high
     fstar, src = M.best_known(recs)
     assert (fstar, src) == (1.0, "certified")
     a = [r for r in recs if r["solver"] == "a"]
@@ -153,9 +155,12 @@ def test_metrics_by_hand():
     assert M.success_ert(a, 1.01) == (pytest.approx(1 / 3), 240.0, 1)
     # 5 %: a/0 at 40, a/1 at 90; ERT = (40 + 90 + 100) / 2
     assert M.success_ert(a, 1.05) == (pytest.approx(2 / 3), 115.0, 2)
-    # b: run 0 hits at 50 (its sampled 0.9 is below the certified f*); run 1 never within
-    # budget (counts min(150, 100) = 100 evaluations)
-    assert M.success_ert(b, 1.01) == (0.5, 150.0, 1)
+    # b: run 0 is not certified: it reaches 1 % by its exact norm 1.005, known only at its end
+    # (60 evaluations), not at 50 by its sampled 0.9; run 1 never within budget (counts
+    # min(150, 100) = 100 evaluations); c: sampled 0.9, exact 1.5: never
+    assert M.success_ert(b, 1.01) == (0.5, 160.0, 1)
+    c = [r for r in recs if r["solver"] == "c"]
+    assert M.success_ert(c, 1.01)[0] == 0.0 and M.success_ert(c, 1.6) == (1.0, 80.0, 1)
     assert M.success_ert(a, 0.5)[1] == math.inf
     # ECDF over 2 targets: pairs reached by 50 evaluations: a/0 at 1.01 (40) and 1.05 (40)
     x = np.array([0, 39, 40, 90, 1000])

@@ -6,7 +6,10 @@
   source says "feasible (uncertified)".
 - target at precision ``eps``: ``f* + eps |f*|`` (``f* (1 + eps)`` for positive ``f*``).
 - a run reaches a target at the first point of its trace (evaluations, best feasible objective
-  so far, CPU seconds) with objective <= target and evaluations <= its budget.
+  so far, CPU seconds) with objective <= target and evaluations <= its budget, when its design
+  is certified; a design that is not (its sampled objective shown wrong by its exact norm, e.g.
+  a peak between the grid points) reaches the target only if its exact norm does, and then at
+  the end of the run (only its final design is known good), never by its sampled values.
 - success rate: runs that reach the target / runs.
 - ERT (expected running time, COCO's aRT): (evaluations of every run up to its success, or all
   its evaluations within the budget when it fails) / successes; infinite with no success.
@@ -73,11 +76,18 @@ def _first_hit(r, tgt: float):
     if not math.isfinite(tgt):
         return None
     b = int(r.get("budget") or 10**18)
+    hit = None
     for p in r.get("trace") or []:
         ev, f = p[0], p[1]
         if f is not None and ev <= b and f <= tgt:
-            return p
-    return None
+            hit = p
+            break
+    if hit is None or r.get("certified") is not False:
+        return hit
+    ex = r.get("hinf_exact")  # not certified: by its exact norm, at the end of the run
+    if not (r.get("feasible") and _number(ex) and ex <= tgt):
+        return None
+    return [used_evaluations(r), float(ex), r.get("cpu_time_s")]
 
 
 def hit_evaluations(r, tgt: float) -> float:
