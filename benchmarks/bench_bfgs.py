@@ -201,7 +201,7 @@ def power(args):
                 p = _power_problem(machines, seed, zeta)
                 pe = p.exact()
                 rec = {"part": args.record_part, "machines": machines, "seed": seed,
-                       "zeta": zeta, "load": os.getloadavg()[0],
+                       "zeta": zeta, "starts": args.starts, "load": os.getloadavg()[0],
                        "date": time.strftime("%Y-%m-%d")}
                 if args.bfgs_options != "{}":
                     rec["bfgs_options"] = json.loads(args.bfgs_options)
