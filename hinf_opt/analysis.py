@@ -11,7 +11,7 @@ import numpy as np
 from .closed_loop import (NUMPY_OPS, Loop, check_well_posed, closed_loop_state_space, lft,
                           reduced_blocks)
 from .errors import ModelError, UnstableClosedLoopError
-from .systems import GeneralizedPlant, Plant, _freqresp, block_diag
+from .systems import GeneralizedPlant, Plant, freqresp, block_diag, controller_ss
 
 __all__ = ["Channel", "ClosedLoop", "controller_ss", "damping", "damp_table", "hinf_norm",
            "sigma_max", "NormResult"]
@@ -42,73 +42,6 @@ class Channel:
         if isinstance(spec, (tuple, list)) and len(spec) == 2:
             return cls(spec[0], spec[1])
         raise ModelError(f"cannot read a channel from {spec!r}: give (inputs, outputs)")
-
-
-def controller_ss(K) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(A, B, C, D) of a numeric controller: a `control` system, a number, (num, den), a dict
-    with num/den, or a 4-tuple of matrices."""
-    import control
-
-    if isinstance(K, (int, float, np.floating, np.integer)):
-        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(K)]])
-    if isinstance(K, np.ndarray) and K.ndim == 2:
-        return (np.zeros((0, 0)), np.zeros((0, K.shape[1])), np.zeros((K.shape[0], 0)),
-                np.asarray(K, float))
-    if isinstance(K, dict):
-        if "num" in K:
-            K = (K["num"], K["den"])
-        elif "A" in K:
-            K = (K["A"], K["B"], K["C"], K["D"])
-        else:
-            raise ModelError(f"controller dict needs num/den or A/B/C/D, got keys {list(K)}")
-    if isinstance(K, (tuple, list)) and len(K) == 4:
-        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in K)
-        if A.size == 0:
-            A = np.zeros((0, 0))
-            B = np.zeros((0, D.shape[1]))
-            C = np.zeros((D.shape[0], 0))
-        return A, B, C, D
-    if isinstance(K, (tuple, list)) and len(K) == 2:
-        num = np.atleast_1d(np.asarray(K[0], float))
-        den = np.atleast_1d(np.asarray(K[1], float))
-        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
-            raise ModelError("controller coefficients contain NaN or Inf")
-        K = control.tf(num, den)
-    if isinstance(K, control.TransferFunction):
-        if K.ninputs == 1 and K.noutputs == 1:
-            num = np.trim_zeros(np.asarray(K.num[0][0], float), "f")
-            den = np.trim_zeros(np.asarray(K.den[0][0], float), "f")
-            return tf2ss(num, den)
-        K = control.ss(K)
-    if isinstance(K, control.StateSpace):
-        return (np.asarray(K.A, float).reshape(K.nstates, K.nstates), np.asarray(K.B, float),
-                np.asarray(K.C, float), np.asarray(K.D, float))
-    raise ModelError(f"cannot read a controller from {type(K).__name__}")
-
-
-def tf2ss(num, den):
-    """Controllable canonical realisation of a proper SISO num/den (MATLAB tf2ss layout)."""
-    num = np.atleast_1d(np.asarray(num, float))
-    den = np.atleast_1d(np.asarray(den, float))
-    den = np.trim_zeros(den, "f")
-    if den.size == 0:
-        raise ModelError("controller denominator is zero")
-    num = np.trim_zeros(num, "f") if np.any(num) else np.zeros(1)
-    if num.size > den.size:
-        raise ModelError("controller is improper (numerator degree > denominator degree)")
-    n = den.size - 1
-    num = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
-    den = den / den[0]
-    D = np.array([[num[0]]])
-    if n == 0:
-        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), D
-    A = np.zeros((n, n))
-    A[0, :] = -den[1:]
-    A[1:, :-1] = np.eye(n - 1)
-    B = np.zeros((n, 1))
-    B[0, 0] = 1.0
-    C = (num[1:] - num[0] * den[1:]).reshape(1, n)
-    return A, B, C, D
 
 
 def damping(eigs: np.ndarray) -> np.ndarray:
@@ -212,7 +145,7 @@ def balance_ss(A, B, C):
 
 
 def _svmax_at(A, B, C, D, w):
-    return sigma_max(_freqresp(A, B, C, D, np.atleast_1d(w)))
+    return sigma_max(freqresp(A, B, C, D, np.atleast_1d(w)))
 
 
 def _band_norm(A, B, C, D, w1, w2, tol):
@@ -337,16 +270,16 @@ class ClosedLoop:
         iw = self.plant.exogenous_index(ch.inputs)
         iz = self.plant.performance_index(ch.outputs)
         A, B1, B2, C1, C2, D11, D12, D21, D22 = self._P
-        Pw = _freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
+        Pw = freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
                        np.block([[D11[np.ix_(iz, iw)], D12[iz]], [D21[:, iw], D22]]), omega)
-        K = _freqresp(*self._K, omega)
+        K = freqresp(*self._K, omega)
         nz, nw = len(iz), len(iw)
         P11, P12, P21, P22 = Pw[:, :nz, :nw], Pw[:, :nz, nw:], Pw[:, nz:, :nw], Pw[:, nz:, nw:]
         return lft(NUMPY_OPS, P11, P12, P21, P22, K)
 
     def sigma_max(self, omega, channels) -> np.ndarray:
         """max over channels of sigma_max(T_channel(j w)) for each w."""
-        chs = [channels] if isinstance(channels, (Channel, dict)) or _is_single(channels) else channels
+        chs = [channels] if isinstance(channels, (Channel, dict)) or is_single_channel(channels) else channels
         out = None
         for ch in chs:
             s = sigma_max(self.frequency_response(omega, ch))
@@ -360,7 +293,7 @@ class ClosedLoop:
         """Exact H-infinity norm (max over channels) with its peak frequency."""
         if self.A.size:
             _check_stable(np.linalg.eigvals(self.A))
-        chs = [channels] if isinstance(channels, (Channel, dict)) or _is_single(channels) else channels
+        chs = [channels] if isinstance(channels, (Channel, dict)) or is_single_channel(channels) else channels
         best = None
         for ch in chs:
             p = self.channel(ch)
@@ -370,7 +303,7 @@ class ClosedLoop:
         return best
 
 
-def _is_single(channels) -> bool:
+def is_single_channel(channels) -> bool:
     """(inputs, outputs) with string members is one channel; a list of such is many."""
     return (isinstance(channels, (tuple, list)) and len(channels) == 2
             and all(isinstance(c, (str, tuple, list)) for c in channels)

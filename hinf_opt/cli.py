@@ -11,18 +11,8 @@ import sys
 
 from . import cases, config
 from .analysis import format_damp_table
+from .cli_args import CASE_HELP, name_arg
 from .errors import HinfOptError
-
-CASE_HELP = ("case NAME (a shipped case: see `hinf-opt cases`) or PATH of a model file (a "
-             "path ends in .json or contains a '/'; a NAME is never looked up in the working "
-             "directory)")
-
-
-def _name_arg(text: str) -> str:
-    if not text.strip():
-        raise argparse.ArgumentTypeError(f"expected a variant name, got {text!r}")
-    return text
-
 
 def _json_default(o):
     if isinstance(o, complex):
@@ -184,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", default="none",
                    help="thesis controller (set) name, a result file of `hinf-opt tune` "
                         "(RESULT.json: its tuned controllers), or 'none' (default)")
-    s.add_argument("--variant", type=_name_arg, default=None,
+    s.add_argument("--variant", type=name_arg, default=None,
                    help="problem variant (grid/channels)")
     s.add_argument("--json", action="store_true", help="print a JSON object")
     s.set_defaults(func=cmd_analyse)
@@ -195,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="folder for report.md, report.html, PNGs")
     s.add_argument("--case", default=None, help="the case (default: the results' own); "
                                                 + CASE_HELP)
-    s.add_argument("--variant", type=_name_arg, default=None,
+    s.add_argument("--variant", type=name_arg, default=None,
                    help="problem variant (default: the results' own)")
     s.add_argument("--no-thesis", action="store_true", help="leave out the thesis designs")
     s.add_argument("--no-figures", action="store_true", help="tables only")

@@ -23,6 +23,8 @@ import os
 import sys
 import time
 
+from .cli_args import CASE_HELP, name_arg
+
 SOLVERS = ("ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de")
 RESUMABLE = ("ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs")
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
@@ -73,12 +75,10 @@ def _seconds_arg(text: str) -> float:
 
 
 def add_tune_parser(sub):
-    from .cli import CASE_HELP, _name_arg
-
     s = sub.add_parser("tune", help="tune the controllers of a case; save the result as JSON",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("case", nargs="?", default=None, help=CASE_HELP + "; not needed with --resume")
-    s.add_argument("--variant", type=_name_arg, default=None,
+    s.add_argument("--variant", type=name_arg, default=None,
                    help="problem variant (default: the case's first)")
     s.add_argument("--min-damping", type=_damping_arg, default=None,
                    help="override the damping floor (plant + controller modes), in [0, 1)")
@@ -167,12 +167,12 @@ def _model_digest(path) -> str:
 def checkpoint_digest(checkpoint: dict, settings: dict) -> str:
     """The SHA-256 of what ``--resume`` relies on: the checkpoint (its ``sha256`` left out),
     the problem settings and the model it was tuned on, in their JSON form."""
-    from .result import _clean
+    from .result import json_safe
 
     ck = {k: v for k, v in checkpoint.items() if k != "sha256"}
     doc = {"checkpoint": ck, "problem": (settings or {}).get("problem"),
            "model": (settings or {}).get("model")}
-    text = json.dumps(_clean(doc), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    text = json.dumps(json_safe(doc), sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -285,8 +285,8 @@ class _Checkpointer:
 def cmd_tune(args) -> int:
     from . import cases, interrupts
     from .errors import HinfOptError, ModelError
-    from .result import _clean
-    from .safeio import OutputLock, _locked_by_other, check_output
+    from .result import json_safe
+    from .safeio import OutputLock, locked_by_other, check_output
 
     run, resume, prev_problem = _run_settings(args)
     out = args.out or args.resume
@@ -305,7 +305,7 @@ def cmd_tune(args) -> int:
     continuing = bool(args.resume and os.path.exists(out) and os.path.exists(args.resume)
                       and os.path.samefile(out, args.resume))
     check_output(out, force=args.force, protect=protect, allow_resumable=continuing)
-    if args.resume and not continuing and _locked_by_other(os.path.abspath(args.resume)):
+    if args.resume and not continuing and locked_by_other(os.path.abspath(args.resume)):
         raise HinfOptError(f"--resume {args.resume}: that run is still going on (its file is "
                            "locked by another hinf-opt process)")
     with OutputLock(out):
@@ -321,7 +321,7 @@ def cmd_tune(args) -> int:
         problem = case.problem(run["variant"], **kw)
         solver = build_solver(run, case, args.quiet)
         if resume is not None:
-            if _json(prev_problem) != _json(_clean(problem.settings())):
+            if _json(prev_problem) != _json(json_safe(problem.settings())):
                 raise HinfOptError(f"--resume {args.resume}: the problem differs from the one "
                                    "the run started on; it cannot be continued")
         if not args.quiet:

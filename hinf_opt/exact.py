@@ -48,7 +48,7 @@ import numpy as np
 from scipy.linalg.lapack import zgetrf as _zgetrf, zgetrs as _zgetrs
 
 from .callbacks import BufferedFunction
-from .modes import (ModeSpec, _deflate, _eig_left_right, _pbh, mode_rows_theta,
+from .modes import (ModeSpec, deflate_modes, eig_left_right, pbh_measures, mode_rows_theta,
                     n_mode_rows)
 
 __all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
@@ -593,7 +593,7 @@ class Oracle:
             if hit is None:
                 todo.append(len(kinds) - 1)
         if todo:
-            for i, (c, o) in zip(todo, _pbh(A, B, C, cand[todo])):
+            for i, (c, o) in zip(todo, pbh_measures(A, B, C, cand[todo])):
                 kd = "unobs" if o <= 1e-6 else "unctrl" if c <= 1e-6 else "visible"
                 kinds[i] = kd
                 if key is not None:
@@ -602,8 +602,8 @@ class Oracle:
             return None, None, None
         unobs = [complex(mu) for mu, kd in zip(cand, kinds) if kd == "unobs"]
         unctrl = [complex(mu) for mu, kd in zip(cand, kinds) if kd == "unctrl"]
-        A, B, C = _deflate(A, B, C, unobs, left=False)
-        A, B, C = _deflate(A, B, C, unctrl, left=True)
+        A, B, C = deflate_modes(A, B, C, unobs, left=False)
+        A, B, C = deflate_modes(A, B, C, unctrl, left=True)
         return A, B, C
 
     # ----- evaluation ------------------------------------------------------------------------
@@ -636,7 +636,7 @@ class Oracle:
                 max_real = math.inf
                 continue
             Ja = mo[2 * mi + 1]
-            lam, vl, vr = _eig_left_right(A)
+            lam, vl, vr = eig_left_right(A)
             sp = [spec for spec, _ in specs]
             abscissa = next((j for j, spec in enumerate(sp) if spec.zeta == 0 and
                              spec.band is None and not spec.ratio), None)

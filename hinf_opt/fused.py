@@ -137,10 +137,10 @@ class _Data:
 def _loop_response_spec(s, lc: _LoopCoef, data: _Data, refs: dict, w: np.ndarray):
     """What K(j w) of one loop is made of (resolved to SX once the data symbols exist)."""
     if lc.kind == "fixed":
-        from .systems import _freqresp
+        from .systems import freqresp
 
         A, B, C, D = s.ss(np.zeros(0))
-        H = _freqresp(A, B, C, D, w)
+        H = freqresp(A, B, C, D, w)
         return [[None if not np.any(H[:, a, b]) else
                  ("data", data.add(H[:, a, b].real), data.add(H[:, a, b].imag))
                  for b in range(s.n_inputs)] for a in range(s.n_outputs)]
@@ -196,7 +196,7 @@ def _resolve(spec, c, data: _Data, refs: dict, cache: dict):
     if kind == "ss":
         lc, a, b = spec[1], spec[2], spec[3]
         if ("ss", lc.offset) not in cache:
-            from .objectives import _ss_response_function
+            from .objectives import ss_response_function
 
             n, m, p = lc.shape
             o = lc.offset
@@ -207,7 +207,7 @@ def _resolve(spec, c, data: _Data, refs: dict, cache: dict):
             Ck = ca.reshape(c[o:o + p * n], p, n)
             o += p * n
             Dk = ca.reshape(c[o:o + p * m], p, m)
-            cache[("ss", lc.offset)] = _ss_response_function(n, m, p)(Ak, Bk, Ck, Dk,
+            cache[("ss", lc.offset)] = ss_response_function(n, m, p)(Ak, Bk, Ck, Dk,
                                                                       d[refs["w"]])
         re, im = cache[("ss", lc.offset)]
         m = lc.shape[1]

@@ -117,7 +117,7 @@ def structural_loop_states(A, B2, C2) -> np.ndarray:
     return ctrl & obs
 
 
-def _balance(A, B, C):
+def balance(A, B, C):
     """A diagonal similarity (powers of 2, so exact) that balances A, applied to B and C:
     ``(D^-1 A D, D^-1 B, C D)``."""
     if A.shape[0] == 0:
@@ -256,7 +256,7 @@ def pbh_test(A, B, C, tol: float = 1e-6) -> list[dict]:
     A = np.asarray(A, float)
     B = np.asarray(B, float).reshape(A.shape[0], -1)
     C = np.asarray(C, float).reshape(-1, A.shape[0])
-    Ab, Bb, Cb = _balance(A, B, C)
+    Ab, Bb, Cb = balance(A, B, C)
     s = _scale(Ab)
     obs = _pbh_clusters(Ab, _unit_rows(Cb), s, tol)
     ctl = _pbh_clusters(Ab.T, _unit_rows(Bb.T), s, tol)
@@ -275,7 +275,7 @@ def pbh_test(A, B, C, tol: float = 1e-6) -> list[dict]:
     return out
 
 
-def _pbh(A, B, C, lam):
+def pbh_measures(A, B, C, lam):
     """Controllability and observability measures of the eigenvalues ``lam`` of A, one
     ``(c, o)`` pair per entry (the form older callers use; see `pbh_test`).  The copies of a
     multiple eigenvalue in ``lam`` get the measures of its copies in ascending order, so that
@@ -329,7 +329,7 @@ def split_hidden(A, B, C, tol: float = 1e-6, *, balanced: bool = False):
     B = np.asarray(B, float).reshape(A.shape[0], -1)
     C = np.asarray(C, float).reshape(-1, A.shape[0])
     if not balanced:
-        A, B, C = _balance(A, B, C)
+        A, B, C = balance(A, B, C)
     s = _scale(A)
     split = []
     for kind in ("unobservable", "uncontrollable"):
@@ -395,7 +395,7 @@ def loop_plant(P, state_names=(), *, deflate: bool = False, tol: float = 1e-6) -
     return LoopPlant(Ak, Bk, Ck, D22, keep, fixed, False, tol)
 
 
-def _deflate(A, B, C, lams, *, left: bool):
+def deflate_modes(A, B, C, lams, *, left: bool):
     """Split off the (right, or with ``left`` left) invariant subspace of the eigenvalues
     ``lams`` by an orthogonal change of coordinates; returns the complement's (A, B, C)."""
     if not lams:
@@ -532,7 +532,7 @@ def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
     return out
 
 
-def _eig_left_right(A: np.ndarray):
+def eig_left_right(A: np.ndarray):
     """``scipy.linalg.eig(A, left=True, right=True)`` (the same LAPACK dgeev and the same
     complex eigenvectors) without its per-call checks, for the IPOPT callbacks."""
     n = A.shape[0]
@@ -570,7 +570,7 @@ def _complex_vectors(v: np.ndarray, wi: np.ndarray) -> np.ndarray:
     return out
 
 
-class _EigCache:
+class EigCache:
     """The eigen-decomposition of the last few matrices (value and Jacobian calls of IPOPT
     come at the same point)."""
 
@@ -586,7 +586,7 @@ class _EigCache:
                 self.hits += 1
                 return v
         self.misses += 1
-        v = _eig_left_right(A)
+        v = eig_left_right(A)
         self.items.insert(0, (key, v))
         del self.items[self.size:]
         return v
@@ -608,7 +608,7 @@ class ModeBlock(ca.Callback):
         self.specs = list(specs)
         self.m = n_mode_rows(self.n)
         self.fd_hessian = fd_hessian
-        self.cache = _EigCache()
+        self.cache = EigCache()
         self._jac = None
         self.construct(name, {"enable_fd": False})
 
@@ -668,7 +668,7 @@ class ModeRows(ca.Callback):
         self.specs = list(specs)
         self.m = n_mode_rows(self.n)
         self.fd_hessian = fd_hessian
-        self.cache = _EigCache()
+        self.cache = EigCache()
         self._last = None
         self._jac = None
         self.construct(name, {"enable_fd": False})

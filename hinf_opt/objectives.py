@@ -25,7 +25,6 @@ import numpy as np
 
 from .callbacks import JacobianCallback
 from .closed_loop import Ops
-from .modes import damping_of  # noqa: F401  (re-exported: it lived here before)
 
 __all__ = ["CRow", "CROW_OPS", "cmat_mul", "crow_solve", "sigma2_rows", "SigmaMax2",
            "controller_response"]
@@ -353,10 +352,10 @@ def _powers(w, deg):
 def _structure_response(s, th, w):
     nw = w.size
     if getattr(s, "is_fixed", False):  # a given controller: numbers
-        from .systems import _freqresp
+        from .systems import freqresp
 
         A, B, C, D = s.ss(np.zeros(0))
-        H = _freqresp(A, B, C, D, w)
+        H = freqresp(A, B, C, D, w)
         return [[None if not np.any(H[:, a, b]) else
                  CRow(ca.DM(H[:, a, b].real.reshape(1, -1)), ca.DM(H[:, a, b].imag.reshape(1, -1)))
                  for b in range(s.n_inputs)] for a in range(s.n_outputs)]
@@ -374,7 +373,7 @@ def _structure_response(s, th, w):
     if s.n_states == 0:
         return [[CRow(Dk[a, b] * ca.DM.ones(1, nw), ca.DM.zeros(1, nw))
                  for b in range(s.n_inputs)] for a in range(s.n_outputs)]
-    F = _ss_response_function(s.n_states, s.n_inputs, s.n_outputs)
+    F = ss_response_function(s.n_states, s.n_inputs, s.n_outputs)
     re, im = F.map(nw)(Ak, Bk, Ck, Dk, ca.DM(w.reshape(1, -1)))
     m = s.n_inputs
     return [[CRow(re[a * m + b, :], im[a * m + b, :]) for b in range(m)]
@@ -384,7 +383,7 @@ def _structure_response(s, th, w):
 _SS_CACHE: dict = {}
 
 
-def _ss_response_function(n, m, p):
+def ss_response_function(n, m, p):
     """(Ak, Bk, Ck, Dk, w) -> Re, Im of Ck (jwI - Ak)^-1 Bk + Dk (p*m rows, row-major), by the
     real 2n x 2n system [[-Ak, -wI], [wI, -Ak]] [Xr; Xi] = [Bk; 0] (symbolic QR solve)."""
     key = (n, m, p)

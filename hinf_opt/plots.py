@@ -21,7 +21,7 @@ import numpy as np
 
 from .analysis import Channel, ClosedLoop, controller_ss, damping
 from .errors import ModelError
-from .systems import GeneralizedPlant, _freqresp
+from .systems import GeneralizedPlant, freqresp
 
 __all__ = ["designs_from_results", "thesis_designs", "weights_by_output", "sigma_plot",
            "step_plot", "loop_plots", "eig_map", "convergence_plot", "tradeoff_scatter",
@@ -84,7 +84,7 @@ def weights_by_output(case) -> dict:
 
 
 def _system(gp, loops):
-    from .reference import _system as sysf
+    from .reference import as_system as sysf
 
     g, lps, _ = sysf(gp, loops)
     return g, lps
@@ -110,10 +110,10 @@ def _zero_controllers(loops):
     return [np.zeros((len(lp.controls), len(lp.measurements))) for lp in loops]
 
 
-def _channels(channels) -> list[Channel]:
-    from .analysis import _is_single
+def as_channels(channels) -> list[Channel]:
+    from .analysis import is_single_channel
 
-    if isinstance(channels, (Channel, dict)) or _is_single(channels):
+    if isinstance(channels, (Channel, dict)) or is_single_channel(channels):
         return [Channel.coerce(channels)]
     chs = [Channel.coerce(c) for c in channels]
     if not chs:
@@ -189,7 +189,7 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
     weights.
     """
     gp, loops = _system(gp, loops)
-    chs = _channels(channels)
+    chs = as_channels(channels)
     ds = _designs(designs, loops)
     cases = ([(OPEN_LOOP, _zero_controllers(loops))] if open_loop else []) + list(ds.items())
     cls = [(lab, ClosedLoop(gp, loops, K)) for lab, K in cases]
@@ -277,7 +277,7 @@ def _tf_resp(tf, omega):
     import control
 
     sys = control.ss(tf)
-    return _freqresp(np.asarray(sys.A, float).reshape(sys.nstates, sys.nstates),
+    return freqresp(np.asarray(sys.A, float).reshape(sys.nstates, sys.nstates),
                      np.asarray(sys.B, float).reshape(sys.nstates, -1),
                      np.asarray(sys.C, float).reshape(-1, sys.nstates),
                      np.asarray(sys.D, float), omega)[:, 0, 0]
@@ -311,7 +311,7 @@ def step_plot(gp, loops, designs, channels, *, T=None, open_loop: bool = True):
     import control
 
     gp, loops = _system(gp, loops)
-    chs = _channels(channels)
+    chs = as_channels(channels)
     ds = _designs(designs, loops)
     outs = [z for ch in chs for z in ch.outputs]
     g2 = _gp_with_outputs(gp, outs)
@@ -499,7 +499,7 @@ def _ss_resp(sys, w):
     B = np.asarray(sys.B, float).reshape(sys.nstates, -1)
     C = np.asarray(sys.C, float).reshape(-1, sys.nstates)
     D = np.asarray(sys.D, float).reshape(C.shape[0] if C.size else 1, -1)
-    return _freqresp(A, B, C, D, w)[:, 0, 0]
+    return freqresp(A, B, C, D, w)[:, 0, 0]
 
 
 # ----------------------------------------------------------------------------------------------

@@ -41,7 +41,7 @@ __all__ = ["loop_plant", "mode_residues", "lead_lag_pss", "full_order_bound", "l
 # ----------------------------------------------------------------------------------------------
 # inputs: a Case or a generalised plant with loops
 # ----------------------------------------------------------------------------------------------
-def _system(system, loops=None, loop=None) -> tuple[GeneralizedPlant, list[Loop], object]:
+def as_system(system, loops=None, loop=None) -> tuple[GeneralizedPlant, list[Loop], object]:
     """(generalised plant, loops, case or None) from a `Case` or a `GeneralizedPlant`."""
     from .cases import Case
 
@@ -115,7 +115,7 @@ def loop_plant(gp, loops=None, loop=None, controllers=None, *,
     function is the same.  Closing
     ``u = +K y`` around this plant gives the closed loop of `hinf_opt.ClosedLoop`.
     """
-    gp, loops, _ = _system(gp, loops, loop)
+    gp, loops, _ = as_system(gp, loops, loop)
     i = _loop_index(loops, loop)
     lp = loops[i]
     im = gp.measurement_index(lp.measurements)
@@ -225,7 +225,7 @@ def lead_lag_pss(system, loop=None, *, loops=None, controllers=None, mode=None,
     first) and a dict of what was done (mode, frequency, phases, stages, a, T, gain, achieved
     damping of the mode and of all loop modes, whether the target was reached).
     """
-    gp, loops, _ = _system(system, loops, loop)
+    gp, loops, _ = as_system(system, loops, loop)
     i = _loop_index(loops, loop)
     lp = loops[i]
     if phase_from not in ("residue", "bode"):
@@ -453,7 +453,7 @@ def _verify(P, nw, nz, K):
     band-limited Hamiltonian iteration of `hinf_norm` refines from the sampled peak.
     """
     from .analysis import sigma_max
-    from .systems import _freqresp
+    from .systems import freqresp
 
     Acl, Bcl, Ccl, Dcl = _cl_blocks(P, nw, nz, K)
     try:
@@ -463,7 +463,7 @@ def _verify(P, nw, nz, K):
     ev = np.abs(np.linalg.eigvals(Acl)) if Acl.size else np.ones(1)
     lo, hi = max(ev.min(), 1e-6) * 1e-3, ev.max() * 1e3
     w = np.unique(np.concatenate([np.geomspace(lo, hi, 4000), ev]))
-    s = sigma_max(_freqresp(Acl, Bcl, Ccl, Dcl, w))
+    s = sigma_max(freqresp(Acl, Bcl, Ccl, Dcl, w))
     k = int(np.argmax(s))
     if s[k] > r.value * (1 + 1e-9):
         rb = hinf_norm(Acl, Bcl, Ccl, Dcl, band=(0.0, float(hi)), check_stable=False)
@@ -688,7 +688,7 @@ def full_order_bound(system, channels=None, loops=None, *, eps: float = 1e-3,
     (``"channels"``: one dict each) and the top level is that of the channel with the largest
     verified norm.
     """
-    gp, lps, case = _system(system, loops)
+    gp, lps, case = as_system(system, loops)
     if channels is None:
         if case is None:
             raise ModelError("channels: give the channel(s) (inputs, outputs) to bound")
@@ -716,9 +716,9 @@ def full_order_bound(system, channels=None, loops=None, *, eps: float = 1e-3,
 
 
 def _single(channels) -> bool:
-    from .analysis import _is_single
+    from .analysis import is_single_channel
 
-    return _is_single(channels)
+    return is_single_channel(channels)
 
 
 def lower_bound(problem, grid=None) -> dict:
@@ -767,7 +767,7 @@ def channel_lower_bound(gp, loops, channels, grid) -> float:
 def _parrott(gp, P, inputs, outputs, grid) -> tuple[float, float | None]:
     """max over ``grid`` of Parrott's bound (see `lower_bound`) on inputs -> outputs of the
     reduced blocks ``P``, and its frequency."""
-    from .systems import _freqresp
+    from .systems import freqresp
 
     A, B1, B2, C1, C2, D11, D12, D21, _ = (np.asarray(x, float) for x in P)
     iw = gp.exogenous_index(inputs)
@@ -776,7 +776,7 @@ def _parrott(gp, P, inputs, outputs, grid) -> tuple[float, float | None]:
     if nz <= nu and nw <= ny:
         return 0.0, None
     w = np.asarray(grid, float).ravel()
-    H = _freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
+    H = freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
                   np.block([[D11[np.ix_(iz, iw)], D12[iz]],
                             [D21[:, iw], np.zeros((ny, nu))]]), w)
     ok = np.all(np.isfinite(H), axis=(1, 2))  # not on a pole of the plant

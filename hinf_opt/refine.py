@@ -73,10 +73,10 @@ def refined_problem(problem, rows_per_design):
     return problem.with_objective(terms)
 
 
-def refine_result(solver, problem, result, rounds: int):
-    """Refine ``result`` (see the module docstring)."""
+def refine_result(solver, problem, result, rounds: int, resolver):
+    """Refine ``result`` (see the module docstring); ``resolver`` is the class that re-solves
+    (`IpoptMultistart`, given by the solver's module so that this one imports no solver)."""
     from .reporting import term_norms
-    from .solvers.ipopt import IpoptMultistart
 
     t0 = time.perf_counter()
     log = [{"round": 0, "grid_sizes": [int(t.grid.size) for t in problem.objective_terms],
@@ -94,10 +94,10 @@ def refine_result(solver, problem, result, rounds: int):
             log.append({"round": k, "note": "no new frequencies (peaks already on the grid)"})
             break
         prob = new
-        base = IpoptMultistart(**_ipopt_options(solver))
+        base = resolver(**_ipopt_options(solver, resolver))
         starts = np.array([prob.to_unit(th) for th in designs])
         if len(designs) < MIN_STARTS:  # too few distinct designs: add x0 and seeded samples
-            more = IpoptMultistart(starts=MIN_STARTS - len(designs), include_x0=True,
+            more = resolver(starts=MIN_STARTS - len(designs), include_x0=True,
                                    seed=getattr(solver, "seed", 0)).start_points(prob)
             starts = np.vstack([starts, more])
         try:
@@ -167,12 +167,10 @@ def _designs(problem, result, n: int = 4, pool: int = 32):
     return out
 
 
-def _ipopt_options(solver) -> dict:
-    from .solvers.ipopt import IpoptMultistart
-
+def _ipopt_options(solver, resolver) -> dict:
     keep = ("max_iter", "tol", "constr_viol_tol", "hessian", "stall_iterations",
             "damping_form", "processes", "ipopt_options")
-    if isinstance(solver, IpoptMultistart):
+    if isinstance(solver, resolver):
         opts = {k: getattr(solver, k) for k in keep if hasattr(solver, k)}
     else:
         opts = dict(getattr(solver, "polish_options", {}) or {})
@@ -181,17 +179,21 @@ def _ipopt_options(solver) -> dict:
     return opts
 
 
-def refinable(cls):
+def refinable(cls=None, *, resolver=None):
     """Class decorator: ``solve(problem)`` refines its result when the solver's ``refine`` or
-    the problem's ``refine`` asks for rounds."""
+    the problem's ``refine`` asks for rounds.  ``resolver()`` returns the class that re-solves on
+    the refined grid (IPOPT); by default the decorated class itself."""
+    if cls is None:
+        return lambda c: refinable(c, resolver=resolver)
     inner = cls.solve
+    get = resolver or (lambda: cls)
 
     @functools.wraps(inner)
     def solve(self, problem, *args, **kwargs):
         result = inner(self, problem, *args, **kwargs)
         n = rounds_of(self, problem)
         if n and result.status != "interrupted":
-            return refine_result(self, problem, result, n)
+            return refine_result(self, problem, result, n, get())
         return result
 
     cls.solve = solve

@@ -12,7 +12,6 @@ import base64
 import html
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -79,9 +78,9 @@ def _system(case_or_system, variant, channels, grid, min_damping):
     if chs is None or w is None:
         raise ModelError("channels/grid: give the channels and the frequency grid (rad/s) for a "
                          "system without a case problem")
-    from .plots import _channels
+    from .plots import as_channels
 
-    chs = _channels(chs)
+    chs = as_channels(chs)
     w = np.asarray(w, float)
     return title, gp, loops, chs, w, floor, case
 
@@ -219,9 +218,9 @@ def design_rows(gp, loops, designs: dict, channels, grid, min_damping=None) -> d
     "hinf_exact", "peak_frequency", "hinf_band", "band_peak_frequency", "min_damping",
     "stable", "feasible", "eigenvalues"}}``; ``feasible`` = stable and min damping >=
     ``min_damping`` - `FEAS_TOL` (when given)."""
-    from .plots import _channels
+    from .plots import as_channels
 
-    chs = _channels(channels)
+    chs = as_channels(channels)
     w = np.asarray(grid, float)
     out = {}
     for lab, ctrls in designs.items():

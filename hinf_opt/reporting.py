@@ -22,7 +22,7 @@ import numpy as np
 
 from .analysis import hinf_norm
 from .errors import UnstableClosedLoopError
-from .modes import _balance, damping_of, split_hidden
+from .modes import balance, damping_of, split_hidden
 
 __all__ = ["report", "make_result", "unmet_constraints", "controller_dicts",
            "problem_settings", "damping_rows", "CERTIFY_TOL"]
@@ -57,7 +57,7 @@ def _axis_tol(A, lam):
     larger, where A_b is A balanced by a diagonal similarity, as LAPACK balances it before
     computing eigenvalues: the raw norm of a closed loop with a companion-form controller can
     be 1e15 (a pole at -0.1 would count as on the axis) where the balanced one is 1e3."""
-    Ab = _balance(np.asarray(A, float), np.zeros((A.shape[0], 0)), np.zeros((0, A.shape[0])))[0]
+    Ab = balance(np.asarray(A, float), np.zeros((A.shape[0], 0)), np.zeros((0, A.shape[0])))[0]
     return np.maximum(1e-9 * np.maximum(1.0, np.abs(lam)),
                       100 * np.finfo(float).eps * np.linalg.norm(Ab, 1))
 

@@ -22,14 +22,14 @@ from .safeio import RESULT_FORMAT
 __all__ = ["Result", "compare"]
 
 
-def _clean(o):
+def json_safe(o):
     """JSON-safe: numpy -> python, complex -> [re, im], inf/nan -> strings."""
     if isinstance(o, dict):
-        return {str(k): _clean(v) for k, v in o.items()}
+        return {str(k): json_safe(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
+        return [json_safe(v) for v in o]
     if isinstance(o, np.ndarray):
-        return _clean(o.tolist())
+        return json_safe(o.tolist())
     if isinstance(o, (np.floating,)):
         o = float(o)
     if isinstance(o, (np.integer,)):
@@ -37,7 +37,7 @@ def _clean(o):
     if isinstance(o, (np.bool_,)):
         return bool(o)
     if isinstance(o, complex):
-        return [_clean(o.real), _clean(o.imag)]
+        return [json_safe(o.real), json_safe(o.imag)]
     if isinstance(o, float) and not math.isfinite(o):
         return "inf" if o > 0 else ("-inf" if o < 0 else "nan")
     return o
@@ -133,7 +133,7 @@ class Result:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"format": RESULT_FORMAT, **_clean(asdict(self))}
+        return {"format": RESULT_FORMAT, **json_safe(asdict(self))}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n"

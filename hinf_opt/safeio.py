@@ -132,7 +132,7 @@ def check_output(path, *, force: bool = False, protect=(), allow_resumable: bool
             if q is not None and _same_file(st, q):
                 raise OutputError(f"{what} {path} is the input model file {q}; it is never "
                                   "overwritten (not even with --force): choose another path")
-        if _locked_by_other(p):
+        if locked_by_other(p):
             raise OutputError(f"{what} {path} is being written by another hinf-opt run "
                               f"({_lock_owner(p)}); wait for it to end or choose another path")
         if not force:
@@ -145,7 +145,7 @@ def check_output(path, *, force: bool = False, protect=(), allow_resumable: bool
                 raise OutputError(f"{what} {path} holds an unfinished run (status "
                                   f"'{doc.get('status')}'): continue it with --resume {path}, "
                                   "or pass --force to replace it")
-    elif _locked_by_other(p):
+    elif locked_by_other(p):
         raise OutputError(f"{what} {path} is being written by another hinf-opt run "
                           f"({_lock_owner(p)}); wait for it to end or choose another path")
     if probe:
@@ -627,7 +627,7 @@ def _lock_owner(p: Path) -> str:
     return text or "owner unknown"
 
 
-def _locked_by_other(p: Path) -> bool:
+def locked_by_other(p: Path) -> bool:
     lp = _lock_path(p)
     if str(lp) in _HELD_LOCKS:
         return False

@@ -58,7 +58,7 @@ import scipy.linalg
 
 from .closed_loop import NUMPY_OPS, closed_loop_state_space
 from .errors import ModelError
-from .modes import _EigCache, damping_of
+from .modes import EigCache, damping_of
 from .parameters import ParameterSpace
 
 __all__ = ["HeldMode", "EigenvalueMask", "MaskedSpecs", "MaskedEigCache", "analyse",
@@ -154,8 +154,8 @@ class MaskedSpecs(list):
         self.mask = mask
 
 
-class MaskedEigCache(_EigCache):
-    """`modes._EigCache` whose decompositions have the held eigenvalues replaced by the
+class MaskedEigCache(EigCache):
+    """`modes.EigCache` whose decompositions have the held eigenvalues replaced by the
     neutral value and their eigenvectors zeroed (so their rows are constant, derivative 0):
     what the IPOPT mode callbacks see."""
 

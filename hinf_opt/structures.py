@@ -1453,7 +1453,7 @@ class Fixed(Structure):
     tuned): a python-control system, (num, den), a number, or (A, B, C, D)."""
 
     def __init__(self, controller, *, name: str = "Fixed"):
-        from .analysis import controller_ss
+        from .systems import controller_ss
 
         A, B, C, D = controller_ss(controller)
         self._mats = tuple(np.asarray(m, float) for m in (A, B, C, D))

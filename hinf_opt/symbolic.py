@@ -24,7 +24,7 @@ from .closed_loop import (NUMPY_OPS, casadi_ops, closed_loop_state_space, lft, r
                           state_space_blocks)
 from .modes import LoopPlant, loop_plant
 from .objectives import CROW_OPS, CRow, SigmaMax2, controller_response, sigma2_rows
-from .systems import GeneralizedPlant, _freqresp
+from .systems import GeneralizedPlant, freqresp
 
 __all__ = ["ModelLoop", "Symbolic"]
 
@@ -122,7 +122,7 @@ class Symbolic:
         nu, ny = B2.shape[1], C2.shape[0]
         key = (grid_key(grid), tuple(iz), tuple(iw))
         if key not in model.response:
-            H = _freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
+            H = freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
                           np.block([[D11[np.ix_(iz, iw)], D12[iz]], [D21[:, iw], D22]]), grid)
             model.response[key] = H
         H = model.response[key]

@@ -158,7 +158,7 @@ class Plant:
 
     def frequency_response(self, omega) -> np.ndarray:
         """G(j omega) as an array of shape (len(omega), n_outputs, n_inputs)."""
-        return _freqresp(self.A, self.B, self.C, self.D, omega)
+        return freqresp(self.A, self.B, self.C, self.D, omega)
 
     def to_control(self):
         import control
@@ -326,7 +326,7 @@ class GeneralizedPlant:
 
     def frequency_response(self, omega) -> np.ndarray:
         """P(j omega), shape (len(omega), n_z + n_y, n_w + n_u)."""
-        return _freqresp(self.A, self.B, self.C, self.D, omega)
+        return freqresp(self.A, self.B, self.C, self.D, omega)
 
     @classmethod
     def from_control(cls, sys, *, exogenous, performance, name: str = "") -> "GeneralizedPlant":
@@ -395,7 +395,7 @@ def parse_linear_combination(text: str) -> dict[str, float]:
     return out
 
 
-def _freqresp(A, B, C, D, omega, *, chunk: int | None = None) -> np.ndarray:
+def freqresp(A, B, C, D, omega, *, chunk: int | None = None) -> np.ndarray:
     """C (j w I - A)^-1 B + D for every w (shape (len(omega), p, m)), by batched LU solves in
     chunks of ``chunk`` frequencies (default: 256, fewer for large n so that a chunk's matrices
     take at most about 64 MB; memory O(chunk n^2), not O(len(omega) n^2)).  Above 64 states
@@ -410,9 +410,9 @@ def _freqresp(A, B, C, D, omega, *, chunk: int | None = None) -> np.ndarray:
     if chunk is None:
         chunk = int(max(1, min(256, 64e6 // (16 * n * n))))
     if n > SCHUR_MIN:
-        from .batch import blas_threads_limited
+        from .native import blas_threads_limited
 
-        with blas_threads_limited():
+        with blas_threads_limited(1):
             return _freqresp_schur(A, B, C, D, omega)
     return _freqresp_chunks(A, B, C, D, omega, chunk)
 
@@ -492,3 +492,70 @@ def block_diag(mats: Iterable[np.ndarray]) -> np.ndarray:
         i += m.shape[0]
         j += m.shape[1]
     return out
+
+
+def controller_ss(K) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(A, B, C, D) of a numeric controller: a `control` system, a number, (num, den), a dict
+    with num/den, or a 4-tuple of matrices."""
+    import control
+
+    if isinstance(K, (int, float, np.floating, np.integer)):
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[float(K)]])
+    if isinstance(K, np.ndarray) and K.ndim == 2:
+        return (np.zeros((0, 0)), np.zeros((0, K.shape[1])), np.zeros((K.shape[0], 0)),
+                np.asarray(K, float))
+    if isinstance(K, dict):
+        if "num" in K:
+            K = (K["num"], K["den"])
+        elif "A" in K:
+            K = (K["A"], K["B"], K["C"], K["D"])
+        else:
+            raise ModelError(f"controller dict needs num/den or A/B/C/D, got keys {list(K)}")
+    if isinstance(K, (tuple, list)) and len(K) == 4:
+        A, B, C, D = (np.atleast_2d(np.asarray(m, float)) for m in K)
+        if A.size == 0:
+            A = np.zeros((0, 0))
+            B = np.zeros((0, D.shape[1]))
+            C = np.zeros((D.shape[0], 0))
+        return A, B, C, D
+    if isinstance(K, (tuple, list)) and len(K) == 2:
+        num = np.atleast_1d(np.asarray(K[0], float))
+        den = np.atleast_1d(np.asarray(K[1], float))
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise ModelError("controller coefficients contain NaN or Inf")
+        K = control.tf(num, den)
+    if isinstance(K, control.TransferFunction):
+        if K.ninputs == 1 and K.noutputs == 1:
+            num = np.trim_zeros(np.asarray(K.num[0][0], float), "f")
+            den = np.trim_zeros(np.asarray(K.den[0][0], float), "f")
+            return tf2ss(num, den)
+        K = control.ss(K)
+    if isinstance(K, control.StateSpace):
+        return (np.asarray(K.A, float).reshape(K.nstates, K.nstates), np.asarray(K.B, float),
+                np.asarray(K.C, float), np.asarray(K.D, float))
+    raise ModelError(f"cannot read a controller from {type(K).__name__}")
+
+
+def tf2ss(num, den):
+    """Controllable canonical realisation of a proper SISO num/den (MATLAB tf2ss layout)."""
+    num = np.atleast_1d(np.asarray(num, float))
+    den = np.atleast_1d(np.asarray(den, float))
+    den = np.trim_zeros(den, "f")
+    if den.size == 0:
+        raise ModelError("controller denominator is zero")
+    num = np.trim_zeros(num, "f") if np.any(num) else np.zeros(1)
+    if num.size > den.size:
+        raise ModelError("controller is improper (numerator degree > denominator degree)")
+    n = den.size - 1
+    num = np.concatenate([np.zeros(den.size - num.size), num]) / den[0]
+    den = den / den[0]
+    D = np.array([[num[0]]])
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), D
+    A = np.zeros((n, n))
+    A[0, :] = -den[1:]
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = (num[1:] - num[0] * den[1:]).reshape(1, n)
+    return A, B, C, D

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Iterable
 
-from .solvers.pbil_core import damping_policy, filtered_objective_policy, register_policy
+from .policies import damping_policy, filtered_objective_policy, register_policy
 from .structures import Bounds, GainZerosPoles, Param
 
 __all__ = ["FirstOrder", "SecondOrder", "Governor", "thesis_pbil_settings", "POLICIES"]

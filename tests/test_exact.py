@@ -320,7 +320,7 @@ def test_exact_norm_with_a_start_frequency_is_the_same_norm():
 
 
 def test_mode_rows_for_several_specs_equal_mode_jacobian_chained():
-    from hinf_opt.modes import ModeSpec, _eig_left_right, mode_jacobian, mode_rows_theta
+    from hinf_opt.modes import ModeSpec, eig_left_right, mode_jacobian, mode_rows_theta
 
     rng = np.random.default_rng(5)
     specs = [ModeSpec(0.2, 0.0, (0.5, 3.0)), ModeSpec(0.0, 1e-3, None),
@@ -328,7 +328,7 @@ def test_mode_rows_for_several_specs_equal_mode_jacobian_chained():
     for n in (1, 2, 5, 9):
         A = rng.standard_normal((n, n)) * 2
         Ja = rng.standard_normal((n * n, 4))
-        lam, vl, vr = _eig_left_right(A)
+        lam, vl, vr = eig_left_right(A)
         m = (n + 1) // 2
         got = mode_rows_theta(lam, vl, vr, specs, m, Ja)
         for spec, (vals, J) in zip(specs, got):

@@ -16,7 +16,7 @@ import scipy.linalg
 
 import hinf_opt as ho
 from hinf_opt.closed_loop import reduced_blocks
-from hinf_opt.modes import _pbh, loop_plant, pbh_test, split_hidden
+from hinf_opt.modes import pbh_measures, loop_plant, pbh_test, split_hidden
 from hinf_opt.structures import StaticGain
 
 TOL = 1e-6
@@ -154,7 +154,7 @@ def test_a_fixed_multiple_eigenvalue_is_listed_once_with_its_copies():
     assert f.kind == "uncontrollable+unobservable"  # 2 inputs: one copy uncontrollable too
     assert ref_unobs(A0, C0, 0.0) == 3
     # the compatible per-eigenvalue form: one (c, o) pair per entry, the three copies 0
-    pairs = _pbh(A, B, C, np.linalg.eigvals(A))
+    pairs = pbh_measures(A, B, C, np.linalg.eigvals(A))
     assert sum(o <= TOL for _, o in pairs) == 3 and sum(c <= TOL for c, _ in pairs) == 1
 
 

@@ -181,11 +181,11 @@ def test_private_build_directory(tmp_path, monkeypatch):
 
 
 def test_large_plant_response_by_schur_form():
-    """Above 64 states `_freqresp` goes through one Schur form (triangular solves per
+    """Above 64 states `freqresp` goes through one Schur form (triangular solves per
     frequency); it must agree with the LU route (both backward stable; the random stable A is
     well conditioned on the grid, observed 5e-14): 1e-10 relative, and the chunks respect the
     memory budget."""
-    from hinf_opt.systems import _freqresp, _freqresp_chunks, _freqresp_schur
+    from hinf_opt.systems import freqresp, _freqresp_chunks, _freqresp_schur
 
     rng = np.random.default_rng(1)
     n = 80
@@ -193,7 +193,7 @@ def test_large_plant_response_by_schur_form():
     B, C, D = (rng.standard_normal(s) for s in ((n, 3), (4, n), (4, 3)))
     w = np.logspace(-1, 2, 300)
     ref = _freqresp_chunks(A, B, C, D, w, 32)
-    np.testing.assert_allclose(_freqresp(A, B, C, D, w), ref, rtol=1e-10)
+    np.testing.assert_allclose(freqresp(A, B, C, D, w), ref, rtol=1e-10)
     np.testing.assert_allclose(_freqresp_schur(A, B, C, D, w, budget=2e5), ref, rtol=1e-10)
 
 

@@ -29,7 +29,7 @@ from threadpoolctl import threadpool_info
 
 import hinf_opt as ho
 from hinf_opt import config, native
-from hinf_opt.objectives import damping_of
+from hinf_opt.modes import damping_of
 
 needs_kernel = pytest.mark.skipif(not native.available(),
                                   reason=f"compiled kernel unavailable: {native.status()}")

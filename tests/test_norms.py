@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from hinf_opt.analysis import hinf_norm, sigma_max
-from hinf_opt.systems import _freqresp
+from hinf_opt.systems import freqresp
 
 
 def lightly_damped(rng, n):
@@ -25,12 +25,12 @@ def test_band_iteration_over_whole_axis_equals_ab13dd(seed, n):
     band = hinf_norm(A, B, C, D, band=(0.0, 1e8))
     assert band.value == pytest.approx(exact.value, rel=1e-8)
     # the reported peak frequency attains the norm
-    s = sigma_max(_freqresp(A, B, C, D, [max(exact.peak_frequency, 0.0)]))[0] \
+    s = sigma_max(freqresp(A, B, C, D, [max(exact.peak_frequency, 0.0)]))[0] \
         if np.isfinite(exact.peak_frequency) else np.linalg.svd(D, compute_uv=False)[0]
     assert s == pytest.approx(exact.value, rel=1e-6)
     # a dense grid never exceeds it
     w = np.logspace(-3, 3, 3000)
-    assert sigma_max(_freqresp(A, B, C, D, w)).max() <= exact.value * (1 + 1e-9)
+    assert sigma_max(freqresp(A, B, C, D, w)).max() <= exact.value * (1 + 1e-9)
 
 
 def test_band_norm_of_a_resonance_outside_the_band():
@@ -44,7 +44,7 @@ def test_band_norm_of_a_resonance_outside_the_band():
     assert full.peak_frequency == pytest.approx(wn * np.sqrt(1 - 2 * z ** 2), rel=1e-6)
     assert full.value == pytest.approx(1 / (2 * z * np.sqrt(1 - z ** 2)), rel=1e-8)
     r = hinf_norm(A, B, C, D, band=(0.1, 1.0))
-    edge = sigma_max(_freqresp(A, B, C, D, [1.0]))[0]
+    edge = sigma_max(freqresp(A, B, C, D, [1.0]))[0]
     assert r.value == pytest.approx(edge, rel=1e-12) and r.peak_frequency == pytest.approx(1.0)
     r2 = hinf_norm(A, B, C, D, band=(5.0, 20.0))
     assert r2.value == pytest.approx(full.value, rel=1e-8)

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import hinf_opt as ho
-from hinf_opt.systems import _freqresp
+from hinf_opt.systems import freqresp
 
 VARIANTS = [("smib", "thesis"), ("ch3_siso", "thesis"), ("wscc_3m9b", "constrained"),
             ("eskom_2pss", "thesis"), ("eskom_pss_gov", "thesis")]
@@ -39,7 +39,7 @@ def sigma_from_state_space(p, theta):
     for ch in p.channels:
         iw = p.plant.exogenous_index(ch.inputs)
         iz = p.plant.performance_index(ch.outputs)
-        H = _freqresp(A, B[:, iw], C[iz], D[np.ix_(iz, iw)], p.grid)
+        H = freqresp(A, B[:, iw], C[iz], D[np.ix_(iz, iw)], p.grid)
         rows.append(np.linalg.svd(H, compute_uv=False)[:, 0])
     return np.array(rows)
 

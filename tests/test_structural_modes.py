@@ -281,12 +281,12 @@ def integrator_problem(exclude_fixed=True):
 
 
 def test_the_plant_only_test_cannot_see_it():
-    from hinf_opt.modes import _pbh
+    from hinf_opt.modes import pbh_measures
 
     gp, prob = integrator_problem()
     lp = prob.models[0].loop
     assert [f for f in lp.fixed if f.kind != "structural"] == []
-    c, o = _pbh(lp.A, lp.B2, lp.C2, [0.0])[0]
+    c, o = pbh_measures(lp.A, lp.B2, lp.C2, [0.0])[0]
     assert min(c, o) > 0.1  # controllable and observable
     rank = np.linalg.matrix_rank  # and by an independent rank test
     assert rank(np.hstack([lp.A, lp.B2])) == rank(np.vstack([lp.A, lp.C2])) == lp.n

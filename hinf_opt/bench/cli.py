@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .runner import MAX_BUDGET
 
-__all__ = ["add_bench_parser", "run", "main", "QUICK_BUDGETS"]
+__all__ = ["add_bench_parser", "run", "QUICK_BUDGETS"]
 
 #: ``--quick``: three thesis cases, the small generated SOF instances, IPOPT and PBIL, 3 seeds
 #: (about 5 minutes on 2 shared cores)
@@ -181,9 +181,9 @@ def _say(text: str) -> None:
     try:
         print(text, file=sys.stderr, flush=True)
     except (OSError, ValueError):
-        from .runner import _quiet_stderr
+        from .runner import quiet_stderr
 
-        _quiet_stderr(sys.stderr)
+        quiet_stderr(sys.stderr)
 
 
 def run(args) -> int:
@@ -285,9 +285,3 @@ def run(args) -> int:
         return 2
     return 0
 
-
-def main(argv=None) -> int:
-    """``python -m hinf_opt.bench ARGS`` = ``hinf-opt bench ARGS`` (same errors and exit codes)."""
-    from ..cli import main as hinf_opt_main
-
-    return hinf_opt_main(["bench", *(sys.argv[1:] if argv is None else argv)])

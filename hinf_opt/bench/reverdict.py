@@ -101,7 +101,7 @@ def reverdict_file(folder) -> tuple[list[dict], dict]:
     `hinf-opt bench` opened and locked) and rewrite it atomically through the folder (never
     through a symbolic link; a file that is not a runs file of ours is refused, and left as it
     is)."""
-    from .runner import RUNS, BenchOutputError, RunStore, _finite
+    from .runner import RUNS, BenchOutputError, RunStore, nonfinite_to_none
 
     path = folder.path / RUNS
     st = folder.entry(RUNS)
@@ -116,6 +116,6 @@ def reverdict_file(folder) -> tuple[list[dict], dict]:
         raise BenchOutputError(f"{path}: not a runs file of hinf-opt bench (no run record)")
     new, summary = reverdict(records)
     if summary["changed"]:
-        text = "".join(json.dumps(_finite(r), separators=(",", ":")) + "\n" for r in new)
+        text = "".join(json.dumps(nonfinite_to_none(r), separators=(",", ":")) + "\n" for r in new)
         folder.write(RUNS, text)
     return new, summary

@@ -381,14 +381,14 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
     return tasks
 
 
-def _finite(o):
+def nonfinite_to_none(o):
     """JSON without NaN/Infinity: non-finite floats become None."""
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
+        return {k: nonfinite_to_none(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
+        return [nonfinite_to_none(v) for v in o]
     return o
 
 
@@ -439,7 +439,7 @@ def run_task(task: dict) -> dict:
            "budget_scale": task.get("budget_scale"), **out,
            "gain_bound": task.get("gain_bound"), "bounds": bounds,
            "build_time_s": build_s, "host_pid": os.getpid(), "data_sha256": digest}
-    return _finite(rec)
+    return nonfinite_to_none(rec)
 
 
 class RunStore:
@@ -501,7 +501,7 @@ class RunStore:
     def append(self, record: dict) -> None:
         """One line, all or nothing (`OutputFolder.append`); an `OutputError` says why a
         record could not be stored (the file is left as it was)."""
-        line = (json.dumps(_finite(record), separators=(",", ":")) + "\n").encode()
+        line = (json.dumps(nonfinite_to_none(record), separators=(",", ":")) + "\n").encode()
         self.folder.append(self.path.name, line)
 
 
@@ -524,7 +524,7 @@ class _Progress:
             print(text, file=self.stream, flush=True)
         except (OSError, ValueError):  # EPIPE, a closed stream: go on without progress
             self.enabled = False
-            _quiet_stderr(self.stream)
+            quiet_stderr(self.stream)
 
     @staticmethod
     def _value(r):
@@ -561,7 +561,7 @@ class _Progress:
                  f"{'-' if best is None else f'{best:.6g}'}")
 
 
-def _quiet_stderr(stream) -> None:
+def quiet_stderr(stream) -> None:
     """After a write to stderr failed (the reader left): later writes (warnings, CasADi's
     C-level output) go to /dev/null instead of failing again."""
     try:
@@ -870,7 +870,7 @@ def _run_dask(todo, done, scheduler, *, idle_timeout=120.0, connect_timeout=10.0
                     rec = f.result()
                 except KilledWorker as exc:  # the run killed its worker(s): a failed run
                     t = todo[index[f.key]]
-                    rec = _finite({"problem": t["problem"], "family": t["family"],
+                    rec = nonfinite_to_none({"problem": t["problem"], "family": t["family"],
                                    "solver": t["solver"], "seed": int(t["seed"]),
                                    "n_params": None,
                                    **_error_fields(t, RuntimeError(

@@ -25,6 +25,14 @@ def __dir__():
     return sorted(set(globals()) | set(__all__))
 
 
+def ipopt_class():
+    """`IpoptMultistart`, imported on first use: the sampled solver that re-solves a refined
+    grid for every refinable solver (`refine.refinable`)."""
+    from .ipopt import IpoptMultistart
+
+    return IpoptMultistart
+
+
 def solve(problem, solver):
     """Run ``solver`` (an object with ``solve(problem)``) on ``problem``."""
     return solver.solve(problem)

@@ -341,6 +341,6 @@ class Multistart:
 def _jsonable(o):
     import json
 
-    from ..result import _clean
+    from ..result import json_safe
 
-    return json.loads(json.dumps(_clean(o)))
+    return json.loads(json.dumps(json_safe(o)))

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..refine import refinable
+from . import ipopt_class
 from ..validation import SettingError, check_int, check_real
 
 __all__ = ["CMAES", "DifferentialEvolution"]
@@ -30,7 +31,7 @@ def _penalised(problem, U, counter, best):
     return val
 
 
-@refinable
+@refinable(resolver=ipopt_class)
 @dataclass
 class CMAES:
     """CMA-ES from the ``cma`` package with IPOP restarts (population doubled each restart).
@@ -101,7 +102,7 @@ class CMAES:
             history=history)
 
 
-@refinable
+@refinable(resolver=ipopt_class)
 @dataclass
 class DifferentialEvolution:
     """scipy.optimize.differential_evolution (vectorised, no polish) within a budget."""

@@ -17,6 +17,7 @@ import numpy as np
 from .. import interrupts
 from ..errors import ModelError
 from ..refine import refinable
+from . import ipopt_class
 from ..validation import SettingError, check_choice, check_int, check_real
 from .pbil_core import SELECTION_POLICIES, BinaryEncoding, PBILCore
 
@@ -84,7 +85,7 @@ def _progress_printer(total_gens: int, enabled: bool):
     return show
 
 
-@refinable
+@refinable(resolver=ipopt_class)
 @dataclass
 class PBIL:
     """PBIL with the thesis' defaults and the options that make it competitive.
