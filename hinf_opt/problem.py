@@ -1,5 +1,5 @@
 """`Problem`: an objective and constraints on the closed loops of one or more models, compiled
-once.
+once, at its first use.
 
     prob = ho.Problem(plants, loops,
                       objective=ho.Hinf(["w1", "w2"], ["z1", "z2"], grid=grid),
@@ -11,6 +11,10 @@ that share the loops' signal names; ``loops`` are `Loop` objects with a structur
 python-control controller is a fixed, untuned loop).  The objective is the maximum over its
 terms and their models; the terms are in `hinf_opt.terms`.
 
+Constructing a problem declares and checks it (signals, bounds, fixed modes, the plants'
+responses on the grids: a bad input is an error at once) and compiles nothing: the compiled
+form (CasADi symbols and functions, the batch evaluator) is built at the first evaluation or
+solve and kept (``compiled`` says whether it has been), so variants are cheap.
 Compiling splits the work (one module each): `symbolic` builds the closed loop in CasADi,
 `batch` evaluates populations, `reporting` turns a design into a `Result`; this module holds the
 coordinates and the solver protocol.
@@ -36,6 +40,7 @@ The solver protocol (all a solver may use; `IpoptMultistart`, `PBIL`, `CMAES` an
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
@@ -49,7 +54,7 @@ from .modes import ModeBlock, ModeRows, ModeSpec, damping_of
 from .parameters import ParameterSpace
 from .structural_modes import (MaskedEigCache, MaskedSpecs, find_held_modes, listed, mask_of,
                                named_by)
-from .symbolic import Symbolic, build_models, numeric_loop_blocks
+from .symbolic import Symbolic, build_models, channel_response, numeric_loop_blocks
 from .systems import GeneralizedPlant
 from .terms import (Constraints, ControllerStable, Damping, Hinf, NormBound, Stable,
                     default_grid)
@@ -121,6 +126,9 @@ def _as_plants(plants) -> dict[str, GeneralizedPlant]:
                      f"{type(plants).__name__}")
 
 
+_COMPILE_LOCK = threading.RLock()  # one compilation at a time (threads share problems)
+
+
 class Problem:
     """A fixed-structure H-infinity tuning problem (see the module docstring)."""
 
@@ -186,9 +194,47 @@ class Problem:
         self.excluded_fixed += listed(self.held_modes)
         self.controller_margin = self.constraints.controller.margin
         self._check_fixed_controllers()
-        self.symbolic = Symbolic(self.space, self.loops, self.models, self.terms)
-        self._compile()
-        self._batch = BatchEvaluator(self)
+        by_name = {m.name: m for m in self.models}
+        for t in self.terms:  # the plants' responses on the grids (a pole on a grid: an error)
+            for mname in t.models or list(by_name):
+                channel_response(by_name[mname], t)
+        # the compiled form (CasADi symbols and functions, the batch evaluator) is built at the
+        # first use of one of its attributes (`__getattr__`): declaring and checking a problem,
+        # or a variant of it, costs no compilation
+
+    # ----- the compiled form, on first use -----------------------------------------------------
+    _COMPILED = frozenset({"symbolic", "n_sigma", "_objective_expr", "_objective_rows", "sigma2",
+                           "objective_fn", "value_and_grad", "norm_bounds", "norm_exprs",
+                           "_norm_rows", "a_loop", "_a_jac", "closed_loop_fn",
+                           "n_controller_states", "_batch"})
+
+    def __getattr__(self, name):
+        # called only for attributes not found otherwise: the compiled ones before compiling
+        d = self.__dict__
+        if name in Problem._COMPILED and "space" in d:
+            with _COMPILE_LOCK:  # another thread compiling: wait for it
+                if name not in d:
+                    if d.get("_compiling"):  # asked for while compiling: not there
+                        raise AttributeError(f"{type(self).__name__!r} object has no "
+                                             f"attribute {name!r} (yet)")
+                    d["_compiling"] = True
+                    try:
+                        self.symbolic = Symbolic(self.space, self.loops, self.models, self.terms)
+                        self._compile()
+                        self._batch = BatchEvaluator(self)
+                    except BaseException:
+                        for k in Problem._COMPILED:
+                            d.pop(k, None)
+                        raise
+                    finally:
+                        d.pop("_compiling", None)
+            return d[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled form has been built (it is, at the first evaluation)."""
+        return "_batch" in self.__dict__
 
     # ----- validation ------------------------------------------------------------------------
     def _check_loops(self, loops) -> list[Loop]:

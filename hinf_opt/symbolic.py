@@ -114,18 +114,10 @@ class Symbolic:
         return self._K[key]
 
     def _sigma2(self, term, model: ModelLoop):
-        gp = model.plant
         grid = term.grid
-        iw = gp.exogenous_index(term.inputs)
-        iz = gp.performance_index(term.outputs)
-        A, B1, B2, C1, C2, D11, D12, D21, D22 = model.P
+        H, iz, iw = channel_response(model, term)
+        B2, C2 = model.P[2], model.P[4]
         nu, ny = B2.shape[1], C2.shape[0]
-        key = (grid_key(grid), tuple(iz), tuple(iw))
-        if key not in model.response:
-            H = freqresp(A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
-                          np.block([[D11[np.ix_(iz, iw)], D12[iz]], [D21[:, iw], D22]]), grid)
-            model.response[key] = H
-        H = model.response[key]
         nz, nwi = len(iz), len(iw)
         self.row_specs.append(RowSpec(term, model.name, H, nz, nwi, nu, ny))
 
@@ -174,6 +166,22 @@ class Symbolic:
             exprs.append(f(th))
             labels += [f"{lp.name}: {x}" for x in lab]
         return (ca.vertcat(*exprs) if exprs else None), labels
+
+
+def channel_response(model: ModelLoop, term):
+    """The open-loop plant's frequency response from the term's inputs and the controls to its
+    outputs and the measurements, on the term's grid (cached on the model), and the indices
+    (iz, iw) of its outputs and inputs.  Raises `ModelError` for a pole at a grid frequency."""
+    gp = model.plant
+    iw = gp.exogenous_index(term.inputs)
+    iz = gp.performance_index(term.outputs)
+    A, B1, B2, C1, C2, D11, D12, D21, D22 = model.P
+    key = (grid_key(term.grid), tuple(iz), tuple(iw))
+    if key not in model.response:
+        model.response[key] = freqresp(
+            A, np.hstack([B1[:, iw], B2]), np.vstack([C1[iz], C2]),
+            np.block([[D11[np.ix_(iz, iw)], D12[iz]], [D21[:, iw], D22]]), term.grid)
+    return model.response[key], iz, iw
 
 
 def _dm(m):

@@ -354,3 +354,48 @@ def test_the_automatic_grid_goes_to_a_copy_and_variants_keep_every_setting():
                          refine=1).with_structures({})
     assert q.refine == 1 and q.stability_margin == 1e-3
     assert [c.margin for c in q.constraints.stable] == [1e-3]
+
+
+def test_the_compiled_form_is_built_at_first_use_once_and_shared_by_threads():
+    """Declaring a problem compiles nothing (its checks still run: a pole on a grid frequency
+    is an error at once, see test_modelling); the first evaluation builds the compiled form,
+    later ones and a second solve reuse the same objects; two threads asking at once build it
+    once; the numbers equal those of a problem compiled before any evaluation."""
+    import threading
+
+    from hinf_opt.families import random_sof
+
+    def build():
+        sof = random_sof(3, 4, 2, 2)
+        gp = sof.plant
+        return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance),
+                          constraints=[ho.Stable(1e-3)])
+
+    p = build()
+    assert not p.compiled and "symbolic" not in p.__dict__
+    assert p.n_params == 4 and p.lower.shape == (4,)  # the declaration is all there
+    th = p.from_unit(np.full(p.n_params, 0.3))
+    e1 = p.evaluate(th)
+    assert p.compiled
+    fn, batch = p.objective_fn, p.__dict__["_batch"]
+    e2 = p.evaluate(th)
+    assert p.objective_fn is fn and p.__dict__["_batch"] is batch
+    assert (e1.objective, e1.violation) == (e2.objective, e2.violation)
+    # two threads at once: one compilation, the same functions for both
+    q = build()
+    seen, barrier = [], threading.Barrier(2)
+
+    def first_use():
+        barrier.wait()
+        seen.append(q.objective_fn)
+
+    ts = [threading.Thread(target=first_use) for _ in range(2)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    assert len(seen) == 2 and seen[0] is seen[1]
+    assert q.evaluate(th).objective == e1.objective
+    # an attribute that is not part of the compiled form is still an AttributeError
+    with pytest.raises(AttributeError, match="no attribute 'not_there'"):
+        _ = q.not_there
