@@ -494,3 +494,38 @@ def test_progress_lines_show_and_rank_by_the_exact_norm():
     prog2 = _Progress(1, 0, [], stream=buf)
     prog2({**base, "solver": "pbil", "objective": 0.2, "hinf_exact": None})
     assert buf.getvalue().splitlines()[-1].count("exact") == 0
+
+
+def test_plan_takes_seeds_per_tier_and_the_default_run_fits_its_design():
+    """``seeds={tier: n}``: each tier its own seeds (a tier not named: none); the default run
+    is FULL_SEEDS per tier over tiers 0-2 (the 8- and 16-machine systems only when named), its
+    schedule a first pass over every tier."""
+    import argparse
+    from collections import Counter
+
+    from hinf_opt.bench import problems as P
+    from hinf_opt.bench.cli import FULL_SEEDS, _tasks, add_bench_parser
+
+    tasks = plan("smib/thesis,sof/n12m2p3/s3,ch3_siso/thesis", "ipopt,pbil",
+                 {0: 3, 1: 2, 2: 1})
+    got = Counter((t["problem"], t["seed"]) for t in tasks)
+    assert {k for k in got} == {("smib/thesis", s) for s in range(3)} | \
+        {("sof/n12m2p3/s3", s) for s in range(2)} | {("ch3_siso/thesis", 0)}
+    assert set(got.values()) == {2}
+    assert {t["problem"] for t in plan("smib/thesis,ch3_siso/thesis", "ipopt", {0: 2})} == \
+        {"smib/thesis"}
+    with pytest.raises(ValueError, match="seeds must be an integer"):
+        plan("smib/thesis", "ipopt", {0: 0})
+    ap = argparse.ArgumentParser()
+    add_bench_parser(ap.add_subparsers())
+    full = _tasks(ap.parse_args(["bench", "--out", "x"]))
+    assert {t["problem"] for t in full}.isdisjoint({"power/m8/s2", "power/m16/s3"})
+    assert P.get("power/m8/s2").tier == 3
+    per = Counter(t["tier"] for t in full)
+    probs = Counter(P.get(n).tier for n in {t["problem"] for t in full})
+    assert per == {k: probs[k] * 7 * FULL_SEEDS[k] for k in probs}
+    first = [t["tier"] for t in full[:probs[0] * 7 * 10 + probs[1] * 7 * 2 + probs[2] * 7]]
+    assert set(first) == {0, 1, 2}  # the first pass has every tier
+    n8 = _tasks(ap.parse_args(["bench", "--out", "x", "--seeds", "2", "--problems",
+                               "power/m8/s2", "--solvers", "bfgs"]))
+    assert [(t["problem"], t["seed"]) for t in n8] == [("power/m8/s2", 0), ("power/m8/s2", 1)]

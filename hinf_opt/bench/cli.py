@@ -23,7 +23,7 @@ QUICK_SOLVERS = "ipopt,pbil"
 QUICK_SEEDS = 3
 
 #: the default (full) run: every thesis problem and default generated instance of tiers 0-2;
-#: the tier-3 problem (the 16-machine system, minutes per IPOPT run) runs when named
+#: the tier-3 problems (the 8- and 16-machine systems) run when named
 
 
 def _full_problems() -> str:
@@ -32,25 +32,28 @@ def _full_problems() -> str:
     names = [n for fam in ("thesis", "sof", "power") for n in P.FAMILIES[fam]
              if P.get(n).tier < 3]
     return ",".join(names)
-#: run order of the full run: the cheap tier with every seed, then tier 1 with 10 seeds and tier
-#: 2 with 3, then the remaining seeds, tier 3 last
-FULL_SCHEDULE = "0:0-19,1:0-9,2:0-2,1:10-19,2:3-19"
+#: the default (full) run's seeds per tier: every problem of a tier has the same seeds (0..N-1)
+FULL_SEEDS = {0: 20, 1: 4, 2: 2}
+#: its run order: a first pass over every tier (tier 0 seeds 0-9, tier 1 seeds 0-1, tier 2
+#: seed 0), then the remaining seeds, so that a sweep stopped early has every problem
+FULL_SCHEDULE = "0:0-9,1:0-1,2:0-0,0:10-19,1:2-3,2:1-1"
 FULL_RUN_NOTES = (
     "Design of the default run (`hinf-opt bench --out DIR`): 9 thesis problems, 7 `random_sof` "
-    "and 3 `power_system_problem` instances, 7 solvers, 20 seeds (2660 runs). Budgets at the "
-    "thesis' scale: each thesis case gets the thesis' own PBIL budget, population x generations "
-    "(3M9B 3000, Eskom 6400, ch. 3 9000; SMIB 3000), each generated instance 500 evaluations "
-    "per parameter (SOF 1000-8000, 2 machines 5000, 4 machines 10000, 8 machines 20000); "
-    "`--budget-scale 0.1,1,10` sweeps them. "
-    "The cheap problems (tiers 0 and 1: SMIB, 3M9B, SOF up to 40 states, 2 and 4 machines) come "
-    "first, the expensive ones (tier 2: ch3_siso, the four Eskom variants, SOF 60 states, "
-    "8 machines) next, in the order `--schedule " + FULL_SCHEDULE + "` (tier 0 with every seed, "
-    "tier 1 with seeds 0-9, tier 2 with seeds 0-2, then the remaining seeds), so that a sweep "
-    "stopped early has the same seeds for every problem of a tier. The Eskom thesis variants are "
-    "degenerate (every design scores W1(0) = 999.8: only feasibility and damping count). The "
-    "tier-3 problem (16 machines) runs only when named (`--problems`). The sweep resumes where "
-    "it stopped (`hinf-opt bench --out DIR` again); the tables show how many seeds each problem "
-    "has.")
+    "and 2 `power_system_problem` instances, 7 solvers; seeds per tier chosen so that the run "
+    "takes under 3 hours on 2 cores with `--workers 2`: 20 seeds for the cheap problems (tier 0: "
+    "SMIB, 3M9B, SOF with 4 and 8 states), 4 for tier 1 (SOF with 12-40 states, 2 and 4 "
+    "machines), 2 for the expensive ones (tier 2: ch3_siso, the four Eskom variants, SOF with 60 "
+    "states); 1092 runs. `--seeds N` gives every problem N seeds. Budgets at the thesis' scale: "
+    "each thesis case gets the thesis' own PBIL budget, population x generations (3M9B 3000, "
+    "Eskom 6400, ch. 3 9000; SMIB 3000), each generated instance 500 evaluations per parameter "
+    "(SOF 1000-8000, 2 machines 5000, 4 machines 10000); `--budget-scale 0.1,1,10` sweeps them. "
+    "Run order `--schedule " + FULL_SCHEDULE + "`: a first pass over every tier, then the "
+    "remaining seeds, so that a sweep stopped early has every problem, with the same seeds for "
+    "every problem of a tier. The Eskom thesis variants are degenerate (every design scores "
+    "W1(0) = 999.8: only feasibility and damping count). The tier-3 problems (8 and 16 "
+    "machines: about an hour per IPOPT run at the 8-machine budget) run only when named "
+    "(`--problems power/m8/s2`). The sweep resumes where it stopped (`hinf-opt bench --out DIR` "
+    "again); the tables show how many seeds each problem has.")
 
 
 MAX_WORKERS = 1024
@@ -105,12 +108,14 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--problems", default=None,
                    help="comma-separated problem or family names (thesis, sof, power, "
                         "compleib:<path or dir>, smib/thesis, sof/n12m2p3/s3, power/m4/s1, ...); "
-                        "default: every thesis problem and generated instance but the tier-3 one "
-                        "(power/m16/s3)")
+                        "default: every thesis problem and generated instance but the tier-3 ones "
+                        "(power/m8/s2, power/m16/s3)")
     p.add_argument("--solvers", default=None,
                    help="comma-separated: ipopt, bfgs, pbil, pbil+ipopt, pbil+bfgs, cmaes, de "
                         "(default all)")
-    p.add_argument("--seeds", type=_int_arg(1), default=None, help="seeds 0..N-1 (default 20)")
+    p.add_argument("--seeds", type=_int_arg(1), default=None, help="seeds 0..N-1 for every problem (default: the full "
+                   "run's per tier, " + ", ".join(f"{n} for tier {t}" for t, n in FULL_SEEDS.items())
+                   + f"; {QUICK_SEEDS} with --quick)")
     p.add_argument("--first-seed", type=_int_arg(0), default=0)
     p.add_argument("--budget", type=_int_arg(1, MAX_BUDGET), default=None,
                    help="evaluations per run for every problem (default: each problem's own)")
@@ -170,7 +175,7 @@ def _tasks(args):
                     budget=args.budget, budgets=None if args.budget else QUICK_BUDGETS,
                     budget_scale=scale, gain_bound=args.gain_bound)
     return plan(args.problems if args.problems is not None else _full_problems(),
-                args.solvers, seeds if seeds is not None else 20,
+                args.solvers, seeds if seeds is not None else FULL_SEEDS,
                 first_seed=args.first_seed, budget=args.budget, budget_scale=scale,
                 schedule=args.schedule if args.schedule is not None else FULL_SCHEDULE,
                 gain_bound=args.gain_bound)

@@ -61,7 +61,7 @@ COMPLEIB_GAIN_BOUND = 10.0
 class BenchProblem:
     """A benchmark problem: ``name`` (unique, rebuilds it), ``family``, default ``budget``
     (objective evaluations per run), ``tier`` (0 cheap .. 2 expensive: the order a sweep runs
-    them in), ``pbil`` (the thesis script's PBIL settings, where there are some) and
+    them in and the default run's seeds; 3: not in the default run, only when named), ``pbil`` (the thesis script's PBIL settings, where there are some) and
     ``n_params`` (known from the name for the generated families and COMPleib files; None for
     the thesis cases)."""
 
@@ -95,12 +95,14 @@ _THESIS_TIERS = {
 THESIS = list(_THESIS_TIERS)
 
 #: the default generated instances: {name: tier}; the tiers follow the cost of one IPOPT
-#: evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines)
+#: evaluation (from 4 ms at 4 states to 0.09 s at 60 states, 0.7 s for 8 machines); tier 3
+#: (8 and 16 machines: about an hour per IPOPT run at the 8-machine budget of 20000
+#: evaluations) runs only when named
 _GENERATED = {
     "sof/n4m2p1/s1": 0, "sof/n8m2p2/s2": 0, "sof/n12m2p3/s3": 1,
     "sof/n20m3p2/s4": 1, "sof/n30m2p2/s5": 1, "sof/n40m3p3/s6": 1,
     "sof/n60m4p4/s7": 2,
-    "power/m2/s1": 1, "power/m4/s1": 1, "power/m8/s2": 2,
+    "power/m2/s1": 1, "power/m4/s1": 1, "power/m8/s2": 3,
     "power/m16/s3": 3,
 }
 SOF = [n for n in _GENERATED if n.startswith("sof/")]

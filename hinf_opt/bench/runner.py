@@ -299,13 +299,18 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
     have static gains (`problems.takes_gain_bound`: ``sof/``, ``compleib:``; their tasks carry
     ``"gain_bound"``); an error when no problem of the plan has any.
 
+    ``seeds``: a number of seeds (``first_seed`` .. ``first_seed + seeds - 1``) for every
+    problem, or ``{tier: number}`` (a tier not named gets none).
+
     Order: tier by tier, within a tier seed by seed (and within a seed problem by problem,
     scale by scale).  ``schedule`` ("TIER:FIRST-LAST,...") puts the named (tier, seed range)
     stages first, in the order given (the rest follows in the default order): e.g.
     "0:0-19,1:0-9,2:0-2" runs the cheap tier with every seed, then tier 1 with 10 seeds and
     tier 2 with 3 before the remaining seeds."""
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise ValueError(f"seeds must be an integer >= 1, got {seeds!r}")
+    per_tier = dict(seeds) if isinstance(seeds, dict) else None
+    for n in (per_tier.values() if per_tier is not None else [seeds]):
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"seeds must be an integer >= 1 (or one per tier), got {seeds!r}")
     if isinstance(first_seed, bool) or not isinstance(first_seed, int) or first_seed < 0:
         raise ValueError(f"first seed must be an integer >= 0, got {first_seed!r}")
     if budget is not None and (isinstance(budget, bool) or not isinstance(budget, int)
@@ -350,7 +355,8 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
         raise ValueError(f"no solver given: expected some of {', '.join(SOLVERS)}")
     tasks, seen = [], set()
     for tier in sorted({p.tier for p in probs}):
-        for seed in range(first_seed, first_seed + int(seeds)):
+        n_seeds = per_tier.get(tier, 0) if per_tier is not None else int(seeds)
+        for seed in range(first_seed, first_seed + n_seeds):
             for p in (q for q in probs if q.tier == tier):
                 for sc in ([None] if budget is not None else scales):
                     if budget is not None:
