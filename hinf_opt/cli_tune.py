@@ -24,20 +24,19 @@ import sys
 import time
 
 from .cli_args import CASE_HELP, name_arg
+from .solvers.registry import LOCAL, NAMES as SOLVERS, POLISHED, RESUMABLE
 
-SOLVERS = ("ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de")
-RESUMABLE = ("ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs")
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
 SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
             "generations", "evaluations", "polish", "processes", "refine")
 DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0, "refine": 0}
 # settings that only some solvers use: giving them to another solver is an error
-ONLY_FOR = {"starts": ("ipopt", "bfgs"),
-            "population": ("pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"),
-            "generations": ("pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"),
+ONLY_FOR = {"starts": LOCAL,
+            "population": POLISHED + ("cmaes", "de"),
+            "generations": POLISHED + ("cmaes", "de"),
             "evaluations": ("cmaes", "de"),
-            "polish": ("ipopt", "pbil", "pbil+ipopt", "pbil+bfgs"),
-            "refine": ("ipopt", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de")}
+            "polish": ("ipopt",) + POLISHED,
+            "refine": tuple(n for n in SOLVERS if n != "bfgs")}  # the exact norm: no grid
 
 
 def _int_arg(minimum: int):

@@ -45,11 +45,12 @@ import time
 import numpy as np
 
 from ..libwarn import merge_counts
+from ..solvers import registry
 
 __all__ = ["SOLVERS", "DEFAULT_SOLVERS", "run_solver", "MIN_START"]
 
 #: every solver the benchmark can run; DEFAULT_SOLVERS: the ones a plan without --solvers runs
-SOLVERS = ["ipopt", "bfgs", "pbil", "pbil+ipopt", "pbil+bfgs", "cmaes", "de"]
+SOLVERS = list(registry.NAMES)
 DEFAULT_SOLVERS = list(SOLVERS)
 MIN_START = 12
 POLISH_SHARE = 0.4
