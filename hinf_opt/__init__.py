@@ -14,7 +14,7 @@ from .analysis import Channel, ClosedLoop, hinf_norm
 from .closed_loop import Loop
 from .errors import (HinfOptError, IllPosedLoopError, ModelError, SignalError,
                      UnstableClosedLoopError)
-from .terms import ControllerStable, Damping, Hinf, NormBound, Stable
+from .terms import Constraint, ControllerStable, ControllerView, Damping, Hinf, NormBound, Stable
 from .systems import GeneralizedPlant, Plant
 from .weights import augment
 
@@ -28,7 +28,8 @@ _MODULES = {"analysis", "config", "native", "result", "solvers", "fused", "probl
 __all__ = ["analysis", "cases", "config", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
            "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
            "SignalError", "UnstableClosedLoopError", "Problem", "TuningProblem", "Hinf",
-           "Damping", "Stable", "ControllerStable", "NormBound", "terms", "Result", "compare",
+           "Damping", "Stable", "ControllerStable", "NormBound", "Constraint", "ControllerView",
+           "terms", "Result", "compare",
            "GeneralizedPlant", "Plant", "augment", "IpoptMultistart", "BFGS", "PBIL", "CMAES",
            "DifferentialEvolution", "solve"]
 

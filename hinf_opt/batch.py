@@ -83,6 +83,8 @@ class BatchEvaluator:
             self.models.append((m, blocks, problem.mode_specs_batch(m.name)))
         self._ctrl_blocks = [lp.structure.n_states for lp in problem.loops]
         self.controller_margin = problem.controller_margin
+        self._custom = problem.custom_fn()[0]  # the `Constraint` subclasses' rows, or None
+        self._custom_maps: dict = {}
 
     def batch_map(self, n: int) -> ca.Function:
         return self._buffered_map(n).F
@@ -160,6 +162,14 @@ class BatchEvaluator:
         viol = mode_v.copy()
         if self.controller_margin is not None:
             viol = viol + np.maximum(0.0, kre + self.controller_margin)
+        if self._custom is not None:  # the `Constraint` subclasses: sum of positive parts
+            if N not in self._custom_maps:
+                if len(self._custom_maps) > 8:
+                    self._custom_maps.pop(next(iter(self._custom_maps)))
+                self._custom_maps[N] = self._custom.map(N, "serial")
+            C = np.asarray(self._custom_maps[N](U.T), float).reshape(-1, N)
+            viol = viol + np.where(np.all(np.isfinite(C), axis=0),
+                                   np.sum(np.maximum(C, 0.0), axis=0), np.inf)
         nbv = np.zeros(N)  # the norm bounds' part, apart (exact terms replace it)
         for j, nb in enumerate(self.problem.norm_bounds):
             val = norms[j]

@@ -56,12 +56,11 @@ from .structural_modes import (MaskedEigCache, MaskedSpecs, find_held_modes, lis
                                named_by)
 from .symbolic import Symbolic, build_models, channel_response, numeric_loop_blocks
 from .systems import GeneralizedPlant
-from .terms import (Constraints, ControllerStable, Damping, Hinf, NormBound, Stable,
+from .terms import (FEAS_TOL, Constraints, ControllerStable, Damping, Hinf, NormBound, Stable,
                     default_grid)
 
 __all__ = ["Problem", "TuningProblem", "Evaluation", "NLPParts", "threads"]
 
-FEAS_TOL = 1e-6  # violation tolerance of a feasible design (damping 1e-6 below its floor, ...)
 
 
 @dataclass
@@ -537,8 +536,7 @@ class Problem:
             obj = [new[id(t)] for t in self.objective_terms]
             norms = [NormBound(tuple(new[id(t)] for t in nb.terms), upper=nb.upper,
                                lower=nb.lower) for nb in self.constraints.norms]
-            cons = (self.constraints.damping + self.constraints.stable + norms +
-                    [self.constraints.controller])
+            cons = self.constraints.items(norms=norms)
             p = Problem(self.plants, self.loops, obj, cons, name=self.name,
                         variant=self.variant, x0=self.x0, notes=self.notes,
                         fixed_tol=self.fixed_tol, refine=self.refine)
@@ -627,15 +625,39 @@ class Problem:
                 parts.constraints.append((nb.lower ** 2 - ca.mmax(R), nb.describe(), True))
         g, labels = self.controller_conditions_fn()
         if g is not None:
-            parts.constraints.append((g(u), "controller poles", False))
+            parts.constraints.append((g(u), "controller conditions", False))
         return parts
 
     def controller_conditions_fn(self):
+        """(CasADi function u -> rows c <= 0, labels) of the conditions on the controllers: the
+        pole conditions of `ControllerStable` that bounds do not guarantee, then the rows of
+        every `Constraint` subclass (`custom_fn`); (None, []) without any."""
         if not hasattr(self, "_ctrl_fn"):
             g, labels = self.symbolic.controller_conditions(self.controller_margin)
-            self._ctrl_fn = (None if g is None else
-                             ca.Function("controller_poles", [self.symbolic.u], [g]), labels)
+            cf, clabels = self.custom_fn()
+            u = self.symbolic.u
+            parts = ([g] if g is not None else []) + ([cf(u)] if cf is not None else [])
+            self._ctrl_fn = (None if not parts else
+                             ca.Function("controller_conditions", [u], [ca.vertcat(*parts)]),
+                             list(labels) + list(clabels))
         return self._ctrl_fn
+
+    def custom_fn(self):
+        """(CasADi function u -> rows c <= 0, labels) of the problem's `Constraint`
+        subclasses (`terms.Constraint`); (None, []) without any."""
+        if not hasattr(self, "_custom_fn"):
+            g, labels = self.symbolic.custom_rows(self.constraints.custom)
+            fn = None
+            if g is not None:
+                try:
+                    fn = ca.Function("constraints", [self.symbolic.u], [g])
+                except RuntimeError as exc:  # free symbols: not made from the view
+                    raise ModelError(
+                        "a Constraint's rows must be expressions of the ControllerView it is "
+                        f"given (its params, ss, theta): {' '.join(str(exc).split())[:300]}"
+                    ) from None
+            self._custom_fn = (fn, labels)
+        return self._custom_fn
 
     def mode_block(self, model: str, specs, *, fd_hessian: bool = True) -> ModeBlock:
         """A `ModeBlock` callback (u -> rows of the mode constraints ``specs``) of a model."""
@@ -730,8 +752,7 @@ class Problem:
             raise ModelError(f"with_structures: unknown loop(s) {unknown}")
         loops = [lp.with_structure(structures[lp.name]) if lp.name in structures else lp
                  for lp in self.loops]
-        cons = (self.constraints.damping + self.constraints.stable + self.constraints.norms +
-                [self.constraints.controller])
+        cons = self.constraints.items()
         return Problem(self.plants, loops, self.objective_terms, cons, name=self.name,
                        variant=self.variant, x0=x0, notes=self.notes, fixed_tol=self.fixed_tol,
                        refine=self.refine)
@@ -739,8 +760,7 @@ class Problem:
     def with_objective(self, terms) -> "Problem":
         """A copy with other objective terms (e.g. refined grids), the same plants, loops and
         constraints."""
-        cons = (self.constraints.damping + self.constraints.stable + self.constraints.norms +
-                [self.constraints.controller])
+        cons = self.constraints.items()
         return Problem(self.plants, self.loops, list(terms), cons, name=self.name,
                        variant=self.variant, x0=self.x0, notes=self.notes,
                        fixed_tol=self.fixed_tol, refine=self.refine)
@@ -748,8 +768,7 @@ class Problem:
     def describe(self) -> str:
         lines = [repr(self), "  objective: max of " + "; ".join(t.describe() for t in
                                                                  self.objective_terms)]
-        for c in (self.constraints.damping + self.constraints.stable + self.constraints.norms +
-                  [self.constraints.controller]):
+        for c in self.constraints.items():
             lines.append("  subject to: " + c.describe())
         for m in self.models:
             for f in m.loop.fixed:

@@ -23,6 +23,7 @@ import numpy as np
 from .analysis import hinf_norm
 from .errors import UnstableClosedLoopError
 from .modes import balance, damping_of, split_hidden
+from .terms import FEAS_TOL
 
 __all__ = ["report", "make_result", "unmet_constraints", "controller_dicts",
            "problem_settings", "damping_rows", "CERTIFY_TOL"]
@@ -372,6 +373,12 @@ def unmet_constraints(problem, theta, ev=None) -> list[str]:
                 msgs.append(f"{nb.describe()} not met: {v:.6g}")
             if nb.lower is not None and v < nb.lower * (1 - 1e-6):
                 msgs.append(f"{nb.describe()} not met: {v:.6g}")
+    cf, clabels = problem.custom_fn()
+    if cf is not None:  # the `Constraint` subclasses' rows
+        vals = np.asarray(cf(problem.to_unit(theta)), float).ravel()
+        for lab, v in zip(clabels, vals):
+            if not v <= FEAS_TOL:
+                msgs.append(f"{lab} not met: row {v:.4g} > 0")
     if not math.isfinite(ev.objective):
         msgs.append("the objective is not finite (an ill-posed or non-finite loop)")
     return msgs
@@ -457,8 +464,7 @@ def problem_settings(problem) -> dict:
                         "weight": t.weight, "models": list(t.models) if t.models else None,
                         "grid": {"n": int(t.grid.size), "min": float(t.grid[0]),
                                  "max": float(t.grid[-1])}} for t in problem.objective_terms],
-         "constraints": [x.describe() for x in c.damping + c.stable + c.norms] +
-                        [c.controller.describe()],
+         "constraints": [x.describe() for x in c.items()],
          "parameters": problem.param_names,
          "lower": problem.lower.tolist(), "upper": problem.upper.tolist(),
          "log_scale": problem.log_scale.tolist()}

@@ -81,6 +81,7 @@ class Symbolic:
         self.parts = parts
         ss = [lp.structure.ss_symbolic(parts[i]) if lp.structure.n_params else
               lp.structure.ss_symbolic(ca.MX(0, 1)) for i, lp in enumerate(loops)]
+        self.loop_ss = {lp.name: s for lp, s in zip(loops, ss)}
         self.Ak = ca.diagcat(*[s[0] for s in ss])
         self.Bk = ca.diagcat(*[s[1] for s in ss])
         self.Ck = ca.diagcat(*[s[2] for s in ss])
@@ -165,6 +166,31 @@ class Symbolic:
                 continue
             exprs.append(f(th))
             labels += [f"{lp.name}: {x}" for x in lab]
+        return (ca.vertcat(*exprs) if exprs else None), labels
+
+
+    def custom_rows(self, terms):
+        """The rows (MX column, c <= 0) of the `Constraint` subclasses ``terms`` and one label
+        each; (None, []) without any."""
+        from .terms import ControllerView
+
+        if not terms:
+            return None, []
+        view = ControllerView(self.theta, [lp.name for lp in self.loops],
+                              {lp.name: self.parts[i] for i, lp in enumerate(self.loops)},
+                              self.loop_ss)
+        exprs, labels = [], []
+        for c in terms:
+            r = c.rows(view)
+            if isinstance(r, (list, tuple)):
+                r = ca.vertcat(*r)
+            if not isinstance(r, (ca.MX, ca.SX, ca.DM)):
+                r = ca.MX(ca.DM(np.asarray(r, float)))
+            r = ca.vec(r)
+            if r.numel() == 0:
+                continue
+            exprs.append(r)
+            labels += list(c.labels(view, int(r.numel())))
         return (ca.vertcat(*exprs) if exprs else None), labels
 
 

@@ -12,6 +12,8 @@ over every model they apply to) and a list of constraints:
                                    (``exclude=``: modes you name as fixed, see below)
 ``Stable(margin=)``                every closed-loop mode has real part <= -margin
 ``ControllerStable(margin=)``      every controller pole has real part <= -margin
+a `Constraint` subclass            your own rows c(theta) <= 0 of the controllers' parameters
+                                   (e.g. a bound on a DC gain): one class, nothing else to write
 =================================  =================================================================
 
 A feasible design is always strictly stable: if no `Stable` term is given, ``Stable(1e-6)``
@@ -40,7 +42,63 @@ import numpy as np
 
 from .errors import ModelError
 
-__all__ = ["Hinf", "NormBound", "Damping", "Stable", "ControllerStable", "default_grid"]
+#: violation tolerance of a feasible design (damping 1e-6 below its floor, a row 1e-6 above 0)
+FEAS_TOL = 1e-6
+
+__all__ = ["Constraint", "ControllerView", "Hinf", "NormBound", "Damping", "Stable",
+           "ControllerStable", "default_grid"]
+
+
+class Constraint:
+    """The base of every constraint term.
+
+    The built-in kinds (`Damping`, `Stable`, `NormBound`, `ControllerStable`) are met by the
+    machinery that knows their structure (eigenvalue sensitivities, norm rows).  Any other kind
+    is a subclass that states its rows ``c(theta) <= 0`` as CasADi expressions of the
+    controllers' parameters; every solver (IPOPT's rows, BFGS's rows and their gradients, the
+    population methods' violation), the verdict and the report then take it from there, with
+    nothing else to write:
+
+        class DCGainBound(ho.Constraint):          # |K(0)| <= kmax for every loop
+            def __init__(self, kmax): self.kmax = kmax
+            def rows(self, view):
+                return ca.vertcat(*[ca.fabs(view.dc_gain(n)) - self.kmax for n in view.loops])
+            def describe(self): return f"|K(0)| <= {self.kmax:g}"
+
+    ``rows(view)`` returns an MX column (or a list of MX scalars); ``view`` is a
+    `ControllerView`.  ``labels(view)`` names the rows (default: ``describe()`` and the row
+    index).  Rows are best scaled to about 1 (solvers compare violations across rows)."""
+
+    def rows(self, view: "ControllerView"):
+        raise NotImplementedError(f"{type(self).__name__}.rows(view): the rows c(theta) <= 0")
+
+    def labels(self, view: "ControllerView", n: int) -> list[str]:
+        d = self.describe()
+        return [d] if n == 1 else [f"{d} [{i}]" for i in range(n)]
+
+    def describe(self) -> str:
+        return type(self).__name__
+
+
+class ControllerView:
+    """What a `Constraint` subclass sees: the loops by name, each with its parameters
+    ``params[name]`` (an MX column, in the structure's order, `Problem.param_names`) and its
+    realisation ``ss[name] = (A, B, C, D)`` (MX matrices); ``theta`` is every parameter."""
+
+    def __init__(self, theta, loops: Sequence[str], params: dict, ss: dict):
+        self.theta = theta
+        self.loops = tuple(loops)
+        self.params = dict(params)
+        self.ss = dict(ss)
+
+    def dc_gain(self, loop: str):
+        """K(0) = D - C A^-1 B of a loop's controller (MX; A must be invertible there)."""
+        import casadi as ca
+
+        A, B, C, D = self.ss[loop]
+        if A.shape[0] == 0:
+            return D
+        return D - ca.mtimes(C, ca.solve(A, B))
 
 
 def _names(v, what: str) -> tuple[str, ...]:
@@ -160,7 +218,7 @@ class Hinf:
 
 
 @dataclass(frozen=True, eq=False)
-class NormBound:
+class NormBound(Constraint):
     """``max over terms (and their models) of the sampled norm <= upper`` (or ``>= lower``)."""
 
     terms: tuple
@@ -182,7 +240,7 @@ class NormBound:
 
 
 @dataclass(frozen=True, eq=False)
-class Damping:
+class Damping(Constraint):
     """Damping ratio >= ``zeta`` (in [0, 1)) for the closed-loop modes of the loop (plant and
     controller states), or only for those with ``band[0] <= |Im(l)| <= band[1]`` (rad/s).
     Fixed modes (no loop moves them) are left out only with ``exclude_fixed=True``."""
@@ -210,7 +268,7 @@ class Damping:
 
 
 @dataclass(frozen=True, eq=False)
-class Stable:
+class Stable(Constraint):
     """Every closed-loop mode (weights' states included) has real part <= -``margin`` (> 0).
     Fixed modes are left out only with ``exclude_fixed=True`` (and then listed in the result)."""
 
@@ -233,7 +291,7 @@ class Stable:
 
 
 @dataclass(frozen=True, eq=False)
-class ControllerStable:
+class ControllerStable(Constraint):
     """Every controller pole has real part <= -``margin``; ``margin=None`` allows unstable
     controllers.  Where a structure guarantees it (lead-lag time constants > 0, poles given by
     positive parameters) this is a bound on the parameters; otherwise smooth Hurwitz conditions on
@@ -313,6 +371,13 @@ class Constraints:
     stable: list = field(default_factory=list)
     norms: list = field(default_factory=list)
     controller: ControllerStable | None = None
+    custom: list = field(default_factory=list)  # other `Constraint` subclasses, in order
+
+    def items(self, *, norms=None) -> list:
+        """Every term, as a list `from_list` takes back: damping, stability, norm bounds
+        (``norms`` instead, when given), the controllers' term, the other `Constraint`s."""
+        return (self.damping + self.stable + list(self.norms if norms is None else norms) +
+                [self.controller] + self.custom)
 
     @classmethod
     def from_list(cls, items: Sequence) -> "Constraints":
@@ -331,10 +396,15 @@ class Constraints:
             elif isinstance(c, Hinf):
                 raise ModelError(f"constraints[{i}]: a bare Hinf term is an objective; write "
                                  "Hinf(...) <= gamma for a norm constraint")
+            elif isinstance(c, Constraint):
+                if type(c).rows is Constraint.rows:
+                    raise ModelError(f"constraints[{i}]: {type(c).__name__} is a Constraint "
+                                     "without rows(view): implement it (the rows c <= 0)")
+                out.custom.append(c)
             else:
                 raise ModelError(f"constraints[{i}]: expected Damping, Stable, "
-                                 f"ControllerStable or Hinf(...) <= gamma, got "
-                                 f"{type(c).__name__}")
+                                 f"ControllerStable, Hinf(...) <= gamma or a Constraint "
+                                 f"subclass, got {type(c).__name__}")
         if not out.stable:
             out.stable.append(Stable())
         if out.controller is None:
