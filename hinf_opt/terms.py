@@ -62,7 +62,8 @@ class Constraint:
         class DCGainBound(ho.Constraint):          # |K(0)| <= kmax for every loop
             def __init__(self, kmax): self.kmax = kmax
             def rows(self, view):
-                return ca.vertcat(*[ca.fabs(view.dc_gain(n)) - self.kmax for n in view.loops])
+                return ca.vertcat(*[ca.vec(ca.fabs(view.dc_gain(n))) - self.kmax
+                                    for n in view.loops])
             def describe(self): return f"|K(0)| <= {self.kmax:g}"
 
     ``rows(view)`` returns an MX column (or a list of MX scalars); ``view`` is a
