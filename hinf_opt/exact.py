@@ -306,16 +306,51 @@ def _gradients(C, at):
 
 
 class _Piece:
-    """One (term, model) pair of the objective or of a norm bound."""
+    """One (term, model) pair of the objective or of a norm bound.  ``keep``: the closed-loop
+    states its channel sees (reachable from its inputs and observable at its outputs in the
+    closed loop's structural pattern, for every controller), None for all of them."""
 
-    def __init__(self, term, model, iw, iz):
+    def __init__(self, term, model, iw, iz, keep=None):
         self.term, self.model, self.iw, self.iz = term, model, iw, iz
         self.ix = np.ix_(iz, iw)  # D's block
         self.name = f"{term.name} on {model}"
+        self.keep = keep
+        if keep is not None:
+            self.kk, self.kw, self.zk = np.ix_(keep, keep), np.ix_(keep, iw), np.ix_(iz, keep)
 
-    def channel(self, B, C, D):
-        """The closed loop's B, C, D restricted to this piece's channel."""
-        return B[:, self.iw], C[self.iz, :], D[self.ix]
+    def system(self, A, B, C, D):
+        """The channel's realisation (A, B, C, D) from the closed loop's, on the states it sees
+        (the same transfer function: the others are unreachable from its inputs or unobserved
+        at its outputs whatever the controller)."""
+        if self.keep is None:
+            return A, B[:, self.iw], C[self.iz, :], D[self.ix]
+        return A[self.kk], B[self.kw], C[self.zk], D[self.ix]
+
+
+def seen_states(SA, SB, SC):
+    """Indices of the states reachable from the inputs (pattern ``SB``) and observable at the
+    outputs (``SC``) through the structural pattern ``SA`` of A (``SA[i, j]``: state j feeds
+    state i); None when that is every state.  Exact for the transfer function: an unreachable
+    state stays at zero, an unobserved one never reaches an output, and an entry of A that
+    links a kept state with a dropped one has no influence on it (so its gradient is zero)."""
+    n = SA.shape[0]
+    if n == 0:
+        return None
+
+    def closure(start, M):
+        seen = np.zeros(n, bool)
+        seen[start] = True
+        frontier = np.flatnonzero(seen)
+        while frontier.size:
+            nxt = np.flatnonzero(np.any(M[:, frontier], axis=1) & ~seen)
+            seen[nxt] = True
+            frontier = nxt
+        return seen
+
+    reach = closure(np.any(SB, axis=1), SA)          # j -> i where SA[i, j]
+    observe = closure(np.any(SC, axis=0), SA.T)      # i -> j where SA[i, j]: j feeds i
+    keep = np.flatnonzero(reach & observe)
+    return None if keep.size == n else keep
 
 
 class Oracle:
@@ -348,8 +383,11 @@ class Oracle:
         # ---- the closed loops (A, B, C, D) and their reverse-mode products ----------------
         cl_outs = []
         self._cl_vjp = {}
+        patterns = {}  # model -> structural nonzero patterns of A, B, C (numpy bool)
         for m in self.models:
             A, B, C, D = sym.closed_loop(m)
+            patterns[m.name] = tuple(np.array(ca.DM(x.sparsity(), 1), dtype=float) != 0
+                                     for x in (A, B, C))
             outs = [ca.densify(x) for x in (A, B, C, D)]
             cl_outs += outs
             seeds = [ca.MX.sym(f"G{k}", *x.shape) for k, x in zip("ABCD", outs)]
@@ -367,8 +405,10 @@ class Oracle:
             for t in terms:
                 for mname in t.models or self.mnames:
                     gp = pr.plants[mname]
-                    out.append(_Piece(t, mname, gp.exogenous_index(t.inputs),
-                                      gp.performance_index(t.outputs)))
+                    iw, iz = gp.exogenous_index(t.inputs), gp.performance_index(t.outputs)
+                    SA, SB, SC = patterns[mname]
+                    out.append(_Piece(t, mname, iw, iz,
+                                      seen_states(SA, SB[:, iw], SC[iz, :])))
             return out
 
         self.obj_pieces = pieces(pr.objective_terms)
@@ -482,8 +522,7 @@ class Oracle:
             k = self._sampled_index[id(pc)]
             vals, jac = sampled
             return float(vals[k]) * w8, math.nan, jac[k] * w8
-        A, B, C, D = cl[pc.model]
-        Bc, Cc, Dc = pc.channel(B, C, D)
+        A, Bc, Cc, Dc = pc.system(*cl[pc.model])
         Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc, key=id(pc))
         if Ad is None:
             return math.inf, math.nan, np.zeros(self.p)
@@ -513,15 +552,23 @@ class Oracle:
         return val * w8, w, grad * w8
 
     def _chain(self, pc, cl, u, GA, GB, GC, GD):
-        """d sigma / d u from its gradients with respect to the channel's A, B, C, D."""
+        """d sigma / d u from its gradients with respect to the channel's A, B, C, D (those of
+        `_Piece.system`: on the states the channel sees)."""
         A, B, C, D = cl[pc.model]
         GBf = np.zeros_like(B)
-        GBf[:, pc.iw] = GB
         GCf = np.zeros_like(C)
-        GCf[pc.iz, :] = GC
+        if pc.keep is None:
+            GAf = GA
+            GBf[:, pc.iw] = GB
+            GCf[pc.iz, :] = GC
+        else:
+            GAf = np.zeros_like(A)
+            GAf[pc.kk] = GA
+            GBf[pc.kw] = GB
+            GCf[pc.zk] = GC
         GDf = np.zeros_like(D)
         GDf[pc.ix] = GD
-        z = np.concatenate([u] + [G.ravel(order="F") for G in (GA, GBf, GCf, GDf)])
+        z = np.concatenate([u] + [G.ravel(order="F") for G in (GAf, GBf, GCf, GDf)])
         return self._cl_vjp[pc.model](z).ravel()
 
     def _local_peaks(self, pc, cl, u, val, w):
@@ -532,8 +579,7 @@ class Oracle:
         with it while it is tracked, so the solver sees the same piece at the next point."""
         if not getattr(pc.term, "exact", False) or not math.isfinite(val):
             return ("top", id(pc)), []
-        A, B, C, D = cl[pc.model]
-        Bc, Cc, Dc = pc.channel(B, C, D)
+        A, Bc, Cc, Dc = pc.system(*cl[pc.model])
         w8 = pc.term.weight
         old = self._tracked.get(id(pc), [])
         out, keep = [], []

@@ -398,3 +398,61 @@ def test_an_exact_verdict_does_not_depend_on_earlier_evaluations():
         prob.evaluate(_theta_of(prob, K))
     again = prob.evaluate(th)
     assert again.objective == first.objective and again.violation == first.violation
+
+
+def test_seen_states_keeps_the_reachable_and_observed_ones():
+    """States 0 -> 1 -> 2 with input at 0 and output at 2; state 3 fed by 1 but unobserved;
+    state 4 feeds 2 but is unreachable: 0, 1, 2 are kept; all kept -> None."""
+    from hinf_opt.exact import seen_states
+
+    SA = np.zeros((5, 5), bool)
+    SA[1, 0] = SA[2, 1] = SA[3, 1] = SA[2, 4] = True
+    SB = np.zeros((5, 1), bool)
+    SB[0, 0] = True
+    SC = np.zeros((1, 5), bool)
+    SC[0, 2] = True
+    assert seen_states(SA, SB, SC).tolist() == [0, 1, 2]
+    assert seen_states(SA[:3, :3], SB[:3], SC[:, :3]) is None
+
+
+@pytest.mark.parametrize("name, variant", [("smib", "thesis"), ("wscc_3m9b", "constrained")])
+def test_the_oracle_on_the_states_a_channel_sees_equals_the_full_loop(name, variant):
+    """The thesis channels do not see some closed-loop states (weights on other outputs): the
+    oracle drops them (`_Piece.keep`).  Its value equals python-control's norm of the full
+    closed-loop channel (built independently by `Case.closed_loop`) to 1e-6, and its gradient
+    central differences of that norm to 1e-5, at random stable points."""
+    from hinf_opt.analysis import Channel
+    from hinf_opt.exact import oracle
+
+    case = cases.load(name)
+    prob = case.problem(variant, exact=True)
+    orc = oracle(prob)
+    n_full = case.closed_loop(prob.controllers(prob.x0)).A.shape[0]
+    assert all(pc.keep is not None and pc.keep.size < n_full
+               for pc in orc.obj_pieces)  # something is dropped
+    rng = np.random.default_rng(5)
+
+    def full_norm(u):
+        cl = case.closed_loop(prob.controllers(prob.from_unit(u)))
+        if np.max(np.linalg.eigvals(cl.A).real) >= 0:
+            return math.inf
+        return max(t.weight * control.norm(control.ss(*(lambda s: (s.A, s.B, s.C, s.D))(
+            cl.channel(Channel(t.inputs, t.outputs)))), "inf") for t in prob.objective_terms)
+
+    checked = 0
+    for _ in range(12):
+        u = rng.uniform(0.1, 0.9, prob.n_params)
+        pt = orc.evaluate(u)
+        ref = full_norm(u)
+        if not math.isfinite(ref):
+            continue
+        assert abs(pt.f - ref) <= 1e-6 * ref
+        h = 1e-6
+        fd = np.array([(full_norm(u + h * e) - full_norm(u - h * e)) / (2 * h)
+                       for e in np.eye(prob.n_params)])
+        if np.all(np.isfinite(fd)) and len(pt.peaks) == 1:
+            assert np.allclose(pt.g, fd, rtol=1e-5, atol=1e-5 * max(1.0, np.abs(fd).max()))
+            checked += 1
+        if checked >= 3:
+            break
+    assert checked >= 2
