@@ -529,3 +529,15 @@ def test_plan_takes_seeds_per_tier_and_the_default_run_fits_its_design():
     n8 = _tasks(ap.parse_args(["bench", "--out", "x", "--seeds", "2", "--problems",
                                "power/m8/s2", "--solvers", "bfgs"]))
     assert [(t["problem"], t["seed"]) for t in n8] == [("power/m8/s2", 0), ("power/m8/s2", 1)]
+
+
+def test_tables_rank_by_the_exact_norm_where_a_run_has_one():
+    """An uncertified design whose sampled objective (0.5) is below its exact norm (2.0) ranks
+    by 2.0 in best / median and never sets f*; a certified one by its exact norm too."""
+    recs = [_rec("a", 0, [[10, 1.0]], 50, exact=1.0000001),
+            _rec("b", 0, [[10, 0.5]], 50, certified=False, exact=2.0)]
+    assert M.best_known(recs) == (pytest.approx(1.0000001), "certified")
+    rows = {r["solver"]: r for r in M.summary_rows(recs)}
+    assert rows["b"]["best"] == 2.0 and rows["b"]["median"] == 2.0
+    assert rows["a"]["best"] == pytest.approx(1.0000001)
+    assert rows["b"]["success_0.01"] == 0.0 and rows["a"]["success_0.01"] == 1.0

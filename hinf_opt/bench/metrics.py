@@ -1,9 +1,11 @@
 """COCO/BBOB-style metrics over the sweep's records.
 
-- best known value ``f*`` of a problem: the lowest objective of the runs (any solver, any seed)
-  whose design is *certified* (feasible, and the sampled objective agrees with the exact norm of
-  every term); when no run on that problem is certified, the lowest feasible objective, and the
-  source says "feasible (uncertified)".
+- a run's final value: its design's exact H-infinity norm where the record has one, else its
+  objective (the tables' best / median / worst and f* use it).
+- best known value ``f*`` of a problem: the lowest final value of the runs (any solver, any
+  seed) whose design is *certified* (feasible, and the sampled objective agrees with the exact
+  norm of every term); when no run on that problem is certified, the lowest feasible final
+  value, and the source says "feasible (uncertified)".
 - target at precision ``eps``: ``f* + eps |f*|`` (``f* (1 + eps)`` for positive ``f*``).
 - a run reaches a target at the first point of its trace (evaluations, best feasible objective
   so far, CPU seconds) with objective <= target and evaluations <= its budget, when its design
@@ -46,6 +48,12 @@ def group(records) -> dict:
 
 
 def _obj(r) -> float:
+    """A run's final value: its design's exact H-infinity norm where the record has one (a
+    sampled objective can be far below it: a peak between the grid points), else its
+    objective."""
+    ex = r.get("hinf_exact")
+    if _number(ex) and math.isfinite(float(ex)):
+        return float(ex)
     o = r.get("objective")
     return math.inf if o is None else float(o)
 
