@@ -33,17 +33,17 @@ def _full_problems() -> str:
              if P.get(n).tier < 3]
     return ",".join(names)
 #: the default (full) run's seeds per tier: every problem of a tier has the same seeds (0..N-1)
-FULL_SEEDS = {0: 20, 1: 4, 2: 2}
-#: its run order: a first pass over every tier (tier 0 seeds 0-9, tier 1 seeds 0-1, tier 2
-#: seed 0), then the remaining seeds, so that a sweep stopped early has every problem
-FULL_SCHEDULE = "0:0-9,1:0-1,2:0-0,0:10-19,1:2-3,2:1-1"
+FULL_SEEDS = {0: 20, 1: 8, 2: 6}
+#: its run order: a first pass over every tier (tier 0 seeds 0-9, tier 1 and tier 2 seeds
+#: 0-1), then the remaining seeds, so that a sweep stopped early has every problem
+FULL_SCHEDULE = "0:0-9,1:0-1,2:0-1,0:10-19,1:2-7,2:2-5"
 FULL_RUN_NOTES = (
     "Design of the default run (`hinf-opt bench --out DIR`): 9 thesis problems, 7 `random_sof` "
     "and 2 `power_system_problem` instances, 7 solvers; seeds per tier chosen so that the run "
-    "takes under 3 hours on 2 cores with `--workers 2`: 20 seeds for the cheap problems (tier 0: "
-    "SMIB, 3M9B, SOF with 4 and 8 states), 4 for tier 1 (SOF with 12-40 states, 2 and 4 "
-    "machines), 2 for the expensive ones (tier 2: ch3_siso, the four Eskom variants, SOF with 60 "
-    "states); 1092 runs. `--seeds N` gives every problem N seeds. Budgets at the thesis' scale: "
+    "takes well under 3 hours on 2 cores with `--workers 2` (about 1.5 hours measured): 20 seeds "
+    "for the cheap problems (tier 0: SMIB, 3M9B, SOF with 4 and 8 states), 8 for tier 1 (SOF "
+    "with 12-40 states, 2 and 4 machines), 6 for the expensive ones (tier 2: ch3_siso, the four "
+    "Eskom variants, SOF with 60 states); 1428 runs. `--seeds N` gives every problem N seeds. Budgets at the thesis' scale: "
     "each thesis case gets the thesis' own PBIL budget, population x generations (3M9B 3000, "
     "Eskom 6400, ch. 3 9000; SMIB 3000), each generated instance 500 evaluations per parameter "
     "(SOF 1000-8000, 2 machines 5000, 4 machines 10000); `--budget-scale 0.1,1,10` sweeps them. "
