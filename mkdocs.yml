@@ -18,6 +18,7 @@ nav:
   - Command line: command-line.md
   - Thesis reproduction: thesis.md
   - Benchmark suite: benchmark.md
+  - Layout: layout.md
   - API reference:
       - Problems and terms: api/problem.md
       - Plants and loops: api/model.md
