@@ -59,8 +59,10 @@ def test_no_committed_run_beats_its_lower_bound():
     sampled objective (and, where finite, its exact norm) is at least the bound."""
     from hinf_opt.bench import problems as P
 
-    runs = Path(__file__).resolve().parents[1] / "benchmarks/results/full/runs.jsonl"
-    recs = [json.loads(ln) for ln in runs.read_text().splitlines()]
+    import gzip
+
+    runs = Path(__file__).resolve().parents[1] / "benchmarks/results/full/runs.jsonl.gz"
+    recs = [json.loads(ln) for ln in gzip.decompress(runs.read_bytes()).decode().splitlines()]
     checked = 0
     for name in ("ch3_siso/thesis", "sof/n4m2p1/s1", "sof/n8m2p2/s2", "sof/n12m2p3/s3"):
         lb = lower_bound(P.build(name))["value"]

@@ -25,17 +25,14 @@ from independent import closed_loop, hinf_reference, poles
 
 
 def _ch3_designs():
+    """The three stable ch3_siso designs (pbil, cmaes, de, seed 0) of the benchmark run
+    committed on 2026-12-16, kept in tests/data (the committed results are made again)."""
     import json
     from pathlib import Path
 
-    runs = Path(__file__).resolve().parents[1] / "benchmarks/results/full/runs.jsonl"
-    out = []
-    for line in runs.read_text().splitlines():
-        r = json.loads(line)
-        if r["problem"] == "ch3_siso/thesis" and r["seed"] == 0 and r["solver"] in (
-                "pbil", "cmaes", "de"):
-            out.append((r["solver"], r["theta"]))
-    return out
+    data = json.loads((Path(__file__).resolve().parent / "data" / "ch3_designs.json")
+                      .read_text())
+    return [(solver, theta) for solver, theta in data["designs"]]
 
 
 def _gzp_tf(theta):
