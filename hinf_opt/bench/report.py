@@ -405,6 +405,17 @@ def _fig_family_ecdf(plt, fams, path, solvers, currency="evaluations", fstars=No
         ax.set_ylabel("fraction of (problem, run, target)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.25)
+    _figure_legend(fig, axes)
+    _title(fig, "Runtime ECDFs aggregated over each family, over "
+           + ("evaluations / budget" if currency == "evaluations" else
+              "CPU seconds of one worker")
+           + f" (targets f* (1 + eps), eps = {', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)})")
+    fig.savefig(path, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _figure_legend(fig, axes):
+    """One legend below the panels: every label of any panel, once, in order of appearance."""
     handles, labels = [], []
     for ax in axes.flat:
         for h, lab in zip(*ax.get_legend_handles_labels()):
@@ -414,12 +425,6 @@ def _fig_family_ecdf(plt, fams, path, solvers, currency="evaluations", fstars=No
     if handles:
         fig.legend(handles, labels, loc="outside lower center", fontsize=7,
                    ncol=min(len(labels), 4))
-    _title(fig, "Runtime ECDFs aggregated over each family, over "
-           + ("evaluations / budget" if currency == "evaluations" else
-              "CPU seconds of one worker")
-           + f" (targets f* (1 + eps), eps = {', '.join(f'{e:g}' for e in M.ECDF_PRECISIONS)})")
-    fig.savefig(path, dpi=110, format="png")
-    plt.close(fig)
 
 
 def _fig_sweep(plt, sweep_rows, fams, scales, path, solvers):
@@ -447,15 +452,7 @@ def _fig_sweep(plt, sweep_rows, fams, scales, path, solvers):
         ax.set_ylabel("success at the 1 % target", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(True, which="both", alpha=0.25)
-    handles, labels = [], []
-    for ax in axes.flat:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    if handles:
-        fig.legend(handles, labels, loc="outside lower center", fontsize=7,
-                   ncol=min(len(labels), 4))
+    _figure_legend(fig, axes)
     _title(fig, "Budget sweep: pooled success at the 1 % target (f* over every budget) per "
            "family against the budget scale")
     fig.savefig(path, dpi=110, format="png")

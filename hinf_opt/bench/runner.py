@@ -285,6 +285,14 @@ def parse_schedule(text: str | None) -> list[tuple[int, int, int]]:
 MAX_BUDGET = 10 ** 9
 
 
+def _positive_finite(v) -> bool:
+    """Whether ``v`` is a finite number > 0 (not a bool)."""
+    try:
+        return not isinstance(v, bool) and float(v) > 0 and math.isfinite(float(v))
+    except (TypeError, ValueError):
+        return False
+
+
 def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=1.0,
          budget: int | None = None, budgets: dict | None = None,
          schedule: str | None = None, gain_bound: float | None = None) -> list[dict]:
@@ -318,12 +326,7 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
         raise ValueError(f"budget must be an integer from 1 to {MAX_BUDGET}, got {budget!r}")
     scales = list(budget_scale) if isinstance(budget_scale, (list, tuple)) else [budget_scale]
     for sc in scales:
-        try:
-            scale_ok = (not isinstance(sc, bool) and float(sc) > 0
-                        and math.isfinite(float(sc)))
-        except (TypeError, ValueError):
-            scale_ok = False
-        if not scale_ok:
+        if not _positive_finite(sc):
             raise ValueError(f"budget scale must be a finite number > 0, got {sc!r}")
     if not scales:
         raise ValueError("no budget scale given")
@@ -332,12 +335,7 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
     if not probs:
         raise ValueError("no problem given (e.g. --problems smib/thesis,sof)")
     if gain_bound is not None:
-        try:
-            gb_ok = (not isinstance(gain_bound, bool) and float(gain_bound) > 0
-                     and math.isfinite(float(gain_bound)))
-        except (TypeError, ValueError):
-            gb_ok = False
-        if not gb_ok:
+        if not _positive_finite(gain_bound):
             raise ValueError(f"gain bound must be a finite number > 0, got {gain_bound!r}")
         if not any(P.takes_gain_bound(p.name) for p in probs):
             raise ValueError("a gain bound applies to the static-gain problems (sof/..., "
