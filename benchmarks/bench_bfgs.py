@@ -2,6 +2,7 @@
 """The nonsmooth solver (`ho.BFGS`, exact norm) against IPOPT (sampled grid), side by side.
 
     python benchmarks/bench_bfgs.py thesis [--cases smib,wscc_3m9b] [--seed 1] [--starts 24]
+                                           [--repeat 3]
     python benchmarks/bench_bfgs.py sof [--sizes 4,8,12,20,30,60] [--seeds 10] [--starts 8]
     python benchmarks/bench_bfgs.py power [--machines 4] [--seeds 3] [--first-seed 0] [--floors 0.15,0.20]
 
@@ -9,8 +10,9 @@
 another in one process per side, in fresh subprocesses, alternating: IPOPT at db0de74 (the old
 baseline of the speed work; a git worktree at $HINF_OPT_BASELINE, default /work/wt-db0de74),
 IPOPT of this checkout, BFGS of this checkout.  Per start: CPU seconds (``time.process_time``,
-setup excluded), the ending's exact H-infinity norm (every side's design evaluated by this
-checkout's `Problem.exact()`), feasibility.  Reported: median CPU per start and its ratio to
+setup excluded; each side run ``--repeat`` times round robin, a start's CPU the least of its
+repeats, since timing noise only adds time), the ending's exact H-infinity norm (every side's
+design evaluated by this checkout's `Problem.exact()`), feasibility.  Reported: median CPU per start and its ratio to
 the baseline, starts within 1 % of the best known value, the best exact norm.
 
 ``sof``: `families.random_sof(seed, n, 2, 2)` problems (open-loop unstable by construction,
@@ -84,22 +86,34 @@ def thesis(args):
         p = ho.cases.load(case).problem(VARIANT[case])
         pe = p.exact()
         U0 = start_points(p, args.starts, args.seed, "sobol", True)
+        runs = {side: [] for side in ("base", "bfgs", "ipopt")}
+        for _ in range(args.repeat):  # round robin: every side sees the same machine load
+            for side in runs:
+                which = "base" if side == "base" else "new"
+                runs[side].append(run(which, THESIS_CODE.format(
+                    case=case, variant=VARIANT[case], side=side,
+                    U0=json.dumps(U0.tolist()))))
         res = {}
-        for side in ("base", "bfgs", "ipopt"):
-            which = "base" if side == "base" else "new"
-            r = run(which, THESIS_CODE.format(case=case, variant=VARIANT[case], side=side,
-                                              U0=json.dumps(U0.tolist())))
+        for side, rs in runs.items():
+            # Each start's CPU: the least over the repeats (timing noise only ever adds time);
+            # the endings must be the same in every repeat (the runs are deterministic).
+            for r in rs[1:]:
+                assert [s[1] for s in r["starts"]] == [s[1] for s in rs[0]["starts"]], side
             ends = []
-            for cpu, theta, status, evals in r["starts"]:
+            for i, (cpu, theta, status, evals) in enumerate(rs[0]["starts"]):
                 ev = pe.evaluate(np.asarray(theta, float))
-                ends.append({"cpu": cpu, "exact": float(ev.objective) if ev.feasible else
+                ends.append({"cpu": min(r["starts"][i][0] for r in rs),
+                             "cpu_repeats": [r["starts"][i][0] for r in rs],
+                             "exact": float(ev.objective) if ev.feasible else
                              float("inf"), "feasible": bool(ev.feasible),
                              "min_damping": float(ev.min_damping), "status": status,
                              "evaluations": evals})
-            res[side] = {"setup": r["setup"], "ends": ends}
+            setup = min(r["setup"] for r in rs)
+            res[side] = {"setup": setup, "ends": ends}
             _write(args.out, {"part": "thesis", "case": case, "side": side, "seed": args.seed,
-                              "starts": len(U0), "setup": r["setup"], "ends": ends,
-                              "load": os.getloadavg()[0], "date": time.strftime("%Y-%m-%d")})
+                              "starts": len(U0), "repeat": args.repeat, "setup": setup,
+                              "ends": ends, "load": os.getloadavg()[0],
+                              "date": time.strftime("%Y-%m-%d")})
         _thesis_summary(case, res)
     print(load())
 
@@ -324,6 +338,8 @@ def main(argv=None):
     ap.add_argument("part", choices=("thesis", "sof", "power"))
     ap.add_argument("--cases", default="smib,wscc_3m9b")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="thesis: runs of each side, round robin; a start's CPU is its least")
     ap.add_argument("--starts", type=int, default=None)
     ap.add_argument("--sizes", default="4,8,12,20,30,60")
     ap.add_argument("--seeds", type=int, default=10)
