@@ -3,8 +3,8 @@ package is in pyproject.toml).
 
 The extension is built when the package is installed.  It is optional: without a working C
 compiler (or with one that fails) the build warns and goes on, and hinf_opt uses numpy/LAPACK
-instead (``hinf_opt.native.status()`` says which).  This kernel is never compiled at run time;
-the fused objective of large sampled problems is (`hinf_opt.fused`, with the C compiler found
+instead (``hinf_opt.compile.native.status()`` says which).  This kernel is never compiled at run time;
+the fused objective of large sampled problems is (`hinf_opt.compile.fused`, with the C compiler found
 then, in a private temporary directory; the ``jit`` setting of ``hinf_opt.config`` turns it off).
 """
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Batched evaluation of whole candidates (objective + every damping ratio, violation, ...)
 against the measured floor on the same candidates: the best eigenvalue kernel
-(`hinf_opt.native`) on the same loop matrices plus the fused sigma-max kernel alone
+(`hinf_opt.compile.native`) on the same loop matrices plus the fused sigma-max kernel alone
 (`FusedObjective.objective_batch`), timed alternately in one process; and against the baseline
 (main at 2dd7fdc) in a subprocess, alternating.
 
@@ -45,7 +45,7 @@ def child(case, N, reps, threads):
     from concurrent.futures import ThreadPoolExecutor
 
     import hinf_opt as ho
-    from hinf_opt import fused, native
+    from hinf_opt.compile import fused, native
 
     p = ho.cases.load(case).problem()
     U = np.random.default_rng(0).uniform(size=(N, p.n_params))

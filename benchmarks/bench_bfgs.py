@@ -52,7 +52,7 @@ p = ho.cases.load("{case}").problem("{variant}")
 U0 = np.array({U0})
 out = []
 if "{side}" == "bfgs":
-    from hinf_opt.exact import oracle
+    from hinf_opt.compile.exact import oracle
     s = ho.BFGS(starts=0, include_x0=False, processes=1)
     pe = s.prepare(p)
     t = time.process_time(); oracle(pe); setup = time.process_time() - t
@@ -249,7 +249,7 @@ def power(args):
 
 def _power_problem(machines, seed, zeta):
     import hinf_opt as ho
-    from hinf_opt.families import power_system_problem
+    from hinf_opt.cases.families import power_system_problem
 
     d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
                              grid_points=200, zeta_min=zeta)

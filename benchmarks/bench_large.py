@@ -24,7 +24,7 @@ from _baseline import load, run  # noqa: E402
 
 CODE = r'''
 import json, resource, time, numpy as np, hinf_opt as ho
-from hinf_opt.structures import LeadLag
+LeadLag = ho.structures.LeadLag  # (either layout: the baseline side runs older code)
 n, G, N = {n}, {G}, {N}
 rng = np.random.default_rng(1000 + n)
 A = rng.standard_normal((n, n)) / np.sqrt(n) - 1.5 * np.eye(n)

@@ -11,7 +11,7 @@ Each repetition times every contender once, in rotating order; a ratio is numpy'
 the kernel's in the same repetition, reported as median [min, max] over repetitions (> 1: the
 kernel is faster).  One thread: one Python thread, BLAS limited to one thread (numpy is also
 timed with the BLAS library's default threads).  Two threads: the stack split over two Python
-threads, as hinf_opt.problem does (the kernel releases the GIL; numpy's gufunc does for more
+threads, as hinf_opt.model.problem does (the kernel releases the GIL; numpy's gufunc does for more
 than 500 eigenvalues per call), numpy with one BLAS thread and with the default.
 
 loops: the loop matrices of the five thesis cases (2000 random candidates each), as the batched
@@ -31,7 +31,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from hinf_opt import native
+from hinf_opt import blas
+from hinf_opt.compile import native
 
 try:
     from hinf_opt._native import _eigvals as kernel
@@ -218,7 +219,7 @@ def main():
     print(f"numpy {np.__version__}; cores {os.cpu_count()}; load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; threadpoolctl BLAS: "
           + ", ".join(f"{lib.internal_api} {lib.version} ({lib.num_threads} threads)"
-                      for lib in native._blas_libs()))
+                      for lib in blas._blas_libs()))
     pool = ThreadPoolExecutor(1)
     if "kernel" in a.section:
         if kernel is None:

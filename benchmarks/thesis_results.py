@@ -20,7 +20,7 @@ import time
 import numpy as np
 
 import hinf_opt as ho
-from hinf_opt.thesis import thesis_pbil_settings
+from hinf_opt.cases.thesis import thesis_pbil_settings
 
 SMIB_BEST = 0.8892  # best known sampled objective on smib/thesis (any solver, any run)
 WSCC_BEST = 1.0525  # best known on wscc_3m9b/constrained at zeta >= 0.202 (PBIL.hybrid, IPOPT)

@@ -1,6 +1,6 @@
 """Four PSS on a synthetic four-machine power system, tuned against two operating points.
 
-The plant is `hinf_opt.families.power_system(seed=1, machines=4)`: a Heffron-Phillips style
+The plant is `hinf_opt.cases.families.power_system(seed=1, machines=4)`: a Heffron-Phillips style
 multi-machine model with lightly damped local and inter-area modes and the system's
 reference-angle mode (an eigenvalue at 0 that no PSS moves: the angles are absolute, the speeds
 do not see it).  Each machine gets the same kind of PSS, from its speed to its voltage
@@ -21,8 +21,8 @@ import argparse
 import sys
 
 import hinf_opt as ho
-from hinf_opt.families import power_system_problem
-from hinf_opt.structures import LeadLag
+from hinf_opt.cases.families import power_system_problem
+from hinf_opt.model.structures import LeadLag
 
 
 def build(seed: int = 1, grid_points: int = 200) -> ho.Problem:

@@ -1,5 +1,5 @@
 """Static output feedback on an open-loop unstable MIMO plant (a seeded random
-`hinf_opt.families.random_sof` instance): K is a constant 2 x 3 matrix of sign-indefinite gains,
+`hinf_opt.cases.families.random_sof` instance): K is a constant 2 x 3 matrix of sign-indefinite gains,
 
     minimise  max_w sigma_max(T_zw(jw))   subject to   the closed loop strictly stable,
 
@@ -16,7 +16,7 @@ import argparse
 import sys
 
 import hinf_opt as ho
-from hinf_opt.families import random_sof
+from hinf_opt.cases.families import random_sof
 
 
 def build(seed: int = 3, n_states: int = 12) -> ho.Problem:

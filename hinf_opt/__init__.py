@@ -9,21 +9,28 @@ The problem, solver and result layers load on first use (PEP 562: ``ho.Problem``
 
 import importlib
 
-from . import cases, structures, terms
-from .analysis import Channel, ClosedLoop, hinf_norm
-from .closed_loop import Loop
+from . import cases
+from .model import structures, terms
+from .model.channels import Channel
+from .verify.analysis import ClosedLoop, hinf_norm
+from .model.closed_loop import Loop
 from .errors import (HinfOptError, IllPosedLoopError, ModelError, SignalError,
                      UnstableClosedLoopError)
-from .terms import Constraint, ControllerStable, ControllerView, Damping, Hinf, NormBound, Stable
-from .systems import GeneralizedPlant, Plant
-from .weights import augment
+from .model.terms import (Constraint, ControllerStable, ControllerView, Damping, Hinf, NormBound,
+                          Stable)
+from .model.systems import GeneralizedPlant, Plant
+from .model.weights import augment
 
 __version__ = "0.1.0"
 
-_LAZY = {"Problem": ".problem", "TuningProblem": ".problem", "Result": ".result",
-         "compare": ".result", "IpoptMultistart": ".solvers", "BFGS": ".solvers", "PBIL": ".solvers",
-         "CMAES": ".solvers", "DifferentialEvolution": ".solvers", "solve": ".solvers"}
-_MODULES = {"analysis", "config", "native", "result", "solvers", "fused", "problem", "batch", "exact"}
+_LAZY = {"Problem": ".model.problem", "TuningProblem": ".model.problem",
+         "Result": ".verify.result", "compare": ".verify.result", "IpoptMultistart": ".solvers",
+         "BFGS": ".solvers", "PBIL": ".solvers", "CMAES": ".solvers",
+         "DifferentialEvolution": ".solvers", "solve": ".solvers"}
+# submodules reachable as attributes (``ho.analysis``, ``ho.exact``, ...), loaded on first use
+_MODULES = {"analysis": ".verify.analysis", "config": ".config", "native": ".compile.native",
+            "result": ".verify.result", "solvers": ".solvers", "fused": ".compile.fused",
+            "problem": ".model.problem", "batch": ".compile.batch", "exact": ".compile.exact"}
 
 __all__ = ["analysis", "cases", "config", "native", "result", "structures", "solvers", "Channel", "ClosedLoop",
            "hinf_norm", "Loop", "HinfOptError", "IllPosedLoopError", "ModelError",
@@ -38,7 +45,7 @@ def __getattr__(name):
     if name in _LAZY:
         value = getattr(importlib.import_module(_LAZY[name], __name__), name)
     elif name in _MODULES:
-        value = importlib.import_module("." + name, __name__)
+        value = importlib.import_module(_MODULES[name], __name__)
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value

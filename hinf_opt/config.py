@@ -5,7 +5,7 @@ imported; code changes them with `set_defaults` and goes back to the environment
 
 | key | environment | meaning |
 |---|---|---|
-| `jit` | `HINF_OPT_JIT` | compile the fused objective: "auto" (default: where it pays, see `hinf_opt.fused`), "1" (always) or "0" (never) |
+| `jit` | `HINF_OPT_JIT` | compile the fused objective: "auto" (default: where it pays, see `hinf_opt.compile.fused`), "1" (always) or "0" (never) |
 | `native` | `HINF_OPT_NATIVE` | use the compiled eigenvalue kernel where it is built (True, default; "0" in the environment: numpy's) |
 | `threads` | `HINF_OPT_THREADS` | worker threads of the batched evaluation (None, default: min(2, cores)) |
 | `debug` | `HINF_OPT_DEBUG` | the command line raises errors (with the traceback) instead of printing one line |

@@ -5,7 +5,11 @@
 - no private name (``_x``) imported from another ``hinf_opt`` module;
 - the model layer imports no solver: only the solvers, the CLI's tune command, the bench and the
   package's lazy top level may import ``hinf_opt.solvers``; loading every shipped case and
-  building a problem leaves ``hinf_opt.solvers`` unloaded (checked in a fresh interpreter).
+  building a problem leaves ``hinf_opt.solvers`` unloaded (checked in a fresh interpreter);
+- the folders are layers and imports go down only: model < io < compile < verify < solvers <
+  cases < report < cli, bench (the package's top-level modules, errors, config, blas, ..., are
+  below all of them).  The one exception left is listed in KNOWN_UPWARD, exactly, so that it can
+  only shrink: `Problem` (model) still builds its compiled form and its report itself.
 """
 
 from __future__ import annotations
@@ -20,7 +24,24 @@ import hinf_opt
 
 ROOT = Path(hinf_opt.__file__).resolve().parent
 # modules that may import hinf_opt.solvers (the solvers themselves, and what runs them)
-MAY_IMPORT_SOLVERS = ("hinf_opt.solvers", "hinf_opt.cli_tune", "hinf_opt.bench")
+MAY_IMPORT_SOLVERS = ("hinf_opt.solvers", "hinf_opt.cli.tune", "hinf_opt.bench")
+
+
+# folder -> layer; a module may import from its own layer and the ones below
+LAYERS = {"model": 1, "io": 2, "compile": 3, "verify": 4, "solvers": 5, "cases": 6, "report": 7,
+          "cli": 8, "bench": 8}
+# (importer, imported module): the upward imports that remain (the Problem / compiled split)
+KNOWN_UPWARD = {("hinf_opt.model.problem", m) for m in (
+    "hinf_opt.compile.batch", "hinf_opt.compile.modes", "hinf_opt.compile.structural_modes",
+    "hinf_opt.compile.symbolic", "hinf_opt.compile.exact", "hinf_opt.verify.reporting",
+    "hinf_opt.verify.analysis")}
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    if len(parts) == 1:  # the package itself (its lazy top level reaches everything)
+        return 99
+    return LAYERS.get(parts[1], 0)  # top-level modules (errors, config, ...): below every layer
 
 
 def _modules() -> dict[str, Path]:
@@ -134,6 +155,25 @@ def test_only_the_solvers_their_runners_and_the_lazy_top_level_import_a_solver()
     assert not bad, bad
 
 
+def test_the_folders_are_layers_and_imports_go_down() -> None:
+    mods, graph = _graph()
+    assert {m.split(".")[1] for m in mods if m.count(".") >= 2} >= set(LAYERS)  # they exist
+    up = {(m, t) for m, deps in graph.items() for t, _, _ in deps
+          if m != "hinf_opt" and t != "hinf_opt" and _layer(t) > _layer(m)}
+    assert up - KNOWN_UPWARD == set(), sorted(up - KNOWN_UPWARD)
+    assert KNOWN_UPWARD - up == set(), f"no longer imported, remove from KNOWN_UPWARD: {KNOWN_UPWARD - up}"
+    # the model layer reaches nothing above it except through the one known file
+    assert not [(m, t) for m, t in up if m.startswith("hinf_opt.model.")
+                and m != "hinf_opt.model.problem"]
+
+
+def test_the_layer_check_can_fail() -> None:
+    assert _layer("hinf_opt.model.systems") < _layer("hinf_opt.compile.exact")
+    assert _layer("hinf_opt.verify.result") < _layer("hinf_opt.solvers.bfgs")
+    assert _layer("hinf_opt.errors") < _layer("hinf_opt.model.terms")
+    assert _layer("hinf_opt") > _layer("hinf_opt.cli")
+
+
 def test_loading_every_case_and_building_a_problem_imports_no_solver() -> None:
     code = ("import json, sys, hinf_opt as ho\n"
             "for name in ho.cases.names():\n"
@@ -143,5 +183,5 @@ def test_loading_every_case_and_building_a_problem_imports_no_solver() -> None:
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     loaded = json.loads(r.stdout.strip().splitlines()[-1])
-    assert "hinf_opt.cases" in loaded and "hinf_opt.problem" in loaded
+    assert "hinf_opt.cases" in loaded and "hinf_opt.model.problem" in loaded
     assert not [m for m in loaded if m.startswith("hinf_opt.solvers")], loaded

@@ -258,7 +258,7 @@ def test_thesis_references():
 
 def test_compleib_source(tmp_path):
     scipy_io = pytest.importorskip("scipy.io")
-    from hinf_opt.families import random_sof
+    from hinf_opt.cases.families import random_sof
 
     sof = random_sof(5, 6, 2, 2)
     g = sof.plant

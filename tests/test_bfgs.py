@@ -328,7 +328,7 @@ def test_log_coordinates_map_and_chain_the_gradient():
     """BFGS's "log" coordinates: the box maps onto itself, the map inverts, only nonnegative
     linearly scaled parameters are mapped, and the chained gradient equals central
     differences of the objective in those coordinates."""
-    from hinf_opt.exact import oracle
+    from hinf_opt.compile.exact import oracle
     from hinf_opt.solvers.bfgs import _coordinates
 
     p = cases.load("smib").problem("thesis").exact()

@@ -18,7 +18,7 @@ import pytest
 import scipy.optimize
 
 import hinf_opt as ho
-from hinf_opt.structures import GainZerosPoles, LeadLag, StaticGain
+from hinf_opt.model.structures import GainZerosPoles, LeadLag, StaticGain
 from independent import closed_loop, hinf_reference, poles, sigma
 
 # the DC-gaming basin PBIL.hybrid finds on the thesis SMIB setting: a controller pole at

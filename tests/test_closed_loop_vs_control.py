@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 
 import hinf_opt as ho
-from hinf_opt.closed_loop import Loop
+from hinf_opt.model.closed_loop import Loop
 
 OMEGA = np.array([0.013, 0.31, 1.0, 2.7, 19.0, 240.0])
 

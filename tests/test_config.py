@@ -6,7 +6,9 @@ import sys
 
 import pytest
 
-from hinf_opt import batch, config, fused, native
+from hinf_opt.compile import batch
+from hinf_opt import config
+from hinf_opt.compile import fused, native
 
 
 def test_set_and_reset(monkeypatch):
@@ -34,7 +36,7 @@ def test_set_and_reset(monkeypatch):
 
 
 def test_the_environment_is_read_once_and_a_bad_value_is_reported_where_used():
-    code = ("import os, hinf_opt.config as c, hinf_opt.batch as b\n"
+    code = ("import os, hinf_opt.config as c, hinf_opt.compile.batch as b\n"
             "os.environ['HINF_OPT_THREADS'] = '1'\n"  # too late: read at import
             "print(c.defaults['threads'])\n"
             "try:\n    b.threads()\nexcept ValueError as e:\n    print(e)\n")

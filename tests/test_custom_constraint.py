@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.families import random_sof
-from hinf_opt.reporting import unmet_constraints
+from hinf_opt.cases.families import random_sof
+from hinf_opt.verify.reporting import unmet_constraints
 
 
 class DCGainBound(ho.Constraint):
@@ -90,7 +90,7 @@ def test_the_rows_and_their_gradient_are_the_subclass_s():
     want = np.abs(theta) / 2.0 - 1.0  # the SOF's parameters are the gains, row-major
     assert np.allclose(np.sort(got), np.sort(want), rtol=1e-12, atol=1e-12)
     # the oracle (BFGS's view): the same rows with their Jacobian
-    from hinf_opt.exact import oracle
+    from hinf_opt.compile.exact import oracle
 
     orc = oracle(prob.exact())
     pt = orc.evaluate(u)

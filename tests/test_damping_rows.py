@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.result import compare
-from hinf_opt.structures import StaticGain
+from hinf_opt.verify.result import compare
+from hinf_opt.model.structures import StaticGain
 from independent import closed_loop, poles
 
 ZETA_OUT = 0.12
@@ -89,7 +89,7 @@ def test_a_mode_on_the_band_edge_is_in_the_solvers_rows():
     mode within 1e-6 (relative) of the edge as in the band, so that a design that meets them
     cannot fail the verdict's test (inclusive edges) by rounding; a mode clearly outside is not
     constrained."""
-    from hinf_opt.modes import BAND_TOL, ModeSpec, mode_values
+    from hinf_opt.compile.modes import BAND_TOL, ModeSpec, mode_values
 
     spec = ModeSpec(0.2, 0.0, (0.6, 16.0))
     poor = -1.0 + 16.0j  # damping 0.062 < 0.2

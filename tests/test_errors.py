@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.closed_loop import Loop
+from hinf_opt.model.closed_loop import Loop
 
 
 @pytest.fixture()
@@ -139,7 +139,7 @@ def test_unknown_channel_signal(all_cases):
 
 
 def test_bad_grid():
-    from hinf_opt.analysis import grid_from_spec
+    from hinf_opt.model.channels import grid_from_spec
 
     with pytest.raises(ho.ModelError, match="positive"):
         grid_from_spec([0.0, 1.0])
@@ -174,7 +174,7 @@ def test_bad_structure_bounds_in_a_model_file(tmp_path, smib_doc):
         ho.cases.load(p).problem("thesis")
 
 
-# ----- model files against the schema (hinf_opt/schema/model.schema.json) -----------------------
+# ----- model files against the schema (hinf_opt/io/schema/model.schema.json) -----------------------
 
 def test_missing_grid_in_a_variant_names_file_and_field(tmp_path, smib_doc):
     del smib_doc["problems"]["thesis"]["grid"]
@@ -271,7 +271,7 @@ def test_a_case_is_named_by_a_string_or_a_path():
 
 
 def test_every_shipped_model_conforms_to_the_schema(all_cases):
-    from hinf_opt.validation import schema, validate_document
+    from hinf_opt.io.validation import schema, validate_document
 
     for name in ho.cases.names():
         doc = json.loads(ho.cases.model_path(name).read_text())
@@ -284,18 +284,18 @@ def test_schemas_are_valid_and_ship_as_package_data():
     from importlib import resources
 
     for name in ("model", "result"):
-        f = resources.files("hinf_opt").joinpath("schema", f"{name}.schema.json")
+        f = resources.files("hinf_opt.io").joinpath("schema", f"{name}.schema.json")
         s = json.loads(f.read_text())
         jsonschema.Draft202012Validator.check_schema(s)
     import tomllib
     from pathlib import Path
 
     pp = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    assert "*.json" in pp["tool"]["setuptools"]["package-data"]["hinf_opt.schema"]
+    assert "*.json" in pp["tool"]["setuptools"]["package-data"]["hinf_opt.io.schema"]
     assert any(d.startswith("jsonschema") for d in pp["project"]["dependencies"])
 
 
-# ----- result files (hinf_opt/schema/result.schema.json) ------------------------------------------
+# ----- result files (hinf_opt/io/schema/result.schema.json) ------------------------------------------
 
 @pytest.fixture(scope="module")
 def result_text():

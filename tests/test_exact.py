@@ -1,4 +1,4 @@
-"""The exact objective and the spectral constraint functions (`hinf_opt.exact`), checked against
+"""The exact objective and the spectral constraint functions (`hinf_opt.compile.exact`), checked against
 independent code.
 
 References: closed loops built here from the plant's blocks with numpy (u = K y, D11 = D22 = 0),
@@ -21,8 +21,8 @@ import pytest
 
 import hinf_opt as ho
 from hinf_opt import cases
-from hinf_opt.exact import exact_norm, level_set_norm, oracle
-from hinf_opt.families import random_sof
+from hinf_opt.compile.exact import exact_norm, level_set_norm, oracle
+from hinf_opt.cases.families import random_sof
 
 SOF = [(0, 4, 1, 1), (1, 6, 2, 2), (2, 8, 3, 2), (3, 10, 2, 3), (4, 5, 1, 2), (5, 9, 3, 3)]
 
@@ -186,7 +186,7 @@ def test_damping_rows_and_jacobian_match_numpy_and_finite_differences():
 
 
 def test_smib_exact_matches_python_control():
-    from hinf_opt.analysis import Channel
+    from hinf_opt.model.channels import Channel
 
     case = cases.load("smib")
     prob = case.problem(exact=True)
@@ -242,8 +242,8 @@ def test_lead_lag_value_and_gradient(seed, unstable):
     """A two-stage lead-lag with washout on a SISO plant (stable, or open-loop unstable), the
     closed loop from python-control's own LFT of the plant and the controller's transfer
     function."""
-    from hinf_opt.closed_loop import Loop
-    from hinf_opt.structures import LeadLag
+    from hinf_opt.model.closed_loop import Loop
+    from hinf_opt.model.structures import LeadLag
 
     sof = random_sof(seed, 5, 1, 1)
     gp = sof.plant
@@ -320,7 +320,7 @@ def test_exact_norm_with_a_start_frequency_is_the_same_norm():
 
 
 def test_mode_rows_for_several_specs_equal_mode_jacobian_chained():
-    from hinf_opt.modes import ModeSpec, eig_left_right, mode_jacobian, mode_rows_theta
+    from hinf_opt.compile.modes import ModeSpec, eig_left_right, mode_jacobian, mode_rows_theta
 
     rng = np.random.default_rng(5)
     specs = [ModeSpec(0.2, 0.0, (0.5, 3.0)), ModeSpec(0.0, 1e-3, None),
@@ -343,7 +343,7 @@ def test_objective_pieces_are_local_peaks_with_their_gradients():
     loop at its frequency and at most the norm; the largest is the norm; each gradient
     equals central differences of sigma_max at that (fixed) frequency, which is the
     derivative of the local peak's value (the frequency is stationary there)."""
-    from hinf_opt.exact import Oracle
+    from hinf_opt.compile.exact import Oracle
 
     sof, prob = _sof_problem(2, 8, 3, 2)
     orc = Oracle(prob)
@@ -403,7 +403,7 @@ def test_an_exact_verdict_does_not_depend_on_earlier_evaluations():
 def test_seen_states_keeps_the_reachable_and_observed_ones():
     """States 0 -> 1 -> 2 with input at 0 and output at 2; state 3 fed by 1 but unobserved;
     state 4 feeds 2 but is unreachable: 0, 1, 2 are kept; all kept -> None."""
-    from hinf_opt.exact import seen_states
+    from hinf_opt.compile.exact import seen_states
 
     SA = np.zeros((5, 5), bool)
     SA[1, 0] = SA[2, 1] = SA[3, 1] = SA[2, 4] = True
@@ -421,8 +421,8 @@ def test_the_oracle_on_the_states_a_channel_sees_equals_the_full_loop(name, vari
     oracle drops them (`_Piece.keep`).  Its value equals python-control's norm of the full
     closed-loop channel (built independently by `Case.closed_loop`) to 1e-6, and its gradient
     central differences of that norm to 1e-5, at random stable points."""
-    from hinf_opt.analysis import Channel
-    from hinf_opt.exact import oracle
+    from hinf_opt.model.channels import Channel
+    from hinf_opt.compile.exact import oracle
 
     case = cases.load(name)
     prob = case.problem(variant, exact=True)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from hinf_opt import families as F
-from hinf_opt.structures import LeadLag, StaticGain
+from hinf_opt.cases import families as F
+from hinf_opt.model.structures import LeadLag, StaticGain
 
 W = np.array([0.3, 2.0, 5.0, 9.0, 30.0])  # rad/s
 

@@ -18,9 +18,10 @@ import pytest
 import scipy.io
 
 import hinf_opt as ho
-from hinf_opt import config, safeio
+from hinf_opt import config
+from hinf_opt.io import safeio
 from hinf_opt.cli import main
-from hinf_opt.result import Result
+from hinf_opt.verify.result import Result
 
 ENV = {**os.environ, "HINF_OPT_THREADS": "1", "PYTHONUNBUFFERED": "1"}
 TINY = ["--problems", "smib/thesis", "--solvers", "pbil", "--seeds", "2", "--budget", "30",
@@ -437,7 +438,7 @@ def test_a_zlib_bomb_mat_file_is_refused_in_bounded_memory(tmp_path):
     # the child's own peak (VmHWM: the memory of this process image); ru_maxrss would also
     # count the parent's resident size at the fork (Linux keeps it across exec), which is
     # pytest's own after the tests before this one (300 MB after the bench report tests)
-    code = ("import resource, sys\nfrom hinf_opt.loaders import load_compleib\n"
+    code = ("import resource, sys\nfrom hinf_opt.io.loaders import load_compleib\n"
             "from hinf_opt.errors import ModelError\ntry:\n    load_compleib(sys.argv[1])\n"
             "except ModelError as e:\n    print('refused:', e)\n"
             "try:\n    hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM:')]"
@@ -496,7 +497,7 @@ def test_an_edited_checkpoint_is_refused(capsys, tmp_path, interrupted, edit):
 
 @pytest.mark.slow
 def test_a_resealed_checkpoint_must_still_fit_its_settings(capsys, tmp_path, interrupted):
-    from hinf_opt.cli_tune import checkpoint_digest
+    from hinf_opt.cli.tune import checkpoint_digest
 
     d = json.loads(json.dumps(interrupted))
     d["checkpoint"]["phase"] = "polish"  # pbil without polish
@@ -814,7 +815,7 @@ def test_temporary_files_of_a_killed_writer_are_removed(capsys, tmp_path, swept,
     tmp.write_text("{half")
     code, _, err = run(capsys, "tune", "--resume", f, "--quiet", "--generations", "100000") \
         if False else (None, None, None)
-    from hinf_opt.safeio import OutputLock
+    from hinf_opt.io.safeio import OutputLock
 
     with OutputLock(f):  # what `tune --resume` takes before it writes
         pass
@@ -866,7 +867,7 @@ def test_the_atomic_write_under_a_full_disk_keeps_the_old_file(tmp_path, monkeyp
 
 
 def test_a_hanging_compiler_is_killed_with_its_children(tmp_path, monkeypatch):
-    from hinf_opt import fused
+    from hinf_opt.compile import fused
 
     pidfile = tmp_path / "child.pid"
     cc = tmp_path / "hang-cc"

@@ -1,4 +1,4 @@
-"""The fixed-mode test (hinf_opt.modes: pbh_test, split_hidden, loop_plant) against
+"""The fixed-mode test (hinf_opt.compile.modes: pbh_test, split_hidden, loop_plant) against
 independent rank tests of [A - l I, B] and [A - l I; C] (numpy SVDs of the matrices as
 built), on seeded random plants with planted uncontrollable and unobservable modes, Jordan
 blocks, semisimple repeated eigenvalues and near-fixed modes on either side of the threshold.
@@ -15,9 +15,9 @@ import pytest
 import scipy.linalg
 
 import hinf_opt as ho
-from hinf_opt.closed_loop import reduced_blocks
-from hinf_opt.modes import pbh_measures, loop_plant, pbh_test, split_hidden
-from hinf_opt.structures import StaticGain
+from hinf_opt.model.closed_loop import reduced_blocks
+from hinf_opt.compile.modes import pbh_measures, loop_plant, pbh_test, split_hidden
+from hinf_opt.model.structures import StaticGain
 
 TOL = 1e-6
 

@@ -1,4 +1,4 @@
-"""The fused, compiled objective kernel (hinf_opt.fused) against the CasADi MX rows it replaces
+"""The fused, compiled objective kernel (hinf_opt.compile.fused) against the CasADi MX rows it replaces
 and against python-control.
 
 The kernel applies the MX rows' element-wise operations in the same order, so the candidate
@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt import config, fused
-from hinf_opt.structures import Fixed, LeadLag, Polynomial, StateSpaceFixedOrder, StaticGain
+from hinf_opt import config
+from hinf_opt.compile import fused
+from hinf_opt.model.structures import Fixed, LeadLag, Polynomial, StateSpaceFixedOrder, StaticGain
 from test_modelling import W, random_gp, reference_sigma
 
 pytestmark = pytest.mark.skipif(fused.jit_mode() == "0", reason="HINF_OPT_JIT=0")
@@ -185,7 +186,7 @@ def test_large_plant_response_by_schur_form():
     frequency); it must agree with the LU route (both backward stable; the random stable A is
     well conditioned on the grid, observed 5e-14): 1e-10 relative, and the chunks respect the
     memory budget."""
-    from hinf_opt.systems import freqresp, _freqresp_chunks, _freqresp_schur
+    from hinf_opt.model.systems import freqresp, _freqresp_chunks, _freqresp_schur
 
     rng = np.random.default_rng(1)
     n = 80

@@ -30,7 +30,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import hinf_opt as ho
-from hinf_opt.structures import GainZerosPoles, StateSpaceFixedOrder, StaticGain
+from hinf_opt.model.structures import GainZerosPoles, StateSpaceFixedOrder, StaticGain
 
 WORST = {"sigma": 0.0, "damping": 0.0, "gradient": 0.0, "cases": 0}
 SKIPPED: dict = {}  # reason -> count of cases not compared

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.modes import ModeRows, ModeSpec
+from hinf_opt.compile.modes import ModeRows, ModeSpec
 from hinf_opt.solvers.ipopt import IpoptMultistart, _Solver
 
 

@@ -13,7 +13,7 @@ import pytest
 import scipy.io
 
 from hinf_opt.errors import ModelError
-from hinf_opt.loaders import PST_STATE_KINDS, load_compleib, load_pst
+from hinf_opt.io.loaders import PST_STATE_KINDS, load_compleib, load_pst
 
 W = np.array([0.05, 0.7, 3.0, 9.0, 40.0])  # rad/s
 

@@ -1,6 +1,6 @@
 """Only verified bounds are drawn: the level a full-order hinfsyn controller reaches is a
 reference design (an upper estimate of the full-order optimum, so no bound on a
-fixed-structure design), and the line drawn is `hinf_opt.reference.lower_bound` (Parrott's
+fixed-structure design), and the line drawn is `hinf_opt.cases.reference.lower_bound` (Parrott's
 bound per frequency: what no controller of any structure can cancel).
 
 Checks: on a SISO mixed-sensitivity plant the bound is the classical
@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.reference import channel_lower_bound, lower_bound
-from hinf_opt.structures import StaticGain
+from hinf_opt.cases.reference import channel_lower_bound, lower_bound
+from hinf_opt.model.structures import StaticGain
 
 
 def _w(sys, w):
@@ -104,7 +104,7 @@ def test_the_bench_figure_draws_the_lower_bound_and_never_a_full_order_level(tmp
 
 
 def test_the_design_report_does_not_draw_a_full_order_level(tmp_path, monkeypatch):
-    from hinf_opt import plots as hp
+    from hinf_opt.report import plots as hp
     from hinf_opt.report import write_report
 
     seen = {}

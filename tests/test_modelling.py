@@ -14,9 +14,10 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 import hinf_opt as ho
-from hinf_opt.modes import loop_plant
-from hinf_opt.structures import (Custom, Fixed, GainZerosPoles, LeadLag, Param, Polynomial,
-                                 StateSpaceFixedOrder, StaticGain, from_dict, hurwitz_conditions)
+from hinf_opt.compile.modes import loop_plant
+from hinf_opt.model.structures import (Custom, Fixed, GainZerosPoles, LeadLag, Param, Polynomial,
+                                       StateSpaceFixedOrder, StaticGain, from_dict,
+                                       hurwitz_conditions)
 
 W = np.logspace(-1.5, 2, 80)
 
@@ -176,7 +177,7 @@ def speed_loops(gp, ctrl=None):
 def test_reference_mode_is_found_fixed_and_excluded_only_on_request():
     gp = two_machines()
     loops = speed_loops(gp)
-    from hinf_opt.closed_loop import reduced_blocks
+    from hinf_opt.model.closed_loop import reduced_blocks
 
     lp = loop_plant(reduced_blocks(gp, loops), gp.state_names)
     fixed = [f for f in lp.fixed if f.kind != "structural"]

@@ -1,4 +1,4 @@
-"""The compiled eigenvalue kernel (hinf_opt.native, extension hinf_opt._native._eigvals) against
+"""The compiled eigenvalue kernel (hinf_opt.compile.native, extension hinf_opt._native._eigvals) against
 LAPACK (numpy.linalg.eigvals), its self-test, its fallback, and what it must never do.
 
 Tolerances.  Both codes are backward stable, so every eigenvalue is checked by its backward
@@ -28,8 +28,9 @@ from scipy.optimize import linear_sum_assignment
 from threadpoolctl import threadpool_info
 
 import hinf_opt as ho
-from hinf_opt import config, native
-from hinf_opt.modes import damping_of
+from hinf_opt import config
+from hinf_opt.compile import native
+from hinf_opt.compile.modes import damping_of
 
 needs_kernel = pytest.mark.skipif(not native.available(),
                                   reason=f"compiled kernel unavailable: {native.status()}")
@@ -367,7 +368,7 @@ NO_WRITES = textwrap.dedent("""
     import numpy as np
     import control  # noqa: F401  (python-control imports matplotlib, which writes its font
     # cache on first import: that is matplotlib's, sent to MPLCONFIGDIR, before the hook)
-    import hinf_opt as ho  # imports hinf_opt.native; the kernel is imported on first use
+    import hinf_opt as ho  # imports hinf_opt.compile.native; the kernel is imported on first use
 
     def mapped():
         try:
@@ -507,7 +508,7 @@ def test_blas_threads_limited():
 def test_numpy_path_padding_for_the_gil():
     """The numpy fallback pads small stacks with zero matrices (so numpy releases the GIL);
     the eigenvalues of the real matrices are untouched."""
-    from hinf_opt.native import _eigvals_releasing_gil
+    from hinf_opt.compile.native import _eigvals_releasing_gil
 
     M = np.random.default_rng(5).standard_normal((3, 5, 5))
     assert np.array_equal(_eigvals_releasing_gil(M), np.linalg.eigvals(M))
@@ -544,7 +545,7 @@ def test_the_wheel_builds_and_works_without_a_compiler(tmp_path):
         out.stdout + out.stderr)
     (whl,) = (tmp_path / "dist").glob("hinf_opt-*.whl")
     names = zipfile.ZipFile(whl).namelist()
-    assert "hinf_opt/native.py" in names
+    assert "hinf_opt/compile/native.py" in names
     assert not [n for n in names if "_eigvals" in n or n.endswith((".c", ".h"))], names
     site = tmp_path / "site"
     out = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index",
@@ -571,7 +572,7 @@ def test_blas_threads_limited_covers_a_blas_loaded_later():
     """A BLAS library loaded after the first limit (slycot brings its own OpenBLAS, loaded
     when exact norms are first computed) is limited too."""
     code = (
-        "import numpy as np, hinf_opt.native as nat\n"
+        "import numpy as np, hinf_opt.compile.native as nat\n"
         "from threadpoolctl import threadpool_info\n"
         "c = lambda: [(d['filepath'], d['num_threads']) for d in threadpool_info() "
         "if d['user_api'] == 'blas']\n"

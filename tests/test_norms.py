@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from hinf_opt.analysis import hinf_norm, sigma_max
-from hinf_opt.systems import freqresp
+from hinf_opt.verify.analysis import hinf_norm, sigma_max
+from hinf_opt.model.systems import freqresp
 
 
 def lightly_damped(rng, n):

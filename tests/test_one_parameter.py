@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.structures import StaticGain
+from hinf_opt.model.structures import StaticGain
 
 GRID = np.logspace(-3, 2, 60)
 

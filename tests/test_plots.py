@@ -8,7 +8,7 @@ import pytest
 from matplotlib.figure import Figure
 
 import hinf_opt as ho
-from hinf_opt import plots as hp
+from hinf_opt.report import plots as hp
 from hinf_opt.errors import ModelError
 from hinf_opt.solvers import PBIL, IpoptMultistart
 

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import hinf_opt as ho
-from hinf_opt.systems import freqresp
+from hinf_opt.model.systems import freqresp
 
 VARIANTS = [("smib", "thesis"), ("ch3_siso", "thesis"), ("wscc_3m9b", "constrained"),
             ("eskom_2pss", "thesis"), ("eskom_pss_gov", "thesis")]
@@ -193,7 +193,7 @@ def test_unknown_signal_in_channel():
 
 
 def test_structure_that_does_not_fit():
-    from hinf_opt.structures import StaticGain
+    from hinf_opt.model.structures import StaticGain
 
     with pytest.raises(ho.ModelError, match="does not fit the loop"):
         ho.cases.load("smib").problem("thesis", structures={"pss": StaticGain(2, 1)})
@@ -224,7 +224,7 @@ def test_min_damping_out_of_range():
 # ----- results and determinism -----------------------------------------------------------------
 
 def test_result_round_trip(tmp_path):
-    from hinf_opt.result import Result
+    from hinf_opt.verify.result import Result
     from hinf_opt.solvers import IpoptMultistart
 
     p = ho.cases.load("smib").problem("thesis")
@@ -274,11 +274,11 @@ def test_mimo_controllers_and_matrix_channels(kind):
     """MIMO static gains and fixed-order state-space controllers (the LeVerrier path), D22 != 0,
     a 2-input matrix channel (closed-form sigma-max) and a column channel: LFT objective vs the
     symbolic state space vs python-control."""
-    from hinf_opt.structures import StateSpaceFixedOrder, StaticGain
+    from hinf_opt.model.structures import StateSpaceFixedOrder, StaticGain
 
     gp = random_gp(5)
     if kind == "two_loops":
-        from hinf_opt.thesis import FirstOrder
+        from hinf_opt.cases.thesis import FirstOrder
 
         loops = [ho.Loop(("y1",), ("u2",), "K1", FirstOrder()),
                  ho.Loop(("y2",), ("u1",), "K2", StaticGain(1, 1, D=(-0.5, 0.5)))]
@@ -310,7 +310,7 @@ def test_buffered_casadi_calls_equal_numpy_conversions():
     outputs, a row vector; `dm_vector` against numpy's column-major flattening."""
     import casadi as ca
 
-    from hinf_opt.callbacks import BufferedFunction, dm_vector
+    from hinf_opt.compile.callbacks import BufferedFunction, dm_vector
 
     x = ca.MX.sym("x", 3, 2)
     low = ca.MX(ca.Sparsity.lower(3), ca.vertcat(x[0, 0], x[1, 0], x[2, 0], x[1, 1],
@@ -337,7 +337,7 @@ def test_the_automatic_grid_goes_to_a_copy_and_variants_keep_every_setting():
     """A term without a grid gets the automatic one in the problem's own copy (the user's term
     may serve other problems); with_structures / with_objective keep refine, and the
     single-model shorthand's with_structures keeps its stability margin."""
-    from hinf_opt.terms import default_grid
+    from hinf_opt.model.terms import default_grid
 
     tp = ho.cases.load("smib").problem("thesis")
     ch = tp.channels[0]
@@ -363,7 +363,7 @@ def test_the_compiled_form_is_built_at_first_use_once_and_shared_by_threads():
     once; the numbers equal those of a problem compiled before any evaluation."""
     import threading
 
-    from hinf_opt.families import random_sof
+    from hinf_opt.cases.families import random_sof
 
     def build():
         sof = random_sof(3, 4, 2, 2)

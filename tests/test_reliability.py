@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt import interrupts, safeio
+from hinf_opt import interrupts
+from hinf_opt.io import safeio
 from hinf_opt.cli import main
-from hinf_opt.result import Result
+from hinf_opt.verify.result import Result
 from hinf_opt.solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
 from hinf_opt.solvers.pbil_core import BinaryEncoding, run_pbil
 
@@ -59,7 +60,7 @@ def wait_for(pred, timeout=60.0, proc=None):
 
 def reseal(d):
     """Recompute the checkpoint digest of an edited result dict (what `hinf-opt tune` seals)."""
-    from hinf_opt.cli_tune import checkpoint_digest
+    from hinf_opt.cli.tune import checkpoint_digest
 
     if isinstance(d.get("checkpoint"), dict) and isinstance(d.get("settings"), dict):
         d["checkpoint"]["sha256"] = checkpoint_digest(d["checkpoint"], d["settings"])
@@ -333,7 +334,7 @@ def test_ctrl_c_during_a_serial_multistart_ends_it_and_is_not_reported_as_a_fail
     Driven by events, not a clock: after start 2 has finished (the multistart's checkpoint
     callback), a real SIGINT (as Ctrl+C sends it) is delivered from inside the third call of
     the NLP's mode-constraint callback, i.e. inside IPOPT, during start 3."""
-    from hinf_opt.modes import ModeRows
+    from hinf_opt.compile.modes import ModeRows
 
     k = 2
     state = {"finished": 0, "calls": 0, "sent": False}
@@ -691,7 +692,7 @@ def test_a_tampered_checkpoint_is_a_clear_error(capsys, tmp_path, interrupted_ru
 
 def test_a_checkpoint_that_cannot_be_written_is_a_warning_not_the_end_of_the_run(capsys,
                                                                               smib_problem):
-    from hinf_opt.cli_tune import _Checkpointer
+    from hinf_opt.cli.tune import _Checkpointer
 
     ck = _Checkpointer("/proc/no/r.json", 0.0, {"case": "smib"}, [], False, False)
     r = PBIL(population=6, generations=4, seed=0, progress=False).solve(smib_problem,

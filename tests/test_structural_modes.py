@@ -1,5 +1,5 @@
 """Held modes: modes no controller of the loops' structures moves, which the plant-only PBH test
-cannot see (`hinf_opt.structural_modes`).
+cannot see (`hinf_opt.compile.structural_modes`).
 
 The cases:
 
@@ -24,10 +24,10 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.families import power_system_problem
-from hinf_opt.modes import ModeSpec, damping_of
-from hinf_opt.structures import LeadLag
-from hinf_opt.systems import GeneralizedPlant
+from hinf_opt.cases.families import power_system_problem
+from hinf_opt.compile.modes import ModeSpec, damping_of
+from hinf_opt.model.structures import LeadLag
+from hinf_opt.model.systems import GeneralizedPlant
 
 MARGIN = 1e-4
 
@@ -281,7 +281,7 @@ def integrator_problem(exclude_fixed=True):
 
 
 def test_the_plant_only_test_cannot_see_it():
-    from hinf_opt.modes import pbh_measures
+    from hinf_opt.compile.modes import pbh_measures
 
     gp, prob = integrator_problem()
     lp = prob.models[0].loop
@@ -315,7 +315,7 @@ def test_the_exact_norm_is_of_the_channel_without_the_held_mode():
     """The report splits the held mode off the closed-loop channel: the rest's response equals
     the full response minus the mode's residue term R / (jw - l) (numpy eigenvectors of the
     closed loop), to 1e-8 relative, so the reported norm is that of the rest."""
-    from hinf_opt.structural_modes import EigenvalueMask, split_off
+    from hinf_opt.compile.structural_modes import EigenvalueMask, split_off
 
     gp, prob = integrator_problem()
     theta = np.array([0.5, 0.2, -1.0])  # T1, T2, kG

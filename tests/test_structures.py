@@ -1,4 +1,4 @@
-"""Tests of hinf_opt.structures: realisations, derivatives, bounds, serialisation, thesis checks."""
+"""Tests of hinf_opt.model.structures: realisations, derivatives, bounds, serialisation, thesis checks."""
 
 from __future__ import annotations
 
@@ -14,17 +14,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from hinf_opt.structures import (
-    GainZerosPoles,
-    LeadLag,
-    Polynomial,
-    StateSpaceFixedOrder,
-    StaticGain,
-    Structure,
-    TransferFunctionStructure,
-    from_dict,
-)
-from hinf_opt.thesis import FirstOrder, Governor, SecondOrder
+from hinf_opt.model.structures import (GainZerosPoles, LeadLag, Polynomial, StateSpaceFixedOrder,
+                                       StaticGain, Structure, TransferFunctionStructure, from_dict)
+from hinf_opt.cases.thesis import FirstOrder, Governor, SecondOrder
 
 EPS = np.finfo(float).eps
 

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.structures import Polynomial, StaticGain
+from hinf_opt.model.structures import Polynomial, StaticGain
 from independent import closed_loop, hinf_reference, poles
 
 

@@ -720,7 +720,7 @@ def _ck_attack(ctx, edit, needle, reseal=False):
     doc = json.loads(out.read_text())
     edit(doc)
     if reseal:
-        from hinf_opt.cli_tune import checkpoint_digest
+        from hinf_opt.cli.tune import checkpoint_digest
 
         doc["checkpoint"]["sha256"] = checkpoint_digest(doc["checkpoint"], doc["settings"])
     out.write_text(json.dumps(doc))

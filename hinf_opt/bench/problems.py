@@ -5,13 +5,13 @@ Names (a family name selects the family's default instances):
 - ``<case>/<variant>``: a thesis case (`hinf_opt.cases`), e.g. ``smib/thesis``,
   ``wscc_3m9b/constrained``; ``thesis`` selects `THESIS`, a bare case name its variants in
   `THESIS`.
-- ``sof/n<states>m<inputs>p<outputs>/s<seed>``: `hinf_opt.families.random_sof` (open-loop
+- ``sof/n<states>m<inputs>p<outputs>/s<seed>``: `hinf_opt.cases.families.random_sof` (open-loop
   unstable static output feedback, minimise the sampled norm of every exogenous -> performance
   channel subject to ``Stable(1e-3)``); ``sof`` selects `SOF`.
-- ``power/m<machines>/s<seed>``: `hinf_opt.families.power_system_problem` (one two-stage lead-lag
+- ``power/m<machines>/s<seed>``: `hinf_opt.cases.families.power_system_problem` (one two-stage lead-lag
   PSS per machine, light and heavy loading, ``Damping(0.15, band=(0.6, 16))`` and ``Stable(1e-4)``
   both with ``exclude_fixed=True``); ``power`` selects `POWER`.
-- ``compleib:<path>``: a COMPleib-format .mat file (`hinf_opt.loaders.load_compleib`), static
+- ``compleib:<path>``: a COMPleib-format .mat file (`hinf_opt.io.loaders.load_compleib`), static
   output feedback with gains in [-gain_bound, gain_bound] (default `COMPLEIB_GAIN_BOUND`), the
   sampled norm of w -> z on a grid covering the plant's poles, ``Stable(1e-3)``;
   ``compleib:<directory>`` selects every ``*.mat`` in it.
@@ -130,7 +130,7 @@ def _thesis_budget(settings: dict) -> int:
 
 
 def _thesis(name: str, case, variant: str, tier: int) -> BenchProblem:
-    from ..thesis import thesis_pbil_settings
+    from ..cases.thesis import thesis_pbil_settings
 
     pb = thesis_pbil_settings(case, variant)
     return BenchProblem(name, "thesis", _thesis_budget(pb), tier, pb)
@@ -144,7 +144,7 @@ COMPLEIB_UNREADABLE_BUDGET = 1000
 def _compleib_params(path: str, mtime_ns: int, size: int) -> int | None:
     """The number of gains of a COMPleib file (None when it cannot be read: a bad file is a
     failed run, not a failed plan)."""
-    from ..loaders import load_compleib
+    from ..io.loaders import load_compleib
 
     try:
         gp = load_compleib(path, data=_read_compleib(path))
@@ -244,8 +244,8 @@ def _plant_arrays(gp) -> list:
 
 
 def _read_compleib(path: str) -> bytes:
-    from ..loaders import MAX_MAT_BYTES
-    from ..safeio import InputFileError, read_regular
+    from ..io.loaders import MAX_MAT_BYTES
+    from ..io.safeio import InputFileError, read_regular
 
     try:
         return read_regular(path, limit=MAX_MAT_BYTES, what=".mat file")
@@ -265,7 +265,7 @@ def data_digest(name: str) -> str:
         return hashlib.sha256(_read_compleib(name[len("compleib:"):])).hexdigest()
     m = _SOF_RE.match(name)
     if m:
-        from ..families import random_sof
+        from ..cases.families import random_sof
 
         n, mi, pi, seed = (int(g) for g in m.groups())
         sof = random_sof(seed, n, mi, pi)
@@ -279,7 +279,7 @@ def data_digest(name: str) -> str:
 
 
 def _power_data(machines: int, seed: int):
-    from ..families import power_system_problem
+    from ..cases.families import power_system_problem
 
     d = power_system_problem(seed, machines, operating_points=("light", "heavy"),
                              grid_points=200)
@@ -332,8 +332,8 @@ def _build_with_digest(name: str, gain_bound: float | None):
     get(name)  # validates
     m = _SOF_RE.match(name)
     if m:
-        from ..families import random_sof
-        from ..structures import StaticGain
+        from ..cases.families import random_sof
+        from ..model.structures import StaticGain
 
         n, mi, pi, seed = (int(g) for g in m.groups())
         sof = random_sof(seed, n, mi, pi)
@@ -378,8 +378,8 @@ def compleib_problem(path, *, name=None, gain_bound: float = COMPLEIB_GAIN_BOUND
     slowest plant pole (at least 1e-3 rad/s) to ten times the fastest (at least 10 rad/s),
     subject to ``Stable(margin)``.  ``data``: the file's bytes, when read already."""
     import hinf_opt as ho
-    from ..loaders import load_compleib
-    from ..structures import StaticGain
+    from ..io.loaders import load_compleib
+    from ..model.structures import StaticGain
 
     gp = load_compleib(path, data=data)
     lam = np.abs(np.linalg.eigvals(gp.A))
@@ -401,7 +401,7 @@ def references(name: str) -> list[dict]:
     variant's grid, with its minimum damping and whether it meets the variant's damping floor),
     the level a full-order hinfsyn controller reaches where `full_order_reference` has one
     (kind "full_order": a reference design, not a bound), and the verified lower bound of
-    `hinf_opt.reference.lower_bound` where it is positive (kind "lower_bound").  ``meets_floor``
+    `hinf_opt.cases.reference.lower_bound` where it is positive (kind "lower_bound").  ``meets_floor``
     allows 5e-4 below the floor: the thesis prints its floors and dampings to 3-4 digits."""
     out = []
     if get(name).family == "thesis":
@@ -426,7 +426,7 @@ def references(name: str) -> list[dict]:
         out.append({"kind": "full_order", "name": "full-order hinfsyn controller (one "
                     "centralised controller, no damping floor; not a bound)", "objective": bound})
     try:
-        from ..reference import lower_bound
+        from ..cases.reference import lower_bound
 
         lb = lower_bound(build(name))["value"]
     except Exception:  # noqa: BLE001 - the bound is optional
@@ -439,12 +439,12 @@ def references(name: str) -> list[dict]:
 
 def full_order_reference(name: str) -> float | None:
     """The level a full-order H-infinity controller reaches on the objective channel, from
-    `hinf_opt.reference.full_order_bound` (the norm its controller demonstrably reaches: an
+    `hinf_opt.cases.reference.full_order_bound` (the norm its controller demonstrably reaches: an
     estimate from above of the full-order optimum, so no bound on what a fixed-structure
     design reaches; damping floors are not part of it); None where there is none (several
     operating points, a failed synthesis)."""
     try:
-        from ..reference import full_order_bound
+        from ..cases.reference import full_order_bound
     except ImportError:
         return None
     bp = get(name)
@@ -456,15 +456,15 @@ def full_order_reference(name: str) -> float | None:
             case = cases.load(case_name)
             r = full_order_bound(case, channels=case.channels(variant))
         elif bp.family in ("sof", "compleib"):
-            from ..analysis import Channel
+            from ..model.channels import Channel
 
             if bp.family == "sof":
-                from ..families import random_sof
+                from ..cases.families import random_sof
 
                 n, mi, pi, seed = (int(g) for g in _SOF_RE.match(name).groups())
                 gp = random_sof(seed, n, mi, pi).plant
             else:
-                from ..loaders import load_compleib
+                from ..io.loaders import load_compleib
 
                 gp = load_compleib(name[len("compleib:"):])
             r = full_order_bound(gp, channels=[Channel(tuple(gp.exogenous),

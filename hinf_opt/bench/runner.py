@@ -4,7 +4,7 @@ Files.  The output folder is claimed before anything runs (`claim_out_dir`): a n
 folder, or one carrying the `MARKER` file this module writes (an earlier sweep's); anything
 else, a symbolic link or a file is refused.  One sweep at a time writes a folder (an ``flock``
 on ``runs.jsonl.lock``: a second sweep or report on it is refused at once).  Every file is
-written through `hinf_opt.safeio.OutputFolder`: the folder is opened without following a link
+written through `hinf_opt.io.safeio.OutputFolder`: the folder is opened without following a link
 and no link inside it (``runs.jsonl``, ``report.md``, ``figures/``, ...) is ever followed.
 
 Records.  Each finished run is appended to ``runs.jsonl`` as one line, all or nothing (a write
@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 from ..errors import HinfOptError
-from ..safeio import OutputError, OutputFolder, OutputLock
+from ..io.safeio import OutputError, OutputFolder, OutputLock
 from .. import config, interrupts
 from . import problems as P
 from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver

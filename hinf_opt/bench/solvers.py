@@ -20,7 +20,7 @@ dropped.  ``pbil`` is the thesis PBIL
 budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_evaluations``
 a third of the rest each); when the polish overshoots, PBIL's own best is the run's design.
 ``bfgs`` runs seeded Sobol starts like ``ipopt``, each with ``max_evaluations`` the evaluations
-left; one evaluation is one call of the exact oracle (`hinf_opt.exact`: the exact norm, the
+left; one evaluation is one call of the exact oracle (`hinf_opt.compile.exact`: the exact norm, the
 constraint rows and all their gradients at one point; the spectral-abscissa phase counts the
 same way), so its gradients are free too and the wall time shows their cost.  ``pbil+bfgs``
 is ``pbil+ipopt`` with the BFGS polish.  ``cmaes`` and ``de`` take ``evaluations=budget``; CMA-ES starts from a seeded uniform point (not

@@ -6,13 +6,13 @@ From each start (the problem's x0 and seeded Sobol/LHS points, in worker process
    search on the largest scaled constraint row (the damping and spectral abscissae first), until
    every row is met; where that ends at a stationary point short of them, on the spectral
    abscissa from the start point until the loop is stable, as HIFOO does (``reach=``);
-2. **Minimise** the objective (the exact norm of every exact term, see `hinf_opt.exact`; +inf
+2. **Minimise** the objective (the exact norm of every exact term, see `hinf_opt.compile.exact`; +inf
    where the loop is unstable, which the line search avoids) subject to the damping floors,
    stability margins, controller pole conditions and norm bounds, by BFGS-SQP with steering
    (`hinf_opt.solvers.nonsmooth`, the GRANSO method), the parameters kept in their bounds;
    without active constraints this is plain BFGS with a weak Wolfe line search (Lewis-Overton);
    each step's QP models the objective by its local pieces, the peaks over models and
-   frequencies (``pieces``, see `hinf_opt.exact`), not by one linearisation of their max;
+   frequencies (``pieces``, see `hinf_opt.compile.exact`), not by one linearisation of their max;
 3. **Restart** (``restarts``) a start that stalled or whose line search failed without a small
    stationarity measure, from its end with a fresh Hessian approximation;
 4. optionally **sample gradients** (``gradient_sampling``: rounds of 2p + 1 gradients in a
@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
-from ..native import blas_threads_limited
-from ..problem import FEAS_TOL
-from ..validation import check_choice, check_int, check_real
+from ..blas import blas_threads_limited
+from ..model.problem import FEAS_TOL
+from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
 from .multistart import Multistart
 
@@ -168,7 +168,7 @@ class BFGS(Multistart):
         return problem.exact() if self.exact else problem
 
     def warm_up(self, problem):
-        from ..exact import oracle
+        from ..compile.exact import oracle
 
         oracle(problem)
 
@@ -185,7 +185,7 @@ class BFGS(Multistart):
         if factor is None or not any(c.zeta > 0 for c in problem.constraints.damping):
             return self._solve_start(problem, u0, index)
         # first the damping floors scaled by ``factor``, then the problem's own from its end
-        from ..exact import oracle
+        from ..compile.exact import oracle
 
         orc = oracle(problem)
         try:
@@ -215,7 +215,7 @@ class BFGS(Multistart):
     def _solve_start(self, problem, u0, index: int, *, final: bool = True,
                      max_iter: int | None = None, max_evaluations: int | None = None,
                      tol: float | None = None) -> dict:
-        from ..exact import oracle
+        from ..compile.exact import oracle
 
         orc = _coordinates(problem, oracle(problem), self.coordinates)
         orc.reset()

@@ -30,9 +30,9 @@ import numpy as np
 from .. import interrupts
 from ..errors import ModelError
 from ..libwarn import casadi_warnings, merge_counts
-from ..validation import check_choice, check_int, check_real
-from ..callbacks import BufferedFunction, JacobianCallback, dm_vector
-from ..refine import refinable
+from ..io.validation import check_choice, check_int, check_real
+from ..compile.callbacks import BufferedFunction, JacobianCallback, dm_vector
+from .refine import refinable
 from .multistart import WorkerDiedError, init_worker, start_points
 
 MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
@@ -407,7 +407,7 @@ def _work(args):
 
 class _RowBlock(ca.Callback):
     """u -> M squared objective rows (an index set the solver sets before each solve), with
-    their exact Jacobian: the compiled fused kernel (`hinf_opt.fused`) or, without it, the
+    their exact Jacobian: the compiled fused kernel (`hinf_opt.compile.fused`) or, without it, the
     problem's MX functions (all rows computed, M kept)."""
 
     def __init__(self, name, solver: "_Solver", M: int):
@@ -501,7 +501,7 @@ class _Solver:
             "warm_start_mult_bound_push": 1e-6, "mu_init": 1e-4}
 
     def __init__(self, problem, opts: IpoptMultistart):
-        from .. import fused
+        from ..compile import fused
 
         self.problem = problem
         self.opts = opts

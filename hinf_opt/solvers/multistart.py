@@ -21,8 +21,8 @@ import numpy as np
 
 from .. import interrupts
 from ..errors import HinfOptError, ModelError
-from ..safeio import close_inherited_locks
-from ..validation import check_choice, check_int
+from ..io.safeio import close_inherited_locks
+from ..io.validation import check_choice, check_int
 
 __all__ = ["Multistart", "WorkerDiedError", "start_points", "init_worker"]
 
@@ -341,6 +341,6 @@ class Multistart:
 def _jsonable(o):
     import json
 
-    from ..result import json_safe
+    from ..verify.result import json_safe
 
     return json.loads(json.dumps(json_safe(o)))

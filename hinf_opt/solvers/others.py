@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..refine import refinable
+from .refine import refinable
 from . import ipopt_class
-from ..validation import SettingError, check_int, check_real
+from ..io.validation import SettingError, check_int, check_real
 
 __all__ = ["CMAES", "DifferentialEvolution"]
 

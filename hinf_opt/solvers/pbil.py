@@ -16,9 +16,9 @@ import numpy as np
 
 from .. import interrupts
 from ..errors import ModelError
-from ..refine import refinable
+from .refine import refinable
 from . import ipopt_class
-from ..validation import SettingError, check_choice, check_int, check_real
+from ..io.validation import SettingError, check_choice, check_int, check_real
 from .pbil_core import SELECTION_POLICIES, BinaryEncoding, PBILCore
 
 __all__ = ["PBIL", "CandidatePool"]

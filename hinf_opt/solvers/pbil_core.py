@@ -43,8 +43,8 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..policies import (SELECTION_POLICIES, Policy, damping_policy, feasibility_ranking,
-                        filtered_objective_policy, register_policy, resolve_policy)
+from ..model.policies import (SELECTION_POLICIES, Policy, damping_policy, feasibility_ranking,
+                              filtered_objective_policy, register_policy, resolve_policy)
 
 __all__ = [
     "BinaryEncoding",

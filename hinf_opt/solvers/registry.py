@@ -1,6 +1,6 @@
 """The solvers by name, once: what ``hinf-opt tune --solver`` and ``hinf-opt bench --solvers``
 accept, in the order the reports list them.  How each command builds a solver from a name is its
-own (`cli_tune.build_solver`: the user's settings; `bench.solvers.run_solver`: an evaluation
+own (`cli.tune.build_solver`: the user's settings; `bench.solvers.run_solver`: an evaluation
 budget), but both take the names, and the facts below, from here."""
 
 from __future__ import annotations
