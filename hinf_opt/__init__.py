@@ -9,7 +9,13 @@ The problem, solver and result layers load on first use (PEP 562: ``ho.Problem``
 
 import importlib
 
-from . import cases
+from .model import problem as _problem
+# The package's top level wires the layers: a Problem (model layer) is compiled and checked by
+# the layers above it, which it does not import; they load at the first use.
+_problem.provide("compile", lambda: importlib.import_module(".compile.compiled", __name__))
+_problem.provide("verify", lambda: importlib.import_module(".verify.reporting", __name__))
+
+from . import cases  # noqa: E402
 from .model import structures, terms
 from .model.channels import Channel
 from .verify.analysis import ClosedLoop, hinf_norm
@@ -22,6 +28,7 @@ from .model.systems import GeneralizedPlant, Plant
 from .model.weights import augment
 
 __version__ = "0.1.0"
+
 
 _LAZY = {"Problem": ".model.problem", "TuningProblem": ".model.problem",
          "Result": ".verify.result", "compare": ".verify.result", "IpoptMultistart": ".solvers",

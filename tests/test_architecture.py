@@ -8,8 +8,7 @@
   building a problem leaves ``hinf_opt.solvers`` unloaded (checked in a fresh interpreter);
 - the folders are layers and imports go down only: model < io < compile < verify < solvers <
   cases < report < cli, bench (the package's top-level modules, errors, config, blas, ..., are
-  below all of them).  The one exception left is listed in KNOWN_UPWARD, exactly, so that it can
-  only shrink: `Problem` (model) still builds its compiled form and its report itself.
+  below all of them; the package itself, which wires the layers, above).
 """
 
 from __future__ import annotations
@@ -30,11 +29,9 @@ MAY_IMPORT_SOLVERS = ("hinf_opt.solvers", "hinf_opt.cli.tune", "hinf_opt.bench")
 # folder -> layer; a module may import from its own layer and the ones below
 LAYERS = {"model": 1, "io": 2, "compile": 3, "verify": 4, "solvers": 5, "cases": 6, "report": 7,
           "cli": 8, "bench": 8}
-# (importer, imported module): the upward imports that remain (the Problem / compiled split)
-KNOWN_UPWARD = {("hinf_opt.model.problem", m) for m in (
-    "hinf_opt.compile.batch", "hinf_opt.compile.modes", "hinf_opt.compile.structural_modes",
-    "hinf_opt.compile.symbolic", "hinf_opt.compile.exact", "hinf_opt.verify.reporting",
-    "hinf_opt.verify.analysis")}
+# (importer, imported module): upward imports allowed (none: a Problem reaches the compile and
+# verify layers through what the package's top level provides, `model.problem.provide`)
+KNOWN_UPWARD: set = set()
 
 
 def _layer(module: str) -> int:
@@ -162,9 +159,6 @@ def test_the_folders_are_layers_and_imports_go_down() -> None:
           if m != "hinf_opt" and t != "hinf_opt" and _layer(t) > _layer(m)}
     assert up - KNOWN_UPWARD == set(), sorted(up - KNOWN_UPWARD)
     assert KNOWN_UPWARD - up == set(), f"no longer imported, remove from KNOWN_UPWARD: {KNOWN_UPWARD - up}"
-    # the model layer reaches nothing above it except through the one known file
-    assert not [(m, t) for m, t in up if m.startswith("hinf_opt.model.")
-                and m != "hinf_opt.model.problem"]
 
 
 def test_the_layer_check_can_fail() -> None:

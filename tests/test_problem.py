@@ -377,9 +377,9 @@ def test_the_compiled_form_is_built_at_first_use_once_and_shared_by_threads():
     th = p.from_unit(np.full(p.n_params, 0.3))
     e1 = p.evaluate(th)
     assert p.compiled
-    fn, batch = p.objective_fn, p.__dict__["_batch"]
+    fn, batch = p.objective_fn, p.compiled_form._batch
     e2 = p.evaluate(th)
-    assert p.objective_fn is fn and p.__dict__["_batch"] is batch
+    assert p.objective_fn is fn and p.compiled_form._batch is batch
     assert (e1.objective, e1.violation) == (e2.objective, e2.violation)
     # two threads at once: one compilation, the same functions for both
     q = build()

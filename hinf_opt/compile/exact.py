@@ -773,7 +773,8 @@ class Oracle:
 
 
 def oracle(problem) -> Oracle:
-    """The problem's `Oracle`, built on first use and kept on the problem."""
+    """The problem's `Oracle`, built on first use and kept on its compiled form."""
+    problem = getattr(problem, "compiled_form", problem)  # a Problem: its compiled form
     o = problem.__dict__.get("_oracle")
     if o is None:
         o = Oracle(problem)

@@ -810,7 +810,9 @@ class FusedObjective:
 
 def get(problem, build: bool = True) -> FusedObjective | None:
     """The problem's compiled objective, built on first use (None if it cannot be; the reason
-    is in `status`).  ``build=False``: only if it was built already."""
+    is in `status`).  ``build=False``: only if it was built already.  Kept on the problem's
+    compiled form."""
+    problem = getattr(problem, "compiled_form", problem)  # a Problem: its compiled form
     st = problem.__dict__.get("_fused_state")  # a forked child keeps its parent's library
     if st is not None:
         return st[0]
@@ -840,4 +842,5 @@ def get(problem, build: bool = True) -> FusedObjective | None:
 
 def disable(problem) -> None:
     """Use the MX functions for this problem (comparisons, and the no-compiler route)."""
+    problem = getattr(problem, "compiled_form", problem)
     problem.__dict__["_fused_state"] = (None,)

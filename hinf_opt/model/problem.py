@@ -15,9 +15,10 @@ Constructing a problem declares and checks it (signals, bounds, fixed modes, the
 responses on the grids: a bad input is an error at once) and compiles nothing: the compiled
 form (CasADi symbols and functions, the batch evaluator) is built at the first evaluation or
 solve and kept (``compiled`` says whether it has been), so variants are cheap.
-Compiling splits the work (one module each): `symbolic` builds the closed loop in CasADi,
-`batch` evaluates populations, `reporting` turns a design into a `Result`; this module holds the
-coordinates and the solver protocol.
+This module declares: the coordinates, the checks, the variants and the solver protocol.  The
+compiled form is `hinf_opt.compile.compiled.CompiledProblem` (``compiled_form``; the evaluation
+and NLP members below forward to it), the verdicts and the `Result` are
+`hinf_opt.verify.reporting`'s; both are reached through `provide`, not imported.
 
 The solver protocol (all a solver may use; `IpoptMultistart`, `PBIL`, `CMAES` and
 `DifferentialEvolution` use nothing else):
@@ -44,23 +45,39 @@ import threading
 from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
-import casadi as ca
 import numpy as np
 
-from ..compile.batch import BatchEvaluator, threads
-from .closed_loop import Loop
 from ..errors import ModelError, SignalError
-from ..compile.modes import ModeBlock, ModeRows, ModeSpec, damping_of
+from .closed_loop import Loop
 from .parameters import ParameterSpace
-from ..compile.structural_modes import (MaskedEigCache, MaskedSpecs, find_held_modes, listed,
-                                        mask_of, named_by)
-from ..compile.symbolic import Symbolic, build_models, channel_response, numeric_loop_blocks
 from .systems import GeneralizedPlant
-from .terms import (FEAS_TOL, Constraints, ControllerStable, Damping, Hinf, NormBound, Stable,
-                    default_grid)
+from .terms import Constraints, ControllerStable, Damping, Hinf, NormBound, Stable, default_grid
 
-__all__ = ["Problem", "TuningProblem", "Evaluation", "NLPParts", "threads"]
+__all__ = ["Problem", "TuningProblem", "Evaluation", "NLPParts", "provide"]
 
+# ----- the layers above the model -------------------------------------------------------------
+# A Problem declares and checks; its compiled form (`hinf_opt.compile.compiled`: the analyses of
+# the loops, the CasADi closed loop, evaluation) and its verdicts (`hinf_opt.verify.reporting`)
+# belong to layers above this one, which this module does not import: the package's top level
+# names them here (`provide`), and they load at their first use.
+_PROVIDERS: dict = {}
+
+
+def provide(layer: str, loader) -> None:
+    """Name the module that serves ``layer`` ("compile" or "verify"): ``loader()`` returns it
+    (called once, at the first use)."""
+    _PROVIDERS[layer] = [loader, None]
+
+
+def _provided(layer: str):
+    try:
+        entry = _PROVIDERS[layer]
+    except KeyError:
+        raise RuntimeError(f"no '{layer}' layer to compile or check a Problem with: import "
+                           "hinf_opt (its top level provides them)") from None
+    if entry[1] is None:
+        entry[1] = entry[0]()
+    return entry[1]
 
 
 @dataclass
@@ -88,21 +105,6 @@ class NLPParts:
     rows: object
     constraints: list = field(default_factory=list)
     callbacks: list = field(default_factory=list)
-
-
-def _mode_states(gp, lam, among=()) -> tuple:
-    """The states a mode lives on: where its eigenvector (the null vector of A - lam I) has at
-    least a tenth of its largest entry, largest first; restricted to ``among`` (the states of
-    the block a structural fixed mode was found in) when given."""
-    names = list(gp.state_names)
-    A = np.asarray(gp.A, float)
-    if A.size == 0:
-        return tuple(among)
-    _, _, vh = np.linalg.svd(A - lam * np.eye(A.shape[0]))
-    mag = np.abs(vh[-1])
-    order = [i for i in np.argsort(-mag) if mag[i] >= 0.1 * mag.max()]
-    own = tuple(names[i] for i in order if not among or names[i] in among)
-    return own or tuple(among)
 
 
 def _as_plants(plants) -> dict[str, GeneralizedPlant]:
@@ -180,23 +182,13 @@ class Problem:
         if self.space.n == 0:
             raise ModelError("nothing to tune: every loop is fixed (give at least one loop a "
                              "structure with free parameters)")
-        # models: fixed modes split off (numerically only where a term excludes them)
-        deflate = {m: any((c.exclude_fixed or c.exclude is not None) and
-                          (c.models is None or m in c.models)
-                          for c in self.constraints.damping + self.constraints.stable)
-                   for m in self.plants}
-        self.models = build_models(self.plants, self.loops, deflate=deflate, tol=self.fixed_tol)
-        self.excluded_fixed = self._check_fixed_modes()
-        # modes no controller of the loops' structures moves, which the plant-only test above
-        # cannot see (hinf_opt.compile.structural_modes): left out by their value where a term asks
-        self.held_modes = find_held_modes(self)
-        self.excluded_fixed += listed(self.held_modes)
+        # the analyses of the loops (fixed modes split off, held modes, the plants' responses
+        # on the grids) are the compile layer's: a bad input is an error here, all the same
+        compiled = _provided("compile")
+        compiled.analyse(self)
         self.controller_margin = self.constraints.controller.margin
         self._check_fixed_controllers()
-        by_name = {m.name: m for m in self.models}
-        for t in self.terms:  # the plants' responses on the grids (a pole on a grid: an error)
-            for mname in t.models or list(by_name):
-                channel_response(by_name[mname], t)
+        compiled.check_responses(self)
         # the compiled form (CasADi symbols and functions, the batch evaluator) is built at the
         # first use of one of its attributes (`__getattr__`): declaring and checking a problem,
         # or a variant of it, costs no compilation
@@ -208,32 +200,37 @@ class Problem:
                            "n_controller_states", "_batch"})
 
     def __getattr__(self, name):
-        # called only for attributes not found otherwise: the compiled ones before compiling
+        # called only for attributes not found otherwise: the compiled ones, from the compiled
+        # form (built at the first such use)
+        if name in Problem._COMPILED and "space" in self.__dict__:
+            return getattr(self.compiled_form, name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @property
+    def compiled_form(self):
+        """The compiled form (`hinf_opt.compile.compiled.CompiledProblem`): built at its first
+        use, once (threads that ask at the same time wait for the one compilation), and kept."""
         d = self.__dict__
-        if name in Problem._COMPILED and "space" in d:
+        c = d.get("_compiled_form")
+        if c is None:
             with _COMPILE_LOCK:  # another thread compiling: wait for it
-                if name not in d:
+                c = d.get("_compiled_form")
+                if c is None:
                     if d.get("_compiling"):  # asked for while compiling: not there
-                        raise AttributeError(f"{type(self).__name__!r} object has no "
-                                             f"attribute {name!r} (yet)")
+                        raise AttributeError(f"{type(self).__name__!r} object is being "
+                                             "compiled")
                     d["_compiling"] = True
                     try:
-                        self.symbolic = Symbolic(self.space, self.loops, self.models, self.terms)
-                        self._compile()
-                        self._batch = BatchEvaluator(self)
-                    except BaseException:
-                        for k in Problem._COMPILED:
-                            d.pop(k, None)
-                        raise
+                        c = _provided("compile").CompiledProblem(self)
                     finally:
                         d.pop("_compiling", None)
-            return d[name]
-        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+                    d["_compiled_form"] = c
+        return c
 
     @property
     def compiled(self) -> bool:
         """Whether the compiled form has been built (it is, at the first evaluation)."""
-        return "_batch" in self.__dict__
+        return "_compiled_form" in self.__dict__
 
     # ----- validation ------------------------------------------------------------------------
     def _check_loops(self, loops) -> list[Loop]:
@@ -293,58 +290,6 @@ class Problem:
         s = [c for c in self.constraints.stable if c.models is None or model in c.models]
         return d, s
 
-    def _check_fixed_modes(self) -> list[dict]:
-        """Fixed modes violate no constraint that does not exclude them (else: infeasible for
-        every controller, an error now); returns those that a constraint leaves out on request
-        and would otherwise fail (listed in results)."""
-        excluded = []
-        for m in self.models:
-            d_terms, s_terms = self._terms_on(m.name)
-            every = np.concatenate([np.linalg.eigvals(m.loop.A) if m.loop.n else [],
-                                    [f.eigenvalue for f in m.loop.fixed]]).astype(complex)
-            for f in m.loop.fixed:
-                lam = f.eigenvalue
-                own = _mode_states(m.plant, lam, f.states) if f.states else ()
-                where = (f"model '{m.name}': fixed mode {lam.real:.6g}{lam.imag:+.6g}j "
-                         + (f"(x{f.multiplicity}) " if f.multiplicity > 1 else "")
-                         + f"({f.kind}" + (f", on states {', '.join(own[:4])}"
-                                           f"{'...' if len(own) > 4 else ''}" if own else
-                                           f", PBH measure {f.measure:.2g}") + ")")
-                excl_by = []  # terms the mode would violate, had they not excluded it
-                for c in d_terms:
-                    inband = c.band is None or c.band[0] <= abs(lam.imag) <= c.band[1]
-                    if not inband or damping_of(lam) >= c.zeta - FEAS_TOL:
-                        continue
-                    if c.exclude_fixed or named_by(c, lam, every):
-                        excl_by.append(c)
-                    else:
-                        raise ModelError(
-                            f"{where} has damping {damping_of(lam):.4g} < {c.zeta:g}: no "
-                            f"controller moves it, so {c.describe()} cannot be met; pass "
-                            "exclude_fixed=True to leave fixed modes out (they are then listed "
-                            "in the result)")
-                for c in s_terms:
-                    if lam.real <= -c.margin:
-                        continue
-                    if c.exclude_fixed or named_by(c, lam, every):
-                        excl_by.append(c)
-                    else:
-                        raise ModelError(
-                            f"{where} has real part {lam.real:.4g} > -{c.margin:g}: no "
-                            "controller moves it, so the closed loop cannot be strictly stable; "
-                            + ("it lies in the weights' states: make the weights stable"
-                               if f.kind == "structural" and own and all(
-                                   s.startswith("weight") for s in own) else
-                               "pass Stable(exclude_fixed=True) to leave fixed modes out (they "
-                               "are then listed in the result)"))
-                if excl_by:
-                    why = (f"on states the loops do not reach or see ({', '.join(f.states[:4])}"
-                           f"{'...' if len(f.states) > 4 else ''})" if f.kind == "structural"
-                           else f"{f.kind} from the loops (PBH measure {f.measure:.2g})")
-                    excluded.append({"model": m.name, **f.as_dict(), "why": why,
-                                     "excluded_from": [c.describe() for c in excl_by]})
-        return excluded
-
     def _check_fixed_controllers(self):
         margin = self.controller_margin
         for lp in self.loops:
@@ -357,58 +302,19 @@ class Problem:
                                      f"-{margin:g}; pass ControllerStable(None) to allow it")
 
     # ----- compilation -----------------------------------------------------------------------
-    def _compile(self):
-        sym = self.symbolic
-        u = sym.u
-        obj_ids = {id(t) for t in self.objective_terms}
-        obj_rows = [r for (ti, m, r) in sym.rows if id(self.terms[ti]) in obj_ids]
-        S2 = ca.horzcat(*obj_rows)
-        self.n_sigma = int(S2.shape[1])
-        f = ca.sqrt(ca.mmax(S2))
-        self._objective_expr = f
-        self._objective_rows = S2
-        self.sigma2 = ca.Function("sigma2", [u], [S2], ["u"], ["sigma2"])
-        self.objective_fn = ca.Function("objective", [u], [f], ["u"], ["f"])
-        self.value_and_grad = ca.Function("objective_grad", [u], [f, ca.gradient(f, u)],
-                                          ["u"], ["f", "grad"])
-        self.norm_bounds = list(self.constraints.norms)
-        self.norm_exprs = []
-        self._norm_rows = []
-        for nb in self.norm_bounds:
-            ids = {id(t) for t in nb.terms}
-            rows = ca.horzcat(*[r for (ti, m, r) in sym.rows if id(self.terms[ti]) in ids])
-            self._norm_rows.append(rows)
-            self.norm_exprs.append(ca.sqrt(ca.mmax(rows)))
-        self.a_loop = {}
-        self._a_jac = {}
-        for m in self.models:
-            A = sym.loop_matrix(m)
-            self.a_loop[m.name] = ca.Function(f"a_loop_{m.name}", [u], [ca.vec(A)])
-        self.closed_loop_fn = {}
-        self.n_controller_states = sym.nk
 
     def loop_static_blocks(self, model):
         """(M11, M12, M21, M22, M22 is zero) of a model's loop matrix (numpy)."""
-        M11, M12, M21, M22 = numeric_loop_blocks(model, self.n_controller_states)
-        return M11, M12, M21, M22, not np.any(M22)
+        return self.compiled_form.loop_static_blocks(model)
 
     def mode_specs_batch(self, model: str):
-        d_terms, s_terms = self._terms_on(model)
-        specs = [("damping", c.zeta, c.band) for c in d_terms] + \
-            [("stable", c.margin, None) for c in s_terms]
-        mask = mask_of(self, model)
-        return MaskedSpecs(specs, mask) if mask else specs
+        return self.compiled_form.mode_specs_batch(model)
 
-    def mode_specs_nlp(self, model: str, *, ratio: bool = False) -> list[ModeSpec]:
+    def mode_specs_nlp(self, model: str, *, ratio: bool = False):
         """The mode constraints IPOPT sees for a model.  Stability margins are left out where a
         damping floor > 0 on every mode already implies Re(l) <= -zeta |l| (they can only bind
         within margin/zeta of the origin, and the final verdict checks them exactly)."""
-        d_terms, s_terms = self._terms_on(model)
-        specs = [ModeSpec(c.zeta, 0.0, c.band, ratio) for c in d_terms]
-        covered = any(c.band is None and c.zeta > 0 for c in d_terms)
-        if not covered:
-            specs += [ModeSpec(0.0, c.margin, None, False) for c in s_terms]
-        return specs
+        return self.compiled_form.mode_specs_nlp(model, ratio=ratio)
 
     # ----- coordinates (the solver protocol) --------------------------------------------------
     @property
@@ -471,53 +377,29 @@ class Problem:
     def objective(self, theta) -> float:
         """The objective at theta: max over terms and models of the sampled norm (max over
         the grid frequencies) or, for exact terms, the exact norm (inf if not stable)."""
-        u = self.to_unit(self.check_theta(theta))
-        if any(t.exact for t in self.objective_terms):
-            from ..compile.exact import oracle
-
-            return float(oracle(self).evaluate(u).f)
-        return float(self.objective_fn(u))
+        return self.compiled_form.objective(theta)
 
     def sigma_rows(self, theta) -> np.ndarray:
         """Weighted sigma-max per objective (term, model) pair per frequency: shape (pairs, n)
         when every term has the same grid size, else a list of rows."""
-        s2 = np.asarray(self.sigma2(self.to_unit(self.check_theta(theta)))).ravel()
-        sizes = [self.terms[ti].grid.size for (ti, m, r) in self.symbolic.rows
-                 if any(self.terms[ti] is t for t in self.objective_terms)]
-        out = np.split(np.sqrt(np.maximum(s2, 0)), np.cumsum(sizes)[:-1])
-        return np.array(out) if len(set(sizes)) == 1 else out
+        return self.compiled_form.sigma_rows(theta)
 
     def evaluate_unit_batch(self, U: np.ndarray) -> dict:
         """Objective, violation, min damping, ... for many unit points (rows of U)."""
-        U = np.atleast_2d(np.asarray(U, float))
-        if U.ndim != 2 or U.shape[1] != self.n_params:
-            raise ModelError(f"U must have shape (N, {self.n_params}), got {np.shape(U)}")
-        r = self._batch.evaluate(U)
-        return self._exact_numbers(U, r) if self.has_exact else r
+        return self.compiled_form.evaluate_unit_batch(U)
 
     def loop_matrices(self, U: np.ndarray, model=None) -> np.ndarray:
         """The loop matrices (N, n, n) of a model at unit points ``U`` (rows), assembled by the
         batched path; their eigenvalues are the modes the constraints see."""
-        names = [m.name for m in self.models]
-        return self._batch.loop_matrices(U, names.index(self._model(model).name))
+        return self.compiled_form.loop_matrices(U, model)
 
     def evaluate_batch(self, thetas: np.ndarray) -> dict:
-        thetas = np.atleast_2d(np.asarray(thetas, float))
-        return self.evaluate_unit_batch(self.to_unit(thetas))
+        return self.compiled_form.evaluate_batch(thetas)
 
     def loop_eigenvalues(self, theta, model=None) -> np.ndarray:
         """Eigenvalues of a model's loop matrix (the modes the constraints see: without the
         held modes of `hinf_opt.compile.structural_modes`)."""
-        m = self._model(model)
-        a = np.asarray(self.a_loop[m.name](self.to_unit(self.check_theta(theta)))).ravel()
-        n = int(round(np.sqrt(a.size)))
-        if not n:
-            return np.zeros(0, complex)
-        if not np.all(np.isfinite(a)):  # an ill-posed loop: no modes to speak of
-            return np.full(n, np.nan + 0j)
-        lam = np.linalg.eigvals(a.reshape(n, n, order="F"))
-        mask = mask_of(self, m.name)
-        return mask.drop(lam) if mask else lam
+        return self.compiled_form.loop_eigenvalues(theta, model)
 
     @property
     def has_exact(self) -> bool:
@@ -548,155 +430,43 @@ class Problem:
             self.__dict__["_exact_problem"] = p
         return p
 
-    def _exact_numbers(self, U: np.ndarray, r: dict) -> dict:
-        """Batch numbers with the exact terms evaluated exactly (stable candidates only)."""
-        from ..compile.exact import oracle
-
-        orc = oracle(self)
-        f = np.array(r["objective"], float)
-        v = np.array(r["violation"], float)
-        exact_obj = any(t.exact for t in self.objective_terms)
-        exact_nb = [j for j, nb in enumerate(self.norm_bounds) if any(t.exact for t in nb.terms)]
-        nbv = r.get("norm_violation")
-        for i in np.flatnonzero(np.isfinite(f)):
-            # from ab13dd's own start (no peak frequency carried over from an earlier point):
-            # a candidate's numbers do not depend on what was evaluated before it
-            orc.reset()
-            pt = orc.evaluate(U[i], objective=exact_obj)
-            if exact_obj:
-                f[i] = pt.f
-            if exact_nb:
-                ex = 0.0
-                for j, nb in enumerate(self.norm_bounds):
-                    row = pt.c[orc.n_rows - len(self.norm_bounds) + j]
-                    scale = nb.upper if nb.upper is not None else max(nb.lower, 1e-300)
-                    ex += max(0.0, row) * scale
-                v[i] = v[i] - (nbv[i] if nbv is not None else 0.0) + ex
-        out = dict(r)
-        out["objective"], out["violation"] = f, v
-        return out
 
     def evaluate(self, theta) -> Evaluation:
-        theta = self.check_theta(theta)
-        r = self.evaluate_batch(theta[None])
-        worst, wm, zmin = None, None, np.inf
-        for m in self.models:
-            lam = self.loop_eigenvalues(theta, m.name)
-            if lam.size and np.all(np.isfinite(lam)):
-                z = damping_of(lam)
-                i = int(np.argmin(z))
-                if z[i] < zmin:
-                    zmin, worst, wm = z[i], complex(lam[i]), m.name
-        v = float(r["violation"][0])
-        f = float(r["objective"][0])
-        maxre = float(r["max_real"][0])
-        ill = bool(r["ill_posed"][0])
-        feasible = bool(v <= FEAS_TOL and np.isfinite(f) and not ill and maxre < 0)
-        return Evaluation(f, float(r["min_damping"][0]), float(r["controller_max_real"][0]), v,
-                          feasible, worst, maxre, ill, wm)
+        return self.compiled_form.evaluate(theta)
 
     # ----- the NLP (IPOPT) --------------------------------------------------------------------
     def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True) -> NLPParts:
         """Squared objective rows and constraints ``g(u) <= 0`` as expressions of ``u`` (MX):
         mode blocks per model (damping floors, stability margins; exact eigenvector
         derivatives), norm constraints, the controllers' pole conditions."""
-        parts = NLPParts(rows=ca.vec(self.sigma2(u)))
-        for m in self.models:
-            specs = self.mode_specs_nlp(m.name, ratio=ratio)
-            if not specs:
-                continue
-            fun = self.a_loop[m.name]
-            n = int(round(np.sqrt(fun.size1_out(0))))
-            cb = ModeRows(f"modes_{m.name}", n, specs, fd_hessian)
-            mask = mask_of(self, m.name)
-            if mask:  # held modes: constant rows
-                cb.cache = MaskedEigCache(mask)
-            parts.callbacks.append(cb)
-            parts.constraints.append((cb(fun(u)), f"modes of {m.name}", False))
-        rows_f = {}
-        for j, nb in enumerate(self.norm_bounds):
-            key = f"norm{j}"
-            if key not in rows_f:
-                rows_f[key] = ca.Function(key, [self.symbolic.u], [self._norm_rows[j]])
-            R = ca.vec(rows_f[key](u))
-            if nb.upper is not None:
-                parts.constraints.append((R - nb.upper ** 2, nb.describe(), True))
-            else:
-                parts.constraints.append((nb.lower ** 2 - ca.mmax(R), nb.describe(), True))
-        g, labels = self.controller_conditions_fn()
-        if g is not None:
-            parts.constraints.append((g(u), "controller conditions", False))
-        return parts
+        return self.compiled_form.nlp(u, ratio=ratio, fd_hessian=fd_hessian)
 
     def controller_conditions_fn(self):
         """(CasADi function u -> rows c <= 0, labels) of the conditions on the controllers: the
         pole conditions of `ControllerStable` that bounds do not guarantee, then the rows of
         every `Constraint` subclass (`custom_fn`); (None, []) without any."""
-        if not hasattr(self, "_ctrl_fn"):
-            g, labels = self.symbolic.controller_conditions(self.controller_margin)
-            cf, clabels = self.custom_fn()
-            u = self.symbolic.u
-            parts = ([g] if g is not None else []) + ([cf(u)] if cf is not None else [])
-            self._ctrl_fn = (None if not parts else
-                             ca.Function("controller_conditions", [u], [ca.vertcat(*parts)]),
-                             list(labels) + list(clabels))
-        return self._ctrl_fn
+        return self.compiled_form.controller_conditions_fn()
 
     def custom_fn(self):
         """(CasADi function u -> rows c <= 0, labels) of the problem's `Constraint`
         subclasses (`terms.Constraint`); (None, []) without any."""
-        if not hasattr(self, "_custom_fn"):
-            g, labels = self.symbolic.custom_rows(self.constraints.custom)
-            fn = None
-            if g is not None:
-                try:
-                    fn = ca.Function("constraints", [self.symbolic.u], [g])
-                except RuntimeError as exc:  # free symbols: not made from the view
-                    raise ModelError(
-                        "a Constraint's rows must be expressions of the ControllerView it is "
-                        f"given (its params, ss, theta): {' '.join(str(exc).split())[:300]}"
-                    ) from None
-            self._custom_fn = (fn, labels)
-        return self._custom_fn
+        return self.compiled_form.custom_fn()
 
-    def mode_block(self, model: str, specs, *, fd_hessian: bool = True) -> ModeBlock:
+    def mode_block(self, model: str, specs, *, fd_hessian: bool = True):
         """A `ModeBlock` callback (u -> rows of the mode constraints ``specs``) of a model."""
-        m = self._model(model)
-        fun = self.a_loop[m.name]
-        if m.name not in self._a_jac:
-            uu = ca.MX.sym("u", self.n_params)
-            self._a_jac[m.name] = ca.Function(f"{fun.name()}_jac", [uu],
-                                              [ca.jacobian(fun(uu), uu)])
-        n = int(round(np.sqrt(fun.size1_out(0))))
-        block = ModeBlock(f"modes_{m.name}", fun, self._a_jac[m.name], n, specs, fd_hessian)
-        mask = mask_of(self, m.name)
-        if mask:  # held modes: constant rows
-            block.cache = MaskedEigCache(mask)
-        return block
+        return self.compiled_form.mode_block(model, specs, fd_hessian=fd_hessian)
 
     def mode_constraint(self, which: str = "loop", zeta: float | None = None, *,
                         ratio: bool = False, fd_hessian: bool = True, model=None):
         """Back-compatible: the damping rows ``Re + zeta |l| <= 0`` of a model's loop modes
         (``which="loop"``), for tests and researchers."""
-        if which != "loop":
-            raise ModelError("controller poles are constrained through the structures' pole "
-                             "conditions (see Structure.stability_conditions), not eigenvalues")
-        if zeta is None:
-            d, _ = self._terms_on(self._model(model).name)
-            zeta = d[0].zeta if d else 0.0
-        return self.mode_block(self._model(model).name, [ModeSpec(zeta, 0.0, None, ratio)],
-                               fd_hessian=fd_hessian)
+        return self.compiled_form.mode_constraint(which, zeta, ratio=ratio,
+                                                  fd_hessian=fd_hessian, model=model)
 
     # ----- controllers, closed loops, reports ------------------------------------------------
     def closed_loop_ss(self, theta, model=None):
         """The symbolic closed loop (A, B, C, D) from w to z of a model, evaluated at theta."""
-        m = self._model(model)
-        if m.name not in self.closed_loop_fn:
-            self.closed_loop_fn[m.name] = ca.Function(
-                f"closed_loop_{m.name}", [self.symbolic.u], list(self.symbolic.closed_loop(m)),
-                ["u"], ["A", "B", "C", "D"])
-        out = self.closed_loop_fn[m.name](self.to_unit(self.check_theta(theta)))
-        return tuple(np.asarray(x) for x in out)
+        return self.compiled_form.closed_loop_ss(theta, model)
 
     def controllers(self, theta) -> list:
         """One python-control system per loop (TransferFunction for SISO structures)."""
@@ -707,42 +477,27 @@ class Problem:
         return out
 
     def controller_dicts(self, theta) -> list[dict]:
-        from ..verify.reporting import controller_dicts
-
-        return controller_dicts(self, theta)
+        return _provided("verify").controller_dicts(self, theta)
 
     def numeric_closed_loop(self, theta, model=None):
         """The independent numeric closed loop (analysis path) of a model at theta."""
-        from ..verify.analysis import ClosedLoop
-
-        m = self._model(model)
-        ks = [tuple(lp.structure.ss(th)) for lp, th in
-              zip(self.loops, self.split(self.check_theta(theta)))]
-        return ClosedLoop(m.plant, self.loops, ks)
+        return _provided("verify").numeric_closed_loop(self, theta, model)
 
     def report(self, theta, **kw) -> dict:
-        from ..verify.reporting import report
-
-        return report(self, theta, **kw)
+        return _provided("verify").report(self, theta, **kw)
 
     def unmet_constraints(self, theta, ev: Evaluation | None = None) -> list[str]:
-        from ..verify.reporting import unmet_constraints
-
-        return unmet_constraints(self, self.check_theta(theta), ev)
+        return _provided("verify").unmet_constraints(self, self.check_theta(theta), ev)
 
     def make_result(self, theta, *, solver: str, status: str, message: str, evaluations: int,
                     wall_time_s: float, seed=None, settings=None, history=None, extra=None):
         """The common `Result` for a final design (exact norms computed here)."""
-        from ..verify.reporting import make_result
-
-        return make_result(self, theta, solver=solver, status=status, message=message,
-                           evaluations=evaluations, wall_time_s=wall_time_s, seed=seed,
-                           settings=settings, history=history, extra=extra)
+        return _provided("verify").make_result(
+            self, theta, solver=solver, status=status, message=message, evaluations=evaluations,
+            wall_time_s=wall_time_s, seed=seed, settings=settings, history=history, extra=extra)
 
     def settings(self) -> dict:
-        from ..verify.reporting import problem_settings
-
-        return problem_settings(self)
+        return _provided("verify").problem_settings(self)
 
     def with_structures(self, structures: Mapping[str, object], *, x0=None) -> "Problem":
         """A copy with the given loops' structures replaced (``{loop name: Structure}``), the

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..blas import blas_threads_limited
-from ..model.problem import FEAS_TOL
+from ..model.terms import FEAS_TOL
 from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
 from .multistart import Multistart

@@ -31,6 +31,17 @@ __all__ = ["report", "make_result", "unmet_constraints", "controller_dicts",
 CERTIFY_TOL = 1e-3
 
 
+def numeric_closed_loop(problem, theta, model=None):
+    """The independent numeric closed loop (analysis path) of a model of ``problem`` at theta:
+    the controllers realised from their structures, the loop closed by `ClosedLoop`."""
+    from .analysis import ClosedLoop
+
+    m = problem._model(model)
+    ks = [tuple(lp.structure.ss(th)) for lp, th in
+          zip(problem.loops, problem.split(problem.check_theta(theta)))]
+    return ClosedLoop(m.plant, problem.loops, ks)
+
+
 def controller_dicts(problem, theta) -> list[dict]:
     out = []
     for lp, th in zip(problem.loops, problem.split(problem.check_theta(theta))):
