@@ -121,6 +121,31 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+def test_every_import_of_the_package_names_a_module_that_exists() -> None:
+    """Relative imports inside functions too (a moved file's ``from .x import y`` that no test
+    runs would otherwise fail only when a user reaches it); and the tests', benchmarks' and
+    examples' absolute ones."""
+    mods = _modules()
+    bad = []
+    for m, path in mods.items():
+        pkg = m if path.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = pkg.split(".")[:len(pkg.split(".")) - (node.level - 1)]
+                mod = ".".join(base) + (f".{node.module}" if node.module else "")
+                if mod not in mods:
+                    bad.append(f"{m} line {node.lineno}: {mod}")
+    for folder in ("tests", "benchmarks", "examples"):
+        for path in sorted((ROOT.parent / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                names = ([node.module] if isinstance(node, ast.ImportFrom) and not node.level
+                         else [a.name for a in node.names] if isinstance(node, ast.Import)
+                         else [])
+                bad += [f"{path.name} line {node.lineno}: {n}" for n in names
+                        if n and n.startswith("hinf_opt") and n not in mods]
+    assert not bad, bad
+
+
 def test_the_cycle_finder_finds_cycles() -> None:
     """The check below can fail: a 3-cycle and a 2-cycle beside an acyclic part are found."""
     g = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"e"}, "e": {"d"}, "f": {"a"}, "g": set()}
