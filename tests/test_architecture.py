@@ -204,3 +204,14 @@ def test_loading_every_case_and_building_a_problem_imports_no_solver() -> None:
     loaded = json.loads(r.stdout.strip().splitlines()[-1])
     assert "hinf_opt.cases" in loaded and "hinf_opt.model.problem" in loaded
     assert not [m for m in loaded if m.startswith("hinf_opt.solvers")], loaded
+
+
+def test_every_package_folder_ships_in_the_wheel() -> None:
+    """pyproject.toml lists the packages by hand: a new folder left out would be missing from
+    an installed wheel (the editable install of the tests would not notice)."""
+    import tomllib
+
+    pp = tomllib.loads((ROOT.parent / "pyproject.toml").read_text())
+    listed = set(pp["tool"]["setuptools"]["packages"])
+    found = {".".join(p.parent.relative_to(ROOT.parent).parts) for p in ROOT.rglob("__init__.py")}
+    assert found <= listed, sorted(found - listed)
