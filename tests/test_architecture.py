@@ -21,7 +21,8 @@ from pathlib import Path
 
 import hinf_opt
 
-ROOT = Path(hinf_opt.__file__).resolve().parent
+ROOT = Path(hinf_opt.__file__).resolve().parent  # the package under test (installed or not)
+REPO = Path(__file__).resolve().parents[1]  # the source tree (pyproject.toml, tests, ...)
 # modules that may import hinf_opt.solvers (the solvers themselves, and what runs them)
 MAY_IMPORT_SOLVERS = ("hinf_opt.solvers", "hinf_opt.cli.tune", "hinf_opt.bench")
 
@@ -136,7 +137,7 @@ def test_every_import_of_the_package_names_a_module_that_exists() -> None:
                 if mod not in mods:
                     bad.append(f"{m} line {node.lineno}: {mod}")
     for folder in ("tests", "benchmarks", "examples"):
-        for path in sorted((ROOT.parent / folder).rglob("*.py")):
+        for path in sorted((REPO / folder).rglob("*.py")):
             for node in ast.walk(ast.parse(path.read_text(), str(path))):
                 names = ([node.module] if isinstance(node, ast.ImportFrom) and not node.level
                          else [a.name for a in node.names] if isinstance(node, ast.Import)
@@ -211,7 +212,8 @@ def test_every_package_folder_ships_in_the_wheel() -> None:
     an installed wheel (the editable install of the tests would not notice)."""
     import tomllib
 
-    pp = tomllib.loads((ROOT.parent / "pyproject.toml").read_text())
+    pp = tomllib.loads((REPO / "pyproject.toml").read_text())
     listed = set(pp["tool"]["setuptools"]["packages"])
-    found = {".".join(p.parent.relative_to(ROOT.parent).parts) for p in ROOT.rglob("__init__.py")}
+    src = REPO / "hinf_opt"
+    found = {".".join(p.parent.relative_to(REPO).parts) for p in src.rglob("__init__.py")}
     assert found <= listed, sorted(found - listed)
