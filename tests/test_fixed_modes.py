@@ -263,3 +263,19 @@ def test_the_cluster_fallback_gives_the_same_counts(monkeypatch):
         _, (A, B, C) = planted(0, blocks=blocks, m=m, p=p)
         assert [counts(pbh_test(A, B, C), b[1]) for b in blocks] == ref, case
     assert calls
+
+
+def test_each_mode_term_says_what_a_fixed_mode_does_to_it():
+    """`Damping` and `Stable` each judge a mode no controller moves (the problem's fixed-mode
+    check asks every term the same question): None when met, else why it cannot be."""
+    d = ho.Damping(0.2, band=(1.0, 10.0))
+    assert d.fixed_mode_conflict(complex(-0.1, 5.0)).startswith("has damping 0.02 < 0.2: ")
+    assert d.fixed_mode_conflict(complex(-0.1, 20.0)) is None  # outside the band
+    assert d.fixed_mode_conflict(complex(-2.0, 5.0)) is None  # damping 0.37
+    assert ho.Damping(0.2).fixed_mode_conflict(complex(-0.1, 20.0)) is not None  # no band
+    s = ho.Stable(1e-3)
+    assert s.fixed_mode_conflict(complex(-1.0, 0.0)) is None
+    msg = s.fixed_mode_conflict(complex(0.5, 0.0))
+    assert msg.startswith("has real part 0.5 > -0.001") and "Stable(exclude_fixed=True)" in msg
+    assert "make the weights stable" in s.fixed_mode_conflict(complex(0.5, 0.0), in_weights=True)
+    assert s.fixed_mode_conflict(complex(-5e-4, 1.0)) is not None  # within the margin

@@ -152,3 +152,15 @@ def test_wide_channel_svds_only_at_the_active_rows_change_nothing():
         part = fast.all_rows(u0)
     assert np.array_equal(part[keep], allrows[keep])
     assert np.all(part[np.setdiff1d(np.arange(300), keep)] == 0.0)
+
+
+def test_the_polish_solves_the_best_endings_again():
+    """``polish=k``: the best k endings solved again with tighter tolerances (each keeps the
+    better of the two, the other recorded); it used to fail building its tighter copy."""
+    p = ho.cases.load("smib").problem("thesis")
+    r = ho.IpoptMultistart(starts=2, polish=1, processes=1, seed=0, max_iter=60).solve(p)
+    marked = [h for h in r.history if "polished_from" in h or "polish_attempt" in h]
+    assert len(marked) == 1 and r.feasible
+    h = marked[0]
+    if "polished_from" in h:  # the polished ending replaced the start's: no worse
+        assert h["objective"] <= h["polished_from"] * (1 + 1e-9)

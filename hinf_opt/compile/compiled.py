@@ -62,33 +62,17 @@ def check_fixed_modes(problem) -> list[dict]:
                      + f"({f.kind}" + (f", on states {', '.join(own[:4])}"
                                        f"{'...' if len(own) > 4 else ''}" if own else
                                        f", PBH measure {f.measure:.2g}") + ")")
+            in_weights = bool(f.kind == "structural" and own and
+                              all(s.startswith("weight") for s in own))
             excl_by = []  # terms the mode would violate, had they not excluded it
-            for c in d_terms:
-                inband = c.band is None or c.band[0] <= abs(lam.imag) <= c.band[1]
-                if not inband or damping_of(lam) >= c.zeta - FEAS_TOL:
+            for c in d_terms + s_terms:
+                why = c.fixed_mode_conflict(lam, in_weights)
+                if why is None:
                     continue
                 if c.exclude_fixed or named_by(c, lam, every):
                     excl_by.append(c)
                 else:
-                    raise ModelError(
-                        f"{where} has damping {damping_of(lam):.4g} < {c.zeta:g}: no "
-                        f"controller moves it, so {c.describe()} cannot be met; pass "
-                        "exclude_fixed=True to leave fixed modes out (they are then listed "
-                        "in the result)")
-            for c in s_terms:
-                if lam.real <= -c.margin:
-                    continue
-                if c.exclude_fixed or named_by(c, lam, every):
-                    excl_by.append(c)
-                else:
-                    raise ModelError(
-                        f"{where} has real part {lam.real:.4g} > -{c.margin:g}: no "
-                        "controller moves it, so the closed loop cannot be strictly stable; "
-                        + ("it lies in the weights' states: make the weights stable"
-                           if f.kind == "structural" and own and all(
-                               s.startswith("weight") for s in own) else
-                           "pass Stable(exclude_fixed=True) to leave fixed modes out (they "
-                           "are then listed in the result)"))
+                    raise ModelError(f"{where} {why}")
             if excl_by:
                 why = (f"on states the loops do not reach or see ({', '.join(f.states[:4])}"
                        f"{'...' if len(f.states) > 4 else ''})" if f.kind == "structural"

@@ -33,6 +33,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from ..model.terms import damping_of  # noqa: F401  (used here, and re-exported)
 from .callbacks import JacobianCallback, dm_vector
 
 __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mode_values",
@@ -40,14 +41,6 @@ __all__ = ["FixedMode", "LoopPlant", "loop_plant", "damping_of", "ModeSpec", "mo
 
 BAND_TOL = 1e-6  # relative widening of a damping band for the solvers' rows (see _rows)
 PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inactive, constant
-
-
-def damping_of(eigs):
-    """zeta = -Re(l)/|l| (MATLAB damp); an eigenvalue at the origin has zeta = 0."""
-    eigs = np.asarray(eigs)
-    mag = np.abs(eigs)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(mag > 0, -eigs.real / np.where(mag > 0, mag, 1.0), 0.0)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -240,6 +240,14 @@ class NormBound(Constraint):
                 f"max sigma({names}) >= {self.lower:g}")
 
 
+def damping_of(eigs):
+    """zeta = -Re(l)/|l| (MATLAB damp); an eigenvalue at the origin has zeta = 0."""
+    eigs = np.asarray(eigs)
+    mag = np.abs(eigs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(mag > 0, -eigs.real / np.where(mag > 0, mag, 1.0), 0.0)
+
+
 @dataclass(frozen=True, eq=False)
 class Damping(Constraint):
     """Damping ratio >= ``zeta`` (in [0, 1)) for the closed-loop modes of the loop (plant and
@@ -259,6 +267,16 @@ class Damping(Constraint):
         set_(self, "models", _models(self.models))
         set_(self, "exclude_fixed", _flag(self.exclude_fixed, "Damping exclude_fixed"))
         set_(self, "exclude", _exclude(self.exclude, "Damping exclude"))
+
+    def fixed_mode_conflict(self, lam, in_weights: bool = False) -> str | None:
+        """What a mode that no controller moves, at ``lam``, does to this floor: None if it
+        meets it (or lies outside the band), else why the floor cannot be met."""
+        inband = self.band is None or self.band[0] <= abs(lam.imag) <= self.band[1]
+        if not inband or damping_of(lam) >= self.zeta - FEAS_TOL:
+            return None
+        return (f"has damping {damping_of(lam):.4g} < {self.zeta:g}: no controller moves it, "
+                f"so {self.describe()} cannot be met; pass exclude_fixed=True to leave fixed "
+                "modes out (they are then listed in the result)")
 
     def describe(self) -> str:
         b = "" if self.band is None else f" for modes with {self.band[0]:g} <= |Im| <= " \
@@ -284,6 +302,18 @@ class Stable(Constraint):
         set_(self, "models", _models(self.models))
         set_(self, "exclude_fixed", _flag(self.exclude_fixed, "Stable exclude_fixed"))
         set_(self, "exclude", _exclude(self.exclude, "Stable exclude"))
+
+    def fixed_mode_conflict(self, lam, in_weights: bool = False) -> str | None:
+        """What a mode that no controller moves, at ``lam``, does to stability: None if its
+        real part is <= -margin, else why the closed loop cannot be strictly stable
+        (``in_weights``: the mode lies in the weights' states)."""
+        if lam.real <= -self.margin:
+            return None
+        return (f"has real part {lam.real:.4g} > -{self.margin:g}: no controller moves it, so "
+                "the closed loop cannot be strictly stable; "
+                + ("it lies in the weights' states: make the weights stable" if in_weights else
+                   "pass Stable(exclude_fixed=True) to leave fixed modes out (they are then "
+                   "listed in the result)"))
 
     def describe(self) -> str:
         return (f"closed loop stable, Re <= -{self.margin:g}" +

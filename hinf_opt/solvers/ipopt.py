@@ -15,25 +15,21 @@ is kept.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import numbers
 import os
-import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
+import dataclasses
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from .. import interrupts
-from ..errors import ModelError
 from ..libwarn import casadi_warnings, merge_counts
 from ..io.validation import check_choice, check_int, check_real
 from ..compile.callbacks import BufferedFunction, JacobianCallback, dm_vector
 from .refine import refinable
-from .multistart import WorkerDiedError, init_worker, start_points
+from .multistart import Multistart, WorkerDiedError
 
 MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
 
@@ -52,7 +48,7 @@ STATUS = {"Solve_Succeeded": "success", "Solved_To_Acceptable_Level": "acceptabl
 
 @refinable
 @dataclass
-class IpoptMultistart:
+class IpoptMultistart(Multistart):
     """Multistart IPOPT.
 
     Parameters
@@ -119,6 +115,10 @@ class IpoptMultistart:
     refine: int | bool = 0
 
     name = "ipopt"
+    label = "IPOPT"
+    kind = "ipopt"
+    converged_statuses = ("success", "acceptable")
+    feasible_by = "the sampled constraints"
 
     def settings(self) -> dict:
         return {"starts": self.starts, "seed": self.seed, "sampler": self.sampler,
@@ -129,13 +129,6 @@ class IpoptMultistart:
                 "active_rows": self.active_rows,
                 "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options),
                 "refine": self.refine}
-
-    # ---------------------------------------------------------------------------------------
-    def start_points(self, problem) -> np.ndarray:
-        """Unit-coordinate start points: x0 first (if included), then the seeded samples."""
-        if self.starts < 0:
-            raise ModelError("starts must be >= 0")
-        return start_points(problem, self.starts, self.seed, self.sampler, self.include_x0)
 
     def __post_init__(self):
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
@@ -155,179 +148,39 @@ class IpoptMultistart:
         if isinstance(self.seed, (numbers.Real, bool)):
             self.seed = check_int("seed", self.seed, 0)
 
-    def solve(self, problem, x0=None, *, resume=None, checkpoint=None):
-        """Run every start; return the common `Result` (best feasible ending).
+    # ----- the multistart driver's hooks (solve, solve_from, workers, checkpoints, resume and
+    # the Result are `Multistart`'s) --------------------------------------------------------
+    def start_runner(self, problem):
+        return _Solver(problem, self).run
 
-        ``resume`` and ``checkpoint``: see `solve_from`."""
-        if x0 is not None:
-            problem.x0 = problem.check_theta(x0, "x0")
-        return self.solve_from(problem, self.start_points(problem), resume=resume,
-                               checkpoint=checkpoint)
+    def finished(self, outcome) -> bool:
+        return not interrupts.requested()  # the iteration callback stops IPOPT instead
 
-    def solve_from(self, problem, U0, *, resume=None, checkpoint=None):
-        """Run IPOPT from the given unit-coordinate start points (rows of U0).
+    def run_start(self, problem, u0, index: int) -> dict:
+        """One start in a worker process: its `_Solver` built once per process."""
+        key = (id(problem), id(self), os.getpid())
+        if key not in _SOLVER_CACHE:
+            _SOLVER_CACHE[key] = _Solver(problem, self)
+        return _SOLVER_CACHE[key].run(u0, index)
 
-        Ctrl+C (or SIGTERM under ``hinf-opt tune``) ends the run with the starts finished so
-        far (status "interrupted", a ``checkpoint`` in the Result); a worker process that dies
-        ends it the same way (``extra["stop_reason"] == "worker_died"``).  ``resume``: the
-        ``checkpoint`` of such a Result (same problem and start points): its finished starts are
-        kept and only the others run, so the result equals an uninterrupted run's (up to
-        timings).  ``checkpoint``: called as ``checkpoint(build)`` after every finished start;
-        ``build()`` gives the Result so far (status "running").  No start finished: the
-        `KeyboardInterrupt` (or `WorkerDiedError`) propagates.
-        """
-        self._best_so_far = np.inf  # for the progress lines
-        with interrupts.handling():
-            return self._solve_from(problem, U0, resume, checkpoint)
+    def status_of(self, best) -> str:
+        return best["status"] if best["status"] in self.converged_statuses else \
+            "feasible_" + best["status"]
 
-    def _solve_from(self, problem, U0, resume, checkpoint):
-        t0 = time.perf_counter()
-        U0 = np.atleast_2d(np.asarray(U0, float))
-        if U0.shape[0] == 0:
-            raise ModelError("no start points: set starts > 0 or include_x0")
-        if U0.shape[1] != problem.n_params or np.any(U0 < 0) or np.any(U0 > 1):
-            raise ModelError("start points must be unit coordinates in [0, 1]^n_params")
-        done: dict[int, dict] = {}
-        phase, wall0 = "starts", 0.0
-        if resume is not None:
-            phase, wall0 = self._restore(resume, U0, done)
-        n = U0.shape[0]
+    def progress_detail(self, outcome) -> str:
+        return f" min damping {outcome['min_damping']:.4f}"
 
-        def state(ph):
-            return {"kind": "ipopt", "phase": ph, "U0": U0.tolist(),
-                    "outcomes": [done[i] for i in sorted(done)],
-                    "wall_time_s": wall0 + time.perf_counter() - t0}
-
-        def on_outcome(o):
-            if checkpoint is not None:
-                checkpoint(lambda: self._result(problem, list(done.values()),
-                                                wall0 + time.perf_counter() - t0, "running", n,
-                                                state("starts")))
-
-        stop = died = None
-        if phase == "starts":
-            stop, died = self._run_all(problem, U0, done, on_outcome)
-        outcomes = [done[i] for i in sorted(done)]
-        if stop is None and self.polish and outcomes:
-            polished = self._polish(problem, [dict(o) for o in outcomes])
-            if polished is None:
-                stop = "interrupted"
-                phase = "polish"
-            else:
-                outcomes = polished
-        if not outcomes:
-            if stop == "worker_died":
-                raise WorkerDiedError("an IPOPT worker process died before any start finished "
-                                      f"({died})")
-            raise KeyboardInterrupt("interrupted before any start finished")
-        wall = wall0 + time.perf_counter() - t0
-        if stop is None:
-            return self._result(problem, outcomes, wall, None, n, None)
-        ck = state("polish" if phase == "polish" else "starts")
-        return self._result(problem, outcomes, wall, "interrupted", n, ck, stop, died)
-
-    def _restore(self, ck, U0, done):
-        if not isinstance(ck, dict) or ck.get("kind") != "ipopt":
-            raise ModelError("not a multistart checkpoint (kind 'ipopt')", field="checkpoint")
-        try:
-            U = np.asarray(ck.get("U0", []), float)
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"damaged checkpoint ({exc})", field="checkpoint.U0") from None
-        if U.shape != U0.shape or not np.array_equal(U, U0):
-            raise ModelError(f"the checkpoint's {U.shape[0]} start points are not this run's "
-                             f"{U0.shape[0]} (different seed, starts or problem)",
-                             field="checkpoint.U0")
-        for o in ck.get("outcomes", []):
-            ok = isinstance(o, dict) and isinstance(o.get("start"), int) and \
-                0 <= o["start"] < U0.shape[0] and len(o.get("theta", ())) == U0.shape[1]
-            if not ok:
-                raise ModelError(f"damaged checkpoint: outcome {str(o)[:80]} does not fit the "
-                                 f"{U0.shape[0]} starts of this problem",
-                                 field="checkpoint.outcomes")
-            done[o["start"]] = dict(o)
-        return ck.get("phase", "starts"), float(ck.get("wall_time_s", 0.0))
-
-    # ---------------------------------------------------------------------------------------
-    def _nproc(self, n_todo):
-        nproc = self.processes or min(os.cpu_count() or 1, 2)
-        return max(1, min(nproc, n_todo))
-
-    def _run_all(self, problem, U0, done, on_outcome):
-        """Run the starts not in ``done`` (index -> outcome), adding their outcomes; returns why
-        it stopped early (None, "interrupted" or "worker_died") and the worker's error."""
-        todo = [i for i in range(U0.shape[0]) if i not in done]
-        if not todo:
-            return None, None
-        nproc = self._nproc(len(todo))
-        n = U0.shape[0]
-        if nproc == 1 or sys.platform == "win32":
-            try:
-                solver = _Solver(problem, self)
-                for i in todo:
-                    with interrupts.deferred():  # the iteration callback stops IPOPT instead
-                        o = solver.run(U0[i], i)
-                        if not interrupts.requested():  # else the start did not finish
-                            done[i] = o
-                            self._progress(o, len(done), n)
-                            on_outcome(o)
-            except KeyboardInterrupt:
-                return "interrupted", None
-            return None, None
-        global _WORKER
-        _WORKER = (problem, self)
-        children = interrupts.NewChildren()
-        ex = ProcessPoolExecutor(nproc, mp_context=mp.get_context("fork"),
-                                 initializer=init_worker, initargs=(os.getpid(),))
-        stop = died = None
-        clean = False
-        try:
-            with interrupts.deferred():  # polled below: no exception inside the executor
-                futures = {ex.submit(_work, (i, U0[i])): i for i in todo}
-                pending = set(futures)
-                while pending and stop is None:
-                    finished, pending = wait(pending, timeout=0.2,
-                                             return_when=FIRST_COMPLETED)
-                    for f in sorted(finished, key=futures.get):
-                        try:
-                            o = f.result()
-                        except BrokenProcessPool as exc:
-                            stop, died = "worker_died", str(exc)
-                            continue
-                        if "theta" not in o:
-                            continue
-                        done[o["start"]] = o
-                        self._progress(o, len(done), n)
-                        on_outcome(o)
-                    if interrupts.requested():
-                        stop = "interrupted"
-            clean = stop is None
-        except KeyboardInterrupt:
-            stop = "interrupted"
-        finally:
-            if not clean:  # interrupted, a worker died, or an error: end the workers now
-                children.terminate()
-            ex.shutdown(wait=True, cancel_futures=True)
-            _WORKER = None
-        return stop, died
-
-    def _progress(self, o, k, n):
-        if self.verbose and "theta" in o:
-            if o["feasible"] and o["objective"] < getattr(self, "_best_so_far", np.inf):
-                self._best_so_far = o["objective"]
-            best = getattr(self, "_best_so_far", np.inf)
-            tail = f"best feasible so far {best:.6g}" if np.isfinite(best) else \
-                "no feasible start yet"
-            print(f"[ipopt] start {o['start']:3d} ({k}/{n}): {o['status']:16s} objective "
-                  f"{o['objective']:.6g} min damping {o['min_damping']:.4f} "
-                  f"{'feasible' if o['feasible'] else 'infeasible'} {o['iterations']} it "
-                  f"{o['seconds']:.2f} s; {tail}", file=sys.stderr, flush=True)
+    def after_starts(self, problem, outcomes):
+        """The polish: the best ``polish`` endings solved again with tighter tolerances."""
+        if not self.polish:
+            return outcomes
+        return self._polish(problem, [dict(o) for o in outcomes])
 
     def _polish(self, problem, outcomes):
         """Re-solve the best endings with tighter tolerances; None when interrupted."""
         good = sorted([o for o in outcomes if "theta" in o],
                       key=lambda o: (not o["feasible"], o["objective"]))[: self.polish]
-        tight = IpoptMultistart(**{**self.__dict__, "tol": self.tol * 1e-2,
-                                   "max_iter": self.max_iter, "stall_iterations": None})
+        tight = dataclasses.replace(self, tol=self.tol * 1e-2, stall_iterations=None)
         try:
             solver = _Solver(problem, tight)
             for o in good:
@@ -344,65 +197,8 @@ class IpoptMultistart:
             return None
         return outcomes
 
-    def _result(self, problem, outcomes, wall, override, n_starts, checkpoint, stop=None,
-                died=None):
-        done = [o for o in outcomes if "theta" in o]
-        done.sort(key=lambda o: o["start"])
-        feas = [o for o in done if o["feasible"]]
-        if feas:
-            best = min(feas, key=lambda o: o["objective"])
-        else:
-            best = min(done, key=lambda o: (o["violation"], o["objective"]))
-        evals = sum(o["evaluations"] for o in done)
-        if override is not None:
-            status = override
-        elif not feas:
-            status = "infeasible"
-        else:
-            status = best["status"] if best["status"] in ("success", "acceptable") else \
-                "feasible_" + best["status"]
-        n_conv = sum(o["status"] in ("success", "acceptable") for o in done)
-        msg = (f"{len(done)}/{n_starts} starts done, {n_conv} converged, {len(feas)} feasible; "
-               f"best from start {best['start']} ({best['status']})")
-        extra = {}
-        if stop == "worker_died":
-            msg += f"; stopped: an IPOPT worker process died ({died})"
-            extra = {"stop_reason": "worker_died", "error": died}
-        elif stop is not None:
-            msg += "; stopped: interrupted"
-            extra = {"stop_reason": "interrupted"}
-        history = [{k: v for k, v in o.items()} for o in done]
-        warned = merge_counts(*(o.get("casadi_warnings") for o in done))
-        if warned:  # reported once, here, instead of a line per occurrence on the terminal
-            extra["casadi_warnings"] = warned
-        r = problem.make_result(np.asarray(best["theta"]), solver=self.name, status=status,
-                                message=msg, evaluations=evals, wall_time_s=wall,
-                                seed=self.seed, settings=self.settings(), history=history,
-                                extra=extra)
-        if not r.feasible and (status in ("success", "acceptable") or
-                               status.startswith("feasible_")):
-            # the starts' feasibility is the compiled (sampled) check's; the Result's verdict
-            # (exact closed loop, every state) has the last word: no status may claim more
-            r.status = "infeasible"
-            r.message += (f"; the start ended {best['status']} feasible by the sampled "
-                          "constraints, but the verdict finds the design infeasible"
-                          + (f" ({r.unmet[0]})" if r.unmet else ""))
-        r.checkpoint = checkpoint
-        return r
 
-
-
-_WORKER = None
-
-
-def _work(args):
-    i, u0 = args
-    problem, opts = _WORKER
-    cache = globals().setdefault("_SOLVER_CACHE", {})
-    key = (id(problem), id(opts), os.getpid())
-    if key not in cache:
-        cache[key] = _Solver(problem, opts)
-    return cache[key].run(u0, i)
+_SOLVER_CACHE: dict = {}  # (problem, solver, process) -> _Solver, in worker processes
 
 
 class _RowBlock(ca.Callback):

@@ -23,6 +23,7 @@ from .. import interrupts
 from ..errors import HinfOptError, ModelError
 from ..io.safeio import close_inherited_locks
 from ..io.validation import check_choice, check_int
+from ..libwarn import merge_counts
 
 __all__ = ["Multistart", "WorkerDiedError", "start_points", "init_worker"]
 
@@ -122,12 +123,23 @@ def _work(args):
 
 
 class Multistart:
-    """The multistart driver (see the module docstring).  Fields expected on the subclass (a
-    dataclass): starts, seed, sampler, include_x0, processes, verbose."""
+    """The multistart driver (see the module docstring), written once for every multistart
+    local solver (`IpoptMultistart`, `BFGS`): start points, serial or forked worker starts,
+    interrupts, checkpoints and resume, progress lines and the common `Result`.  Fields expected
+    on the subclass (a dataclass): starts, seed, sampler, include_x0, processes, verbose.
+
+    A subclass gives `run_start` (one start: its outcome dict, with ``start``, ``theta``,
+    ``objective``, ``feasible``, ``violation``, ``status``, ``evaluations``) and may change the
+    hooks: `prepare` (the problem the starts see), `warm_up` (before workers fork),
+    `start_runner` / `finished` (the serial path), `after_starts` (a phase after the starts,
+    e.g. IPOPT's polish), `status_of` (the Result's status from the best start) and
+    `progress_detail` (more on a progress line)."""
 
     name = "multistart"
+    label = "multistart"         # how messages name the solver
     kind = "multistart"          # the checkpoint's kind
     converged_statuses = ("success",)
+    feasible_by = "the solver's constraints"  # what the starts' feasibility is
 
     def _check_common(self):
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
@@ -137,6 +149,9 @@ class Multistart:
             self.seed = check_int("seed", self.seed, 0)
 
     def start_points(self, problem) -> np.ndarray:
+        """Unit-coordinate start points: x0 first (if included), then the seeded samples."""
+        if self.starts < 0:
+            raise ModelError("starts must be >= 0")
         return start_points(problem, self.starts, self.seed, self.sampler, self.include_x0)
 
     def prepare(self, problem):
@@ -159,8 +174,10 @@ class Multistart:
         far (status "interrupted", a ``checkpoint`` in the Result); a worker that dies ends it
         the same way (``extra["stop_reason"] == "worker_died"``).  ``resume``: the checkpoint of
         such a Result (same problem and start points): its finished starts are kept and only
-        the others run.  ``checkpoint(build)`` is called after every finished start; ``build()``
-        gives the Result so far (status "running")."""
+        the others run, so the result equals an uninterrupted run's (up to timings).
+        ``checkpoint(build)`` is called after every finished start; ``build()`` gives the Result
+        so far (status "running").  No start finished: the `KeyboardInterrupt` (or
+        `WorkerDiedError`) propagates."""
         problem = self.prepare(problem)
         self._best_so_far = np.inf
         with interrupts.handling():
@@ -174,13 +191,13 @@ class Multistart:
         if U0.shape[1] != problem.n_params or np.any(U0 < 0) or np.any(U0 > 1):
             raise ModelError("start points must be unit coordinates in [0, 1]^n_params")
         done: dict[int, dict] = {}
-        wall0 = 0.0
+        phase, wall0 = "starts", 0.0
         if resume is not None:
-            wall0 = self._restore(resume, U0, done)
+            phase, wall0 = self._restore(resume, U0, done)
         n = U0.shape[0]
 
-        def state():
-            return {"kind": self.kind, "phase": "starts", "U0": U0.tolist(),
+        def state(ph):
+            return {"kind": self.kind, "phase": ph, "U0": U0.tolist(),
                     "settings": self.settings(),
                     "outcomes": [done[i] for i in sorted(done)],
                     "wall_time_s": wall0 + time.perf_counter() - t0}
@@ -189,23 +206,59 @@ class Multistart:
             if checkpoint is not None:
                 checkpoint(lambda: self._result(problem, list(done.values()),
                                                 wall0 + time.perf_counter() - t0, "running", n,
-                                                state()))
+                                                state("starts")))
 
-        stop, died = self._run_all(problem, U0, done, on_outcome)
+        stop = died = None
+        if phase == "starts":
+            stop, died = self._run_all(problem, U0, done, on_outcome)
         outcomes = [done[i] for i in sorted(done)]
+        if stop is None and outcomes:
+            after = self.after_starts(problem, outcomes)
+            if after is None:  # interrupted in the phase after the starts: resumed there
+                stop, phase = "interrupted", "after_starts"
+            else:
+                outcomes = after
         if not outcomes:
             if stop == "worker_died":
-                raise WorkerDiedError(f"a {self.name} worker process died before any start "
+                raise WorkerDiedError(f"a {self.label} worker process died before any start "
                                       f"finished ({died})")
             raise KeyboardInterrupt("interrupted before any start finished")
         wall = wall0 + time.perf_counter() - t0
         if stop is None:
             return self._result(problem, outcomes, wall, None, n, None)
-        return self._result(problem, outcomes, wall, "interrupted", n, state(), stop, died)
+        return self._result(problem, outcomes, wall, "interrupted", n, state(phase), stop, died)
 
-    def _restore(self, ck, U0, done) -> float:
+    # ----- hooks --------------------------------------------------------------------------
+    def run_start(self, problem, u0, index: int) -> dict:
+        """One start from the unit point ``u0``: its outcome."""
+        raise NotImplementedError
+
+    def start_runner(self, problem):
+        """The serial path's ``run(u0, index) -> outcome`` for every start of a run."""
+        return lambda u0, i: self.run_start(problem, u0, i)
+
+    def finished(self, outcome) -> bool:
+        """Whether a start of the serial path finished (else it was interrupted: dropped)."""
+        return outcome.get("status") != "interrupted"
+
+    def after_starts(self, problem, outcomes):
+        """A phase after the starts (outcomes in start order); its outcomes, or None if it was
+        interrupted (the run is then resumed at this phase).  Default: none."""
+        return outcomes
+
+    def status_of(self, best) -> str:
+        """The Result's status when the best start is feasible."""
+        return "success" if best["status"] in self.converged_statuses else \
+            "feasible_" + best["status"]
+
+    def progress_detail(self, outcome) -> str:
+        """More numbers for a start's progress line (after its objective)."""
+        return ""
+
+    # ----- the driver ---------------------------------------------------------------------
+    def _restore(self, ck, U0, done) -> tuple[str, float]:
         if not isinstance(ck, dict) or ck.get("kind") != self.kind:
-            raise ModelError(f"not a {self.name} checkpoint (kind '{self.kind}')",
+            raise ModelError(f"not a {self.label} checkpoint (kind '{self.kind}')",
                              field="checkpoint")
         try:
             U = np.asarray(ck.get("U0", []), float)
@@ -226,7 +279,7 @@ class Multistart:
                                  f"{U0.shape[0]} starts of this problem",
                                  field="checkpoint.outcomes")
             done[o["start"]] = dict(o)
-        return float(ck.get("wall_time_s", 0.0))
+        return ck.get("phase", "starts"), float(ck.get("wall_time_s", 0.0))
 
     def _nproc(self, n_todo):
         nproc = self.processes or min(os.cpu_count() or 1, 2)
@@ -240,12 +293,13 @@ class Multistart:
         n = U0.shape[0]
         if nproc == 1 or sys.platform == "win32":
             try:
+                run = self.start_runner(problem)
                 for i in todo:
-                    # a signal stops the start at its next iteration (status "interrupted",
-                    # dropped); a start that finished is kept; the run ends after it
+                    # a signal stops the start at its next iteration (dropped); a start that
+                    # finished is kept; the run ends after it
                     with interrupts.deferred():
-                        o = self.run_start(problem, U0[i], i)
-                        if o.get("status") != "interrupted":
+                        o = run(U0[i], i)
+                        if self.finished(o):
                             done[i] = o
                             self._progress(o, len(done), n)
                             on_outcome(o)
@@ -273,6 +327,8 @@ class Multistart:
                         except BrokenProcessPool as exc:
                             stop, died = "worker_died", str(exc)
                             continue
+                        if "theta" not in o:
+                            continue
                         done[o["start"]] = o
                         self._progress(o, len(done), n)
                         on_outcome(o)
@@ -292,15 +348,16 @@ class Multistart:
         """Build what every start needs, once, before workers fork."""
 
     def _progress(self, o, k, n):
-        if not self.verbose:
+        if not self.verbose or "theta" not in o:
             return
-        if o["feasible"] and o["objective"] < self._best_so_far:
+        if o["feasible"] and o["objective"] < getattr(self, "_best_so_far", np.inf):
             self._best_so_far = o["objective"]
-        best = self._best_so_far
+        best = getattr(self, "_best_so_far", np.inf)
         tail = f"best feasible so far {best:.6g}" if np.isfinite(best) else \
             "no feasible start yet"
         print(f"[{self.name}] start {o['start']:3d} ({k}/{n}): {o['status']:16s} objective "
-              f"{o['objective']:.6g} {'feasible' if o['feasible'] else 'infeasible'} "
+              f"{o['objective']:.6g}{self.progress_detail(o)} "
+              f"{'feasible' if o['feasible'] else 'infeasible'} "
               f"{o.get('iterations', 0)} it {o.get('seconds', 0.0):.2f} s; {tail}",
               file=sys.stderr, flush=True)
 
@@ -318,22 +375,32 @@ class Multistart:
         elif not feas:
             status = "infeasible"
         else:
-            status = "success" if best["status"] in self.converged_statuses else \
-                "feasible_" + best["status"]
+            status = self.status_of(best)
         n_conv = sum(o["status"] in self.converged_statuses for o in done)
         msg = (f"{len(done)}/{n_starts} starts done, {n_conv} converged, {len(feas)} feasible; "
                f"best from start {best['start']} ({best['status']})")
         extra = {}
         if stop == "worker_died":
-            msg += f"; stopped: a {self.name} worker process died ({died})"
+            msg += f"; stopped: a {self.label} worker process died ({died})"
             extra = {"stop_reason": "worker_died", "error": died}
         elif stop is not None:
             msg += "; stopped: interrupted"
             extra = {"stop_reason": "interrupted"}
+        warned = merge_counts(*(o.get("casadi_warnings") for o in done))
+        if warned:  # reported once, here, instead of a line per occurrence on the terminal
+            extra["casadi_warnings"] = warned
         r = problem.make_result(np.asarray(best["theta"]), solver=self.name, status=status,
                                 message=msg, evaluations=evals, wall_time_s=wall,
                                 seed=self.seed, settings=self.settings(),
                                 history=[dict(o) for o in done], extra=extra)
+        if not r.feasible and (status in self.converged_statuses + ("success",) or
+                               status.startswith("feasible_")):
+            # the starts' feasibility is the solver's own check; the Result's verdict (exact
+            # closed loop, every state) has the last word: no status may claim more
+            r.status = "infeasible"
+            r.message += (f"; the start ended {best['status']} feasible by {self.feasible_by}, "
+                          "but the verdict finds the design infeasible"
+                          + (f" ({r.unmet[0]})" if r.unmet else ""))
         r.checkpoint = checkpoint
         return r
 
