@@ -398,8 +398,9 @@ def test_pbil_interrupted_at_any_generation_resumes_bit_for_bit(wscc, cfg):
 
 
 def test_pbil_generation_loop_is_run_pbil_exactly(wscc):
-    """PBIL.solve drives PBILCore itself (to checkpoint between generations): it must make the
-    same run as pbil_core.run_pbil, restarts included."""
+    """PBIL.solve and pbil_core.run_pbil drive their core with the one loop (pbil_core.drive;
+    the solver adds checkpoints between generations and the problem's batch evaluation): the
+    same run, restarts included."""
     cfg = dict(population=10, generations=30, seed=9, restarts=2, elitism=True)
     r = PBIL(progress=False, **cfg).solve(wscc)
     p = wscc.n_params

@@ -10,7 +10,7 @@ from __future__ import annotations
 import secrets
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from ..errors import ModelError
 from .refine import refinable
 from . import ipopt_class
 from ..io.validation import SettingError, check_choice, check_int, check_real
-from .pbil_core import SELECTION_POLICIES, BinaryEncoding, PBILCore
+from .pbil_core import SELECTION_POLICIES, BinaryEncoding, PBILCore, drive
 
 __all__ = ["PBIL", "CandidatePool"]
 
@@ -303,46 +303,33 @@ class PBIL:
 
     def _search(self, problem, core, to_problem, pool, best_damping, show, checkpoint,
                 build_running):
-        """The generation loop of `run_pbil` (same restarts, same random stream), one generation
-        at a time under `interrupts.deferred`: a signal ends the run between generations, with
-        the state consistent.  Returns (stop_reason, interrupted)."""
-        generations, restarts = self.generations, self.restarts
-        fixed = restarts > 0 and self.restart_entropy is None and self.restart_patience is None
-        boundaries = ({round(k * generations / (restarts + 1)) for k in range(1, restarts + 1)}
-                      if fixed else set())
+        """The generation loop (`pbil_core.drive`, the one `run_pbil` runs: same restarts, same
+        random stream) on the problem's batch evaluation, one generation at a time under
+        `interrupts.deferred`: a signal ends the run between generations, with the state
+        consistent.  Returns (stop_reason, interrupted)."""
         user_cb = self.callback
-        try:
-            while core.generation < generations:
-                with interrupts.deferred():
-                    bits = core.pending
-                    if bits is None or bits.shape[0] != core.population:
-                        bits, V = core.ask()
-                    else:  # asked before an interruption: the same generation
-                        V = core.pending_x()
-                    r = problem.evaluate_unit_batch(to_problem(V))
-                    info = core.tell(bits, r["objective"], r["violation"],
-                                     {"damping": r["min_damping"]})
-                    pool.offer(V, r["objective"], r["violation"])
-                    if core.restarts < restarts and core.generation < generations:
-                        ent, pat = self.restart_entropy, self.restart_patience
-                        if (core.generation in boundaries
-                                or (ent is not None and core.mean_entropy() < ent)
-                                or (pat is not None and core.stall >= pat)):
-                            core.restart(keep_elite=self.restart_keep_elite)
-                            info = replace(info, restarted=True)
-                    b = info.best
-                    best_damping.append(float(b.extras.get("damping", np.nan))
-                                        if b is not None else float("nan"))
-                    if show:
-                        show(info)
-                    stop = user_cb is not None and user_cb(info)
-                    if checkpoint is not None and not stop and core.generation < generations:
-                        checkpoint(build_running)
-                    if stop:
-                        return "callback", False
-        except KeyboardInterrupt:
-            return "interrupted", True
-        return "budget", False
+
+        def evaluate(V):
+            r = problem.evaluate_unit_batch(to_problem(V))
+            pool.offer(V, r["objective"], r["violation"])
+            return r["objective"], r["violation"], {"damping": r["min_damping"]}
+
+        def after(info, V):
+            b = info.best
+            best_damping.append(float(b.extras.get("damping", np.nan))
+                                if b is not None else float("nan"))
+            if show:
+                show(info)
+            stop = user_cb is not None and user_cb(info)
+            if checkpoint is not None and not stop and core.generation < self.generations:
+                checkpoint(build_running)
+            return "callback" if stop else None
+
+        return drive(core, self.generations, evaluate, restarts=self.restarts,
+                     restart_entropy=self.restart_entropy,
+                     restart_patience=self.restart_patience,
+                     restart_keep_elite=self.restart_keep_elite, after=after,
+                     guard=interrupts.deferred)
 
     def _restore(self, ck, problem, pool, best_damping):
         if not isinstance(ck, dict) or ck.get("kind") != "pbil":

@@ -34,6 +34,7 @@ The per-sample damping is passed to those policies through ``extras["damping"]``
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import secrets
@@ -47,6 +48,7 @@ from ..model.policies import (SELECTION_POLICIES, Policy, damping_policy, feasib
                               filtered_objective_policy, register_policy, resolve_policy)
 
 __all__ = [
+    "drive",
     "BinaryEncoding",
     "PBILCore",
     "PBILResult",
@@ -1021,6 +1023,55 @@ def _split_evaluation(out: Any, m: int) -> Tuple[FloatArray, FloatArray, Dict[st
     return obj, vio, ext
 
 
+def drive(
+    core: "PBILCore",
+    generations: int,
+    evaluate: Callable[[FloatArray], Tuple[FloatArray, FloatArray, Dict[str, ArrayLike]]],
+    *,
+    restarts: int = 0,
+    restart_entropy: Optional[float] = None,
+    restart_patience: Optional[int] = None,
+    restart_keep_elite: bool = False,
+    after: Optional[Callable[[GenerationInfo, FloatArray], Optional[str]]] = None,
+    guard: Optional[Callable[[], Any]] = None,
+) -> Tuple[str, bool]:
+    """The generation loop, written once (`run_pbil` and the `PBIL` solver both drive their
+    core with it): ask (or take the generation asked before an interruption), ``evaluate(X)``
+    -> (objective, violation, extras), tell, restart (on the fixed schedule of ``restarts + 1``
+    equal segments, or when the entropy or the patience trigger fires), then ``after(info, X)``,
+    which may end the run by returning a reason.  ``guard()``: a context manager entered around
+    every generation (e.g. `interrupts.deferred`, so that a signal ends the run between
+    generations with the state consistent).  Returns (stop reason, interrupted): "budget" when
+    every generation ran, ``after``'s reason, or "interrupted" on `KeyboardInterrupt`."""
+    fixed = restarts > 0 and restart_entropy is None and restart_patience is None
+    boundaries = ({round(k * generations / (restarts + 1)) for k in range(1, restarts + 1)}
+                  if fixed else set())
+    try:
+        while core.generation < generations:
+            with (guard() if guard is not None else contextlib.nullcontext()):
+                bits = core.pending
+                if bits is None or bits.shape[0] != core.population:
+                    bits, X = core.ask()
+                else:  # asked before an interruption: the same generation
+                    X = core.pending_x()
+                obj, vio, ext = evaluate(X)
+                info = core.tell(bits, obj, vio, ext)
+                if core.restarts < restarts and core.generation < generations:
+                    if (core.generation in boundaries
+                            or (restart_entropy is not None
+                                and core.mean_entropy() < restart_entropy)
+                            or (restart_patience is not None
+                                and core.stall >= restart_patience)):
+                        core.restart(keep_elite=restart_keep_elite)
+                        info = replace(info, restarted=True)
+                reason = after(info, X) if after is not None else None
+                if reason is not None:
+                    return reason, False
+    except KeyboardInterrupt:
+        return "interrupted", True
+    return "budget", False
+
+
 def run_pbil(
     evaluate: Evaluator,
     encoding: BinaryEncoding,
@@ -1089,10 +1140,6 @@ def run_pbil(
         if seed is None:
             seed = secrets.randbits(63)
         core = PBILCore(encoding, population, rng=int(seed), **options)
-    fixed_schedule = restarts > 0 and restart_entropy is None and restart_patience is None
-    boundaries = ({round(k * generations / (restarts + 1)) for k in range(1, restarts + 1)}
-                  if fixed_schedule else set())
-
     def is_done(info: GenerationInfo) -> bool:
         if stop is None:
             return False
@@ -1101,31 +1148,17 @@ def run_pbil(
         b = info.best
         return b is not None and b.feasible and b.objective <= float(stop)
 
-    stop_reason, interrupted = "budget", False
-    try:
-        while core.generation < generations:
-            bits = core.pending
-            if bits is None or bits.shape[0] != core.population:
-                bits, _ = core.ask()
-            X = core.encoding.decode(bits)
-            obj, vio, ext = _split_evaluation(evaluate(X), bits.shape[0])
-            info = core.tell(bits, obj, vio, ext)
-            if core.restarts < restarts and core.generation < generations:
-                trigger = (core.generation in boundaries
-                           or (restart_entropy is not None
-                               and core.mean_entropy() < restart_entropy)
-                           or (restart_patience is not None and core.stall >= restart_patience))
-                if trigger:
-                    core.restart(keep_elite=restart_keep_elite)
-                    info = replace(info, restarted=True)
-            if callback is not None and callback(info):
-                stop_reason = "callback"
-                break
-            if is_done(info):
-                stop_reason = "stop"
-                break
-    except KeyboardInterrupt:
-        interrupted, stop_reason = True, "interrupted"
+    def after(info: GenerationInfo, X: FloatArray) -> Optional[str]:
+        if callback is not None and callback(info):
+            return "callback"
+        if is_done(info):
+            return "stop"
+        return None
+
+    stop_reason, interrupted = drive(
+        core, generations, lambda X: _split_evaluation(evaluate(X), X.shape[0]),
+        restarts=restarts, restart_entropy=restart_entropy, restart_patience=restart_patience,
+        restart_keep_elite=restart_keep_elite, after=after)
 
     best = core.best
     return PBILResult(
