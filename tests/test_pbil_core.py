@@ -1,4 +1,4 @@
-"""Tests of the solver-agnostic PBIL core (hinf_opt.solvers.pbil_core)."""
+"""Tests of the solver-agnostic PBIL core (hinf_opt.solvers.pbil)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hinf_opt.solvers.pbil_core import (
+from hinf_opt.solvers.pbil import (
     SELECTION_POLICIES,
     BinaryEncoding,
     PBILCore,

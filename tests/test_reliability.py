@@ -20,7 +20,7 @@ from hinf_opt.io import safeio
 from hinf_opt.cli import main
 from hinf_opt.verify.result import Result
 from hinf_opt.solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
-from hinf_opt.solvers.pbil_core import BinaryEncoding, run_pbil
+from hinf_opt.solvers.pbil import BinaryEncoding, run_pbil
 
 QUICK = ["--solver", "pbil", "--population", "6", "--generations", "3", "--quiet"]
 ENV = {**os.environ, "HINF_OPT_THREADS": "1", "PYTHONUNBUFFERED": "1"}
@@ -398,7 +398,7 @@ def test_pbil_interrupted_at_any_generation_resumes_bit_for_bit(wscc, cfg):
 
 
 def test_pbil_generation_loop_is_run_pbil_exactly(wscc):
-    """PBIL.solve and pbil_core.run_pbil drive their core with the one loop (pbil_core.drive;
+    """PBIL.solve and run_pbil drive their core with the one loop (pbil.drive;
     the solver adds checkpoints between generations and the problem's batch evaluation): the
     same run, restarts included."""
     cfg = dict(population=10, generations=30, seed=9, restarts=2, elitism=True)

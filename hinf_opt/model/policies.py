@@ -1,7 +1,7 @@
 """Selection policies of PBIL: how a generation's samples are ranked, and the registry of named
 policies.  A model file's case names one (the thesis scripts' rules, registered by
 `hinf_opt.cases.thesis`), so this lives beside the model layer: loading a model imports no solver.
-`hinf_opt.solvers.pbil_core` uses them (and re-exports them under their old names)."""
+`hinf_opt.solvers.pbil` uses them (and re-exports them under their old names)."""
 
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 common Result.
 
 The solver modules load on first use (PEP 562), so that importing a submodule such as
-``hinf_opt.solvers.pbil_core`` (the thesis' PBIL policies) does not load IPOPT's process pool.
+``hinf_opt.solvers.pbil`` (the thesis' PBIL policies) does not load IPOPT's process pool.
 """
 
 import importlib

@@ -14,14 +14,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import interrupts
-from ..errors import ModelError
-from .refine import refinable
-from . import ipopt_class
-from ..io.validation import SettingError, check_choice, check_int, check_real
-from .pbil_core import SELECTION_POLICIES, BinaryEncoding, PBILCore, drive
+from ... import interrupts
+from ...errors import ModelError
+from ..refine import refinable
+from .. import ipopt_class
+from ...io.validation import SettingError, check_choice, check_int, check_real
+from ...model.policies import (SELECTION_POLICIES, Policy, damping_policy, feasibility_ranking,
+                               filtered_objective_policy, register_policy, resolve_policy)
+from .core import GenerationInfo, PBILCore, Sample
+from .driver import PBILResult, drive, run_pbil
+from .encoding import BinaryEncoding, bernoulli_entropy
 
-__all__ = ["PBIL", "CandidatePool"]
+__all__ = [
+    "PBIL", "CandidatePool",
+    # the solver-agnostic core (core.py, encoding.py, driver.py), the policies (model layer)
+    "drive", "run_pbil", "BinaryEncoding", "PBILCore", "PBILResult", "GenerationInfo", "Sample",
+    "bernoulli_entropy", "Policy", "SELECTION_POLICIES", "feasibility_ranking", "damping_policy",
+    "filtered_objective_policy", "resolve_policy", "register_policy",
+]
 
 
 class CandidatePool:
@@ -246,8 +256,8 @@ class PBIL:
             return build("budget", None)
 
         # ---- the local polish (IPOPT or BFGS) of the best distinct candidates
-        from .bfgs import BFGS
-        from .ipopt import IpoptMultistart, WorkerDiedError
+        from ..bfgs import BFGS
+        from ..ipopt import IpoptMultistart, WorkerDiedError
 
         opts = {"processes": None, **self.polish_options}
         local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
@@ -303,7 +313,7 @@ class PBIL:
 
     def _search(self, problem, core, to_problem, pool, best_damping, show, checkpoint,
                 build_running):
-        """The generation loop (`pbil_core.drive`, the one `run_pbil` runs: same restarts, same
+        """The generation loop (`drive`, the one `run_pbil` runs: same restarts, same
         random stream) on the problem's batch evaluation, one generation at a time under
         `interrupts.deferred`: a signal ends the run between generations, with the state
         consistent.  Returns (stop_reason, interrupted)."""
