@@ -14,6 +14,7 @@ import pytest
 import scipy.linalg
 
 from hinf_opt.cases import families as F
+from hinf_opt.cases.families import power as FP  # the model's pieces, tested one by one
 from hinf_opt.model.structures import LeadLag, StaticGain
 
 W = np.array([0.3, 2.0, 5.0, 9.0, 30.0])  # rad/s
@@ -109,10 +110,10 @@ def test_two_machine_k_matrices_match_hand_derivation():
     xdp, xd, x_line = np.array([0.3, 0.25]), np.array([1.8, 1.6]), 0.4
     X = xdp.sum() + x_line
     y = 1 / (1j * x_line)
-    Yr, _ = F._reduce(np.array([[y, -y], [-y, y]]), np.array([0, 1]), xdp)
+    Yr, _ = FP._reduce(np.array([[y, -y], [-y, y]]), np.array([0, 1]), xdp)
     np.testing.assert_allclose(Yr, np.array([[1, -1], [-1, 1]]) / (1j * X), rtol=1e-12)
     Eq, delta = np.array([1.15, 1.05]), np.array([0.0, -0.5])
-    K = F._k_matrices(Yr, Eq, delta, xd, xdp)
+    K = FP._k_matrices(Yr, Eq, delta, xd, xdp)
     d12 = delta[0] - delta[1]
     c, s = math.cos(d12), math.sin(d12)
     np.testing.assert_allclose(K["Pe"], [Eq[0] * Eq[1] * s / X, -Eq[0] * Eq[1] * s / X],
@@ -146,7 +147,7 @@ def test_two_machine_k_matrices_match_hand_derivation():
     par = {"wb": 377.0, "M": np.array([8.0, 6.0]), "D": np.array([1.0, 0.5]),
            "Tdo": np.array([6.0, 5.0]), "KA": np.array([100.0, 150.0]),
            "TA": np.array([0.02, 0.04])}
-    A, B, C_spd, C_pe = F._state_matrices(K, par, 1.0, True)
+    A, B, C_spd, C_pe = FP._state_matrices(K, par, 1.0, True)
     Ah = np.zeros((8, 8))
     for k in range(2):
         d, w, e, f = 4 * k, 4 * k + 1, 4 * k + 2, 4 * k + 3
@@ -174,7 +175,7 @@ def test_k_matrices_match_finite_differences():
     h = 1e-6
 
     def outs(e, d):
-        _, _, Pe, Id, V = F._stator(Yr, e, d, xdp)
+        _, _, Pe, Id, V = FP._stator(Yr, e, d, xdp)
         return np.concatenate([Pe, (xd - xdp) * Id + e, np.abs(V)])
 
     J = np.zeros((12, 8))
