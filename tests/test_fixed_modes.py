@@ -16,7 +16,7 @@ import scipy.linalg
 
 import hinf_opt as ho
 from hinf_opt.model.closed_loop import reduced_blocks
-from hinf_opt.compile.modes import pbh_measures, loop_plant, pbh_test, split_hidden
+from hinf_opt.compile.fixed_modes import pbh_measures, loop_plant, pbh_test, split_hidden
 from hinf_opt.model.structures import StaticGain
 
 TOL = 1e-6

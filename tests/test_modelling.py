@@ -14,7 +14,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 import hinf_opt as ho
-from hinf_opt.compile.modes import loop_plant
+from hinf_opt.compile.fixed_modes import loop_plant
 from hinf_opt.model.structures import (Custom, Fixed, GainZerosPoles, LeadLag, Param, Polynomial,
                                        StateSpaceFixedOrder, StaticGain, from_dict,
                                        hurwitz_conditions)

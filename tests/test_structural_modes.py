@@ -281,7 +281,7 @@ def integrator_problem(exclude_fixed=True):
 
 
 def test_the_plant_only_test_cannot_see_it():
-    from hinf_opt.compile.modes import pbh_measures
+    from hinf_opt.compile.fixed_modes import pbh_measures
 
     gp, prob = integrator_problem()
     lp = prob.models[0].loop

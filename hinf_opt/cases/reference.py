@@ -31,7 +31,7 @@ from ..model.channels import Channel
 from ..verify.analysis import ClosedLoop, controller_ss, damping, hinf_norm
 from ..model.closed_loop import NUMPY_OPS, Loop
 from ..model.closed_loop import closed_loop_state_space as lft_state_space
-from ..compile.modes import structural_loop_states
+from ..compile.fixed_modes import structural_loop_states
 from ..errors import ModelError, UnstableClosedLoopError
 from ..model.systems import GeneralizedPlant, Plant
 

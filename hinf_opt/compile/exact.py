@@ -48,8 +48,8 @@ import numpy as np
 from .callbacks import BufferedFunction
 from .norms import (channel_norm_gradient, exact_norm, level_set_norm, peak_gradients,
                     refine_peak)
-from .modes import (ModeSpec, deflate_modes, eig_left_right, pbh_measures, mode_rows_theta,
-                    n_mode_rows)
+from .modes import ModeSpec, eig_left_right, mode_rows_theta, n_mode_rows
+from .fixed_modes import deflate_modes, pbh_measures
 
 __all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
 

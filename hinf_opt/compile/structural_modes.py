@@ -240,7 +240,7 @@ class _Analysis:
 
 
 def analyse(loop_plant, loops, samples=None, *, seed: int = 0) -> _Analysis:
-    """Eigenvalues of a loop plant (`modes.LoopPlant`) and the bound, over each loop's
+    """Eigenvalues of a loop plant (`fixed_modes.LoopPlant`) and the bound, over each loop's
     parameter bounds, of the first-order shift of each (see the module docstring);
     ``samples``: `loop_samples` of the loops (made here if not given)."""
     A, B, C = loop_plant.A, loop_plant.B2, loop_plant.C2

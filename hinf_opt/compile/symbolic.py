@@ -22,7 +22,7 @@ import numpy as np
 
 from ..model.closed_loop import (NUMPY_OPS, casadi_ops, closed_loop_state_space, lft,
                                  reduced_blocks, state_space_blocks)
-from .modes import LoopPlant, loop_plant
+from .fixed_modes import LoopPlant, loop_plant
 from .objectives import CROW_OPS, CRow, SigmaMax2, controller_response, sigma2_rows
 from ..model.systems import GeneralizedPlant, freqresp
 

@@ -198,7 +198,7 @@ class ClosedLoop:
         ctrl_names = [f"{lp.name}.x{i + 1}" for lp, p in zip(loops, parts)
                       for i in range(p[0].shape[0])]
         self.state_names = tuple(gp.state_names) + tuple(ctrl_names)
-        from ..compile.modes import structural_loop_states
+        from ..compile.fixed_modes import structural_loop_states
 
         # the loop's own modes: plant states the loops reach and see (not, e.g., the weights'),
         # and the controllers'

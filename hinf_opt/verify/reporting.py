@@ -22,7 +22,8 @@ import numpy as np
 
 from .analysis import hinf_norm
 from ..errors import UnstableClosedLoopError
-from ..compile.modes import balance, damping_of, split_hidden
+from ..compile.modes import damping_of
+from ..compile.fixed_modes import balance, split_hidden
 from ..model.terms import FEAS_TOL
 
 __all__ = ["report", "make_result", "unmet_constraints", "controller_dicts",
@@ -107,7 +108,7 @@ def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
     of the imaginary axis (weights' states included) is one of the fixed modes a term
     ``excluded`` (the design is otherwise internally unstable, whatever the channel's transfer
     function) and those do not appear in the channel's transfer function (the scale-free PBH
-    test of `hinf_opt.compile.modes.split_hidden`: with its hidden modes split off, none of them may be
+    test of `hinf_opt.compile.fixed_modes.split_hidden`: with its hidden modes split off, none of them may be
     left).  The norm is then that of the channel with only those modes split off (an additive
     decomposition, exact): the other modes split_hidden finds hidden are stable and may be
     only nearly hidden (on the four-machine example a washout mode with PBH measure 1e-8 of
