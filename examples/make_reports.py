@@ -17,7 +17,8 @@ import sys
 from pathlib import Path
 
 import hinf_opt as ho
-from hinf_opt.cases.reference import full_order_bound, lead_lag_pss
+from hinf_opt.cases.reference import lead_lag_pss
+from hinf_opt.cases.bounds import full_order_bound
 from hinf_opt.report import write_report
 
 SETTINGS = {"smib": ("thesis", None), "wscc_3m9b": ("constrained", 0.202)}

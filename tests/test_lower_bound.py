@@ -1,6 +1,6 @@
 """Only verified bounds are drawn: the level a full-order hinfsyn controller reaches is a
 reference design (an upper estimate of the full-order optimum, so no bound on a
-fixed-structure design), and the line drawn is `hinf_opt.cases.reference.lower_bound` (Parrott's
+fixed-structure design), and the line drawn is `hinf_opt.cases.bounds.lower_bound` (Parrott's
 bound per frequency: what no controller of any structure can cancel).
 
 Checks: on a SISO mixed-sensitivity plant the bound is the classical
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import hinf_opt as ho
-from hinf_opt.cases.reference import channel_lower_bound, lower_bound
+from hinf_opt.cases.bounds import channel_lower_bound, lower_bound
 from hinf_opt.model.structures import StaticGain
 
 

@@ -10,7 +10,8 @@ import pytest
 import hinf_opt as ho
 from hinf_opt.verify.analysis import damping
 from hinf_opt.errors import ModelError
-from hinf_opt.cases.reference import full_order_bound, lead_lag_pss, loop_plant, mode_residues
+from hinf_opt.cases.reference import lead_lag_pss, loop_plant, mode_residues
+from hinf_opt.cases.bounds import full_order_bound
 
 
 @pytest.fixture(scope="module")

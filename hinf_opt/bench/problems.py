@@ -401,7 +401,7 @@ def references(name: str) -> list[dict]:
     variant's grid, with its minimum damping and whether it meets the variant's damping floor),
     the level a full-order hinfsyn controller reaches where `full_order_reference` has one
     (kind "full_order": a reference design, not a bound), and the verified lower bound of
-    `hinf_opt.cases.reference.lower_bound` where it is positive (kind "lower_bound").  ``meets_floor``
+    `hinf_opt.cases.bounds.lower_bound` where it is positive (kind "lower_bound").  ``meets_floor``
     allows 5e-4 below the floor: the thesis prints its floors and dampings to 3-4 digits."""
     out = []
     if get(name).family == "thesis":
@@ -426,7 +426,7 @@ def references(name: str) -> list[dict]:
         out.append({"kind": "full_order", "name": "full-order hinfsyn controller (one "
                     "centralised controller, no damping floor; not a bound)", "objective": bound})
     try:
-        from ..cases.reference import lower_bound
+        from ..cases.bounds import lower_bound
 
         lb = lower_bound(build(name))["value"]
     except Exception:  # noqa: BLE001 - the bound is optional
@@ -439,12 +439,12 @@ def references(name: str) -> list[dict]:
 
 def full_order_reference(name: str) -> float | None:
     """The level a full-order H-infinity controller reaches on the objective channel, from
-    `hinf_opt.cases.reference.full_order_bound` (the norm its controller demonstrably reaches: an
+    `hinf_opt.cases.bounds.full_order_bound` (the norm its controller demonstrably reaches: an
     estimate from above of the full-order optimum, so no bound on what a fixed-structure
     design reaches; damping floors are not part of it); None where there is none (several
     operating points, a failed synthesis)."""
     try:
-        from ..cases.reference import full_order_bound
+        from ..cases.bounds import full_order_bound
     except ImportError:
         return None
     bp = get(name)

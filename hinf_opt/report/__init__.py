@@ -382,10 +382,10 @@ def write_report(case_or_system, results_or_designs, out_dir, *, variant: str | 
     channels, grid and damping floor; or ``(GeneralizedPlant, loops)`` with ``channels`` and
     ``grid`` (rad/s).  ``results_or_designs``: a list of `Result` or ``{label: [controller per
     loop] or Result}``.  ``thesis=True`` (or a list of names) adds the case's thesis controller
-    sets; ``bound`` (a number or `hinf_opt.cases.reference.full_order_bound`'s dict) is shown as the
+    sets; ``bound`` (a number or `hinf_opt.cases.bounds.full_order_bound`'s dict) is shown as the
     level a full-order controller reaches (a reference, never drawn as a bound: it estimates
     the full-order optimum from above).  The line drawn on the singular values is the verified
-    lower bound for any controller (`hinf_opt.cases.reference.lower_bound`), when positive.  ``min_damping`` overrides the variant's floor (None: no floor).
+    lower bound for any controller (`hinf_opt.cases.bounds.lower_bound`), when positive.  ``min_damping`` overrides the variant's floor (None: no floor).
     ``figures``: True (all), False (tables only) or a list of names from `FIGURES`.
 
     Per design: the objective on the grid, the exact H-infinity norm with its peak frequency
@@ -477,9 +477,9 @@ def _write(folder, designs, fig_names, case, variant, floor, min_damping, gp, lo
                             floor)[hp.OPEN_LOOP]
     # the full-order level is what one centralised full-order controller reaches (an upper
     # estimate of the full-order optimum): shown as a number, never drawn as a bound; the line
-    # drawn is the verified lower bound for any controller (hinf_opt.cases.reference.lower_bound)
+    # drawn is the verified lower bound for any controller (hinf_opt.cases.bounds.lower_bound)
     full_v = bound.get("verified") if isinstance(bound, dict) else bound
-    from ..cases.reference import channel_lower_bound
+    from ..cases.bounds import channel_lower_bound
 
     try:
         lower_v = channel_lower_bound(gp, loops, chs, w)

@@ -180,7 +180,7 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
     exact H-infinity peak of that channel (`ClosedLoop.hinf_norm`, slycot ab13dd) marked by a
     star and given in the legend (a peak at DC is drawn at the left edge with a '<').  The
     sampling grid of the tuning objective is shaded, with a rug of its points.  ``bound``
-    (a verified lower bound, e.g. `hinf_opt.cases.reference.lower_bound`'s) is a horizontal line.
+    (a verified lower bound, e.g. `hinf_opt.cases.bounds.lower_bound`'s) is a horizontal line.
 
     ``weights``: ``{name: weight TF}`` draws ``1/|W(j w)|`` on each panel; a key that is one of
     the channel's performance outputs (as `weights_by_output` gives, values ``TF`` or
