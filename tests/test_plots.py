@@ -9,6 +9,7 @@ from matplotlib.figure import Figure
 
 import hinf_opt as ho
 from hinf_opt.report import plots as hp
+from hinf_opt.report import run_plots as hr
 from hinf_opt.errors import ModelError
 from hinf_opt.solvers import PBIL, IpoptMultistart
 
@@ -167,7 +168,7 @@ def test_eig_map_points_and_cone(smib, designs, tmp_path):
 
 def test_convergence_plot_reads_histories(results, tmp_path):
     ipopt, pbil = results
-    fig = hp.convergence_plot(results)
+    fig = hr.convergence_plot(results)
     assert [a.get_title() for a in fig.axes] == ["objective per generation",
                                                  "PBIL probability-vector entropy",
                                                  "objective per IPOPT start"]
@@ -188,8 +189,8 @@ def test_convergence_plot_reads_histories(results, tmp_path):
 
 
 def test_tradeoff_scatter_with_thesis_points(smib, results, tmp_path):
-    ref = hp.thesis_points(smib)
-    fig = hp.tradeoff_scatter(results, reference=ref)
+    ref = hr.thesis_points(smib)
+    fig = hr.tradeoff_scatter(results, reference=ref)
     ax = fig.axes[0]
     for r, lab in zip(results, ["ipopt", "pbil"]):
         star = _line(ax, f"{lab}: final")

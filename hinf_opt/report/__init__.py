@@ -460,6 +460,8 @@ def _open_out(out_dir):
 
 def _write(folder, designs, fig_names, case, variant, floor, min_damping, gp, loops, chs, w,
            bound, step_time, title, title0, hp, with_hist):
+    from . import run_plots as hr
+
     out = folder.path
     for n in FIGURES:  # our own figures of an earlier report that this one does not draw
         if n not in fig_names and _ours(folder, f"{n}.png"):
@@ -508,12 +510,12 @@ def _write(folder, designs, fig_names, case, variant, floor, min_damping, gp, lo
         figs["step"] = hp.step_plot(gp, loops, ctrl, step_ch, T=step_time)
     if with_hist and "convergence" in fig_names:
         rlabels = [d.label for d in designs if d.result is not None and d.result.history]
-        figs["convergence"] = hp.convergence_plot(with_hist, rlabels)
+        figs["convergence"] = hr.convergence_plot(with_hist, rlabels)
     if with_hist and "tradeoff" in fig_names:
         rlabels = [d.label for d in designs if d.result is not None and d.result.history]
         ref = {d.label: (d.row["objective"], d.row["min_damping"]) for d in designs
                if d.result is None}
-        figs["tradeoff"] = hp.tradeoff_scatter(with_hist, rlabels, reference=ref or None,
+        figs["tradeoff"] = hr.tradeoff_scatter(with_hist, rlabels, reference=ref or None,
                                                min_damping=floor)
     png = {}
     paths = {}

@@ -25,8 +25,7 @@ from ..errors import ModelError
 from ..model.systems import GeneralizedPlant, freqresp
 
 __all__ = ["designs_from_results", "thesis_designs", "weights_by_output", "sigma_plot",
-           "step_plot", "loop_plots", "eig_map", "convergence_plot", "tradeoff_scatter",
-           "thesis_points", "OPEN_LOOP"]
+           "step_plot", "loop_plots", "eig_map", "OPEN_LOOP"]
 
 #: label of the no-controller (all loops open) curves
 OPEN_LOOP = "no controller"
@@ -122,14 +121,14 @@ def as_channels(channels) -> list[Channel]:
     return chs
 
 
-def _colors(n):
+def palette(n):
     import matplotlib as mpl
 
     cyc = mpl.colormaps["tab10"]
     return [cyc(i % 10) for i in range(n)]
 
 
-def _figure(**kw):
+def new_figure(**kw):
     from matplotlib.figure import Figure
 
     return Figure(layout="constrained", **kw)
@@ -167,6 +166,26 @@ def _gp_with_outputs(gp: GeneralizedPlant, names: Sequence[str]) -> GeneralizedP
                             performance=tuple(gp.performance) + tuple(f"y:{s}" for s in extra),
                             measurements=gp.measurements, name=gp.name,
                             damping_states=gp.damping_states)
+
+
+def plain_log_ticks(axis):
+    """Tick labels 0.5, 1, 2, 5 instead of 2x10^0 on a log axis spanning few decades."""
+    from matplotlib.ticker import FuncFormatter, LogLocator
+
+    lo, hi = axis.get_view_interval()
+    if lo > 0 and hi / lo < 1e3:
+        axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        axis.set_minor_locator(LogLocator(base=10, subs=np.arange(1, 10)))
+        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        axis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
+
+
+def legend_below(ax):
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(0.0, -0.16), borderaxespad=0.0)
+
+
+def legend_right(ax):
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -211,9 +230,9 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
     rows_out = [[z for z in ch.outputs if z in wts_out] for ch in chs]
     two_rows = any(rows_out)
     nrow, ncol = (2 if two_rows else 1), len(chs)
-    fig = _figure(figsize=(10.5 * ncol, 4.4 * nrow))
+    fig = new_figure(figsize=(10.5 * ncol, 4.4 * nrow))
     axes = np.atleast_2d(fig.subplots(nrow, ncol, squeeze=False))
-    colors = dict(zip([lab for lab, _ in cases if lab != OPEN_LOOP], _colors(len(ds))))
+    colors = dict(zip([lab for lab, _ in cases if lab != OPEN_LOOP], palette(len(ds))))
     for j, ch in enumerate(chs):
         ax = axes[0, j]
         for lab, cl in cls:
@@ -243,7 +262,7 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
         ax.set_ylabel("singular value (weighted channel)")
         ax.grid(True, which="both", alpha=0.3)
         ax.set_xlim(omega[0], omega[-1])
-        _legend_right(ax)
+        legend_right(ax)
         if two_rows:
             ax2 = axes[1, j]
             outs = rows_out[j]
@@ -270,7 +289,7 @@ def sigma_plot(gp, loops, designs, channels, grid=None, weights=None, *, omega=N
             ax2.set_ylabel("gain (unweighted)")
             ax2.grid(True, which="both", alpha=0.3)
             ax2.set_xlim(omega[0], omega[-1])
-            _legend_right(ax2)
+            legend_right(ax2)
     return fig
 
 
@@ -335,9 +354,9 @@ def step_plot(gp, loops, designs, channels, *, T=None, open_loop: bool = True):
     pairs = [(ch, w, z) for ch in chs for w in ch.inputs for z in ch.outputs]
     ncol = 1 if len(pairs) == 1 else 2
     nrow = math.ceil(len(pairs) / ncol)
-    fig = _figure(figsize=(6.2 * ncol, 3.6 * nrow))
+    fig = new_figure(figsize=(6.2 * ncol, 3.6 * nrow))
     axes = np.atleast_1d(fig.subplots(nrow, ncol, squeeze=False).ravel())
-    colors = dict(zip(ds, _colors(len(ds))))
+    colors = dict(zip(ds, palette(len(ds))))
     for ax, (_ch, w, z) in zip(axes, pairs):
         t_set = T[0]
         ys = []
@@ -404,9 +423,9 @@ def loop_plots(gp, loops, designs, *, omega=None):
     if not ds:
         raise ModelError("designs: loop_plots needs at least one design")
     nl = len(loops)
-    fig = _figure(figsize=(15.5, 5.4 * nl))
+    fig = new_figure(figsize=(15.5, 5.4 * nl))
     axes = fig.subplots(nl, 3, squeeze=False)
-    colors = dict(zip(ds, _colors(len(ds))))
+    colors = dict(zip(ds, palette(len(ds))))
     for i, lp in enumerate(loops):
         axm, axp, axn = axes[i]
         if len(lp.measurements) != 1 or len(lp.controls) != 1:
@@ -460,7 +479,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
         axm.set_ylabel("|L| (dB)")
         axm.set_xlabel("frequency (rad/s)")
         axm.set_title(f"loop '{lp.name}': L = -G K, magnitude (: gain, -. phase crossover)")
-        _legend_below(axm)
+        legend_below(axm)
         lo, hi = axp.get_ylim()
         for k180 in np.arange(-180.0 + 360.0 * math.ceil((lo + 180) / 360), hi, 360.0):
             axp.axhline(k180, color="k", lw=0.8)
@@ -469,7 +488,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
         axp.set_xlabel("frequency (rad/s)")
         axp.set_title(f"loop '{lp.name}': phase (black: -180 deg mod 360)")
         axp.yaxis.set_major_locator(_deg_locator())
-        _legend_below(axp)
+        legend_below(axp)
         for ax in (axm, axp):
             ax.grid(True, which="both", alpha=0.3)
             ax.set_xlim(w[0], w[-1])
@@ -485,7 +504,7 @@ def loop_plots(gp, loops, designs, *, omega=None):
         axn.set_ylabel("Im L(jw)")
         axn.set_title(f"loop '{lp.name}': Nyquist (w > 0 solid, w < 0 dashed)")
         axn.grid(True, alpha=0.3)
-        _legend_below(axn)
+        legend_below(axn)
     return fig
 
 
@@ -520,8 +539,8 @@ def eig_map(gp, loops, designs, *, zeta_min: float | None = None, band=None,
     ds = _designs(designs, loops)
     cases = ([(OPEN_LOOP, _zero_controllers(loops))] if open_loop else []) + list(ds.items())
     evs = [(lab, ClosedLoop(gp, loops, K).eigenvalues()) for lab, K in cases]
-    colors = dict(zip(ds, _colors(len(ds))))
-    fig = _figure(figsize=(13.5, 6.4))
+    colors = dict(zip(ds, palette(len(ds))))
+    fig = new_figure(figsize=(13.5, 6.4))
     axz, axf = fig.subplots(1, 2, width_ratios=[1.25, 1])
     lo, hi = region
     sel = np.concatenate([e[(np.abs(e) >= lo) & (np.abs(e) <= hi) & (e.imag > 1e-9)]
@@ -582,209 +601,3 @@ def eig_map(gp, loops, designs, *, zeta_min: float | None = None, band=None,
     axf.set_title("all closed-loop modes (plant + controllers)")
     axz.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0.0, -0.13), ncols=3)
     return fig
-
-
-# ----------------------------------------------------------------------------------------------
-# solver runs
-# ----------------------------------------------------------------------------------------------
-def _label_results(results, labels):
-    results = list(results)
-    return list(zip(designs_from_results(results, labels), results))
-
-
-def _n_bits(r) -> int | None:
-    bits = (r.settings or {}).get("solver", {}).get("bits")
-    return int(bits) * len(r.names) if bits and r.names else None
-
-
-def convergence_plot(results, labels: Sequence[str] | None = None):
-    """Objective per generation (PBIL, CMA-ES: best so far, hollow while no feasible sample
-    had been found) and, for PBIL, the mean entropy per bit of the probability vector; final
-    objective per IPOPT start (filled feasible, hollow infeasible, with the running best),
-    all from ``Result.history``."""
-    items = _label_results(results, labels)
-    gen, ent, starts = [], [], []
-    for lab, r in items:
-        h = r.history or []
-        if h and "generation" in h[0]:
-            gen.append((lab, r))
-            if "entropy" in h[0]:
-                ent.append((lab, r))
-        elif h and "start" in h[0]:
-            starts.append((lab, r))
-        elif h and "evaluations" in h[0] and "best" in h[0]:
-            gen.append((lab, r))
-    panels = [p for p in (("gen", gen), ("ent", ent), ("start", starts)) if p[1]]
-    if not panels:
-        raise ModelError("results: no history with generations or starts to plot")
-    fig = _figure(figsize=(5.6 * len(panels), 4.4))
-    axes = np.atleast_1d(fig.subplots(1, len(panels), squeeze=False).ravel())
-    colors = dict(zip([lab for lab, _ in items], _colors(len(items))))
-    for ax, (kind, rs) in zip(axes, panels):
-        for lab, r in rs:
-            c = colors[lab]
-            h = r.history
-            if kind == "gen":
-                if "generation" in h[0]:
-                    x = np.array([row["generation"] for row in h], float)
-                    y = np.array([row.get("best_ever_objective", row.get("best_objective"))
-                                  for row in h], float)
-                    feas = np.array([row.get("best_ever_violation", 0.0) <= 0 for row in h])
-                    xl = "generation"
-                else:
-                    x = np.array([row["evaluations"] for row in h], float)
-                    y = np.array([row["best"] for row in h], float)
-                    feas = np.ones(len(h), bool)
-                    xl = "evaluations"
-                ax.plot(x, y, "-", color=c, lw=1.5, label=f"{lab} (final {r.objective:.4g})")
-                ax.plot(x[~feas], y[~feas], "o", mfc="none", mec=c, ms=4,
-                        label=f"{lab}: no feasible sample yet" if (~feas).any()
-                        else "_nolegend_")
-                if (r.extra or {}).get("polish"):
-                    ax.plot([x[-1]], [r.objective], "*", color=c, ms=13, mec="k", mew=0.7,
-                            label=f"{lab}: after IPOPT polish {r.objective:.4g}")
-                if "restart" in h[0]:
-                    rs_ = np.array([row.get("restart", 0) for row in h])
-                    for xr in x[1:][np.diff(rs_) > 0]:
-                        ax.axvline(xr, color=c, ls=":", lw=0.8)
-                ax.set_xlabel(xl)
-                ax.set_ylabel("best objective so far")
-                ax.set_title("objective per generation")
-            elif kind == "ent":
-                x = np.array([row["generation"] for row in h], float)
-                nb = _n_bits(r)
-                e = np.array([row["entropy"] for row in h], float)
-                ax.plot(x, e / nb if nb else e, color=c, lw=1.5, label=lab)
-                ax.set_xlabel("generation")
-                ax.set_ylabel("mean entropy per bit" if nb else "entropy (bits)")
-                ax.set_title("PBIL probability-vector entropy")
-                if nb:
-                    ax.set_ylim(0, 1.02)
-            else:
-                x = np.array([row["start"] for row in h], float)
-                y = np.array([row["objective"] for row in h], float)
-                feas = np.array([bool(row.get("feasible", True)) for row in h])
-                ax.plot(x[feas], y[feas], "o", color=c, ms=6, label=f"{lab}: feasible")
-                ax.plot(x[~feas], y[~feas], "o", mfc="none", mec=c, ms=6,
-                        label=f"{lab}: infeasible" if (~feas).any() else "_nolegend_")
-                yb = np.where(feas, y, np.inf)
-                run = np.minimum.accumulate(yb)
-                ok = np.isfinite(run)
-                ax.step(x[ok], run[ok], where="post", color=c, lw=1.2,
-                        label=f"{lab}: best feasible so far")
-                ax.set_xlabel("IPOPT start")
-                ax.set_ylabel("final objective")
-                ax.set_title("objective per IPOPT start")
-                ax.xaxis.get_major_locator().set_params(integer=True)
-        if kind in ("gen", "start"):
-            ys = [ln.get_ydata() for ln in ax.get_lines()]
-            ys = np.concatenate([np.asarray(v, float) for v in ys]) if ys else np.zeros(0)
-            ys = ys[np.isfinite(ys) & (ys > 0)]
-            if ys.size and ys.max() / ys.min() > 20:
-                ax.set_yscale("log")
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-    return fig
-
-
-def _candidates(r):
-    """(objective, min damping, feasible) of every start / candidate a run records."""
-    h = r.history or []
-    pts = []
-    if h and "start" in h[0]:
-        pts += [(row["objective"], row["min_damping"], bool(row.get("feasible", True)))
-                for row in h if "min_damping" in row]
-    if h and "generation" in h[0] and "best_ever_damping" in h[0]:
-        pts += [(row["best_ever_objective"], row["best_ever_damping"],
-                 row.get("best_ever_violation", 0.0) <= 0) for row in h]
-    for row in (r.extra or {}).get("polish", []):
-        pts += [(row["objective"], row["min_damping"], bool(row.get("feasible", True)))]
-    return [(float(a), float(b), f) for a, b, f in pts
-            if np.isfinite(a) and np.isfinite(b)]
-
-
-def tradeoff_scatter(results, labels: Sequence[str] | None = None, *, reference=None,
-                     min_damping: float | None = None):
-    """Objective (log) vs minimum closed-loop damping of every start (IPOPT), generation best
-    (PBIL, CMA-ES) and polish start a run records; filled feasible, hollow infeasible, the
-    final design as a large star.  ``reference``: ``{label: (objective, min damping)}`` (e.g.
-    the thesis designs, `thesis_points`) drawn as labelled black diamonds.  The damping
-    floor (``min_damping``, default the problem's, from ``Result.settings``) is a line."""
-    items = _label_results(results, labels)
-    fig = _figure(figsize=(10.5, 5.4))
-    ax = fig.subplots()
-    colors = dict(zip([lab for lab, _ in items], _colors(len(items))))
-    floor = min_damping
-    for lab, r in items:
-        c = colors[lab]
-        pts = _candidates(r)
-        if pts:
-            o, d, f = (np.array(v) for v in zip(*pts))
-            f = f.astype(bool)
-            what = _candidate_kind(r)
-            ax.plot(o[f], d[f], "o", color=c, ms=5, alpha=0.8,
-                    label=f"{lab}: {int(f.sum())} feasible {what}")
-            if (~f).any():
-                ax.plot(o[~f], d[~f], "o", mfc="none", mec=c, ms=5,
-                        label=f"{lab}: {int((~f).sum())} infeasible {what}")
-        ax.plot([r.objective], [r.min_damping], "*", color=c, ms=16, mec="k", mew=0.8,
-                label=f"{lab}: final {r.objective:.4g}, zeta {r.min_damping:.4f}")
-        if floor is None:
-            floor = ((r.settings or {}).get("problem") or {}).get("min_damping")
-    for k, (lab, val) in enumerate((reference or {}).items()):
-        o, d = (val.objective, val.min_damping) if hasattr(val, "objective") else val
-        ax.plot([o], [d], "D", color="k", ms=7, label="thesis / reference designs"
-                if k == 0 else "_nolegend_")
-        ax.annotate(lab, (o, d), textcoords="offset points", xytext=(6, 5), fontsize=8)
-    if floor is not None:
-        ax.axhline(floor, color="tab:red", lw=1.0, ls="--", label=f"damping floor {floor:g}")
-    ax.set_xscale("log")
-    _plain_log_ticks(ax.xaxis)
-    ax.set_xlabel("objective (sampled sigma-max on the grid)")
-    ax.set_ylabel("minimum closed-loop damping ratio")
-    ax.set_title("objective vs damping of every start / candidate")
-    ax.grid(True, which="both", alpha=0.3)
-    _legend_right(ax)
-    return fig
-
-
-def _candidate_kind(r) -> str:
-    h = r.history or []
-    kinds = []
-    if h and "start" in h[0]:
-        kinds.append("starts")
-    if h and "generation" in h[0]:
-        kinds.append("generation bests")
-    if (r.extra or {}).get("polish"):
-        kinds.append("polish starts")
-    return " / ".join(kinds) or "candidates"
-
-
-def _plain_log_ticks(axis):
-    """Tick labels 0.5, 1, 2, 5 instead of 2x10^0 on a log axis spanning few decades."""
-    from matplotlib.ticker import FuncFormatter, LogLocator
-
-    lo, hi = axis.get_view_interval()
-    if lo > 0 and hi / lo < 1e3:
-        axis.set_major_locator(LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
-        axis.set_minor_locator(LogLocator(base=10, subs=np.arange(1, 10)))
-        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
-        axis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
-
-
-def _legend_below(ax):
-    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(0.0, -0.16), borderaxespad=0.0)
-
-
-def _legend_right(ax):
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-
-
-def thesis_points(case, variant: str | None = None, names: Sequence[str] | None = None) -> dict:
-    """``{name: (objective on the variant's grid, min damping)}`` of a case's thesis designs,
-    for `tradeoff_scatter`'s ``reference``."""
-    out = {}
-    for n in (case.controllers if names is None else names):
-        a = case.analyse(n, variant)
-        out[n] = (a["objective"], a["min_damping"])
-    return out
