@@ -83,7 +83,7 @@ def test_the_bench_figure_draws_the_lower_bound_and_never_a_full_order_level(tmp
     import matplotlib.axes
     import matplotlib.pyplot as plt
 
-    from hinf_opt.bench import report as R
+    from hinf_opt.bench import figures as R
 
     drawn = []
     real = matplotlib.axes.Axes.axhline
@@ -98,7 +98,7 @@ def test_the_bench_figure_draws_the_lower_bound_and_never_a_full_order_level(tmp
              "trace": [[5, 10.0 + s]], "evaluations": 10} for s in range(3)]
     refs = {"p": [{"kind": "full_order", "name": "full-order", "objective": 50.0},
                   {"kind": "lower_bound", "name": "lower bound", "objective": 9.9}]}
-    R._fig_objectives(plt, "sof", recs, refs, tmp_path / "f.png", ["ipopt"])
+    R.fig_objectives(plt, "sof", recs, refs, tmp_path / "f.png", ["ipopt"])
     assert any(abs(y - 0.99) < 1e-12 for y in drawn)  # 9.9 / f* (10)
     assert not any(abs(y - 5.0) < 1e-12 for y in drawn)  # the full-order level, 50 / 10
 

@@ -137,7 +137,7 @@ def plot_front(front: dict, path, *, runs=None, title=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .report import COLORS, LABELS
+    from .figures import COLORS, LABELS
 
     fig, ax = plt.subplots(figsize=(10.5, 4.8))
     if runs:
