@@ -299,7 +299,7 @@ def test_compleib_source(tmp_path):
 
 
 def test_gain_bound_reaches_the_static_gain_problems_only():
-    from hinf_opt.bench.runner import run_task
+    from hinf_opt.bench.tasks import run_task
 
     tasks = plan(["smib/thesis", "sof/n4m2p1/s1"], "pbil", 1, budget=20, gain_bound=3)
     assert [t.get("gain_bound") for t in tasks] == [None, 3.0]

@@ -585,7 +585,9 @@ def test_a_failed_append_with_workers_ends_the_sweep_at_once(tmp_path, monkeypat
         raise safeio.OutputError("output runs.jsonl: appending a record failed (No space left "
                                  "on device); the record was not stored")
 
-    monkeypatch.setattr(runner, "run_task", blocking_run_task)
+    from hinf_opt.bench import tasks
+
+    monkeypatch.setattr(tasks, "run_task", blocking_run_task)
     monkeypatch.setattr(runner.RunStore, "append", full_disk)
     tasks = runner.plan(["smib/thesis"], "pbil", 8, budget=30)
     box = {}

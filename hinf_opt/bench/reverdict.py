@@ -101,7 +101,8 @@ def reverdict_file(folder) -> tuple[list[dict], dict]:
     `hinf-opt bench` opened and locked) and rewrite it atomically through the folder (never
     through a symbolic link; a file that is not a runs file of ours is refused, and left as it
     is)."""
-    from .runner import RUNS, BenchOutputError, RunStore, nonfinite_to_none
+    from .runner import RUNS, BenchOutputError, RunStore
+    from .tasks import nonfinite_to_none
 
     path = folder.path / RUNS
     st = folder.entry(RUNS)

@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import stat
 import sys
 import time
@@ -45,9 +44,10 @@ from pathlib import Path
 
 from ..errors import HinfOptError
 from ..io.safeio import OutputError, OutputFolder, OutputLock
-from .. import config, interrupts
 from . import problems as P
-from .solvers import DEFAULT_SOLVERS, SOLVERS, run_solver
+from .solvers import DEFAULT_SOLVERS, SOLVERS
+from .executors import run_dask, run_local
+from .tasks import BenchRunError, nonfinite_to_none, run_task  # noqa: F401  (re-exported)
 
 __all__ = ["plan", "run_task", "RunStore", "sweep", "task_key", "TABLE_FIELDS", "table_view",
            "claim_out_dir", "open_out_dir", "BenchOutputError", "BenchRunError", "MARKER",
@@ -70,11 +70,6 @@ _RECORD_TYPES = {"problem": str, "solver": str, "seed": int, "budget": int}
 
 class BenchOutputError(HinfOptError, FileExistsError):
     """The benchmark's output folder is not ours to write into."""
-
-
-class BenchRunError(HinfOptError, RuntimeError):
-    """The sweep could not go on (a worker died, the scheduler is gone, a record could not be
-    stored); the finished runs are saved."""
 
 
 # ---- the output folder --------------------------------------------------------------------------
@@ -385,67 +380,6 @@ def plan(problems, solvers=None, seeds=20, *, first_seed: int = 0, budget_scale=
     return tasks
 
 
-def nonfinite_to_none(o):
-    """JSON without NaN/Infinity: non-finite floats become None."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: nonfinite_to_none(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [nonfinite_to_none(v) for v in o]
-    return o
-
-
-def _error_fields(task, exc, t0) -> dict:
-    return {"objective": None, "feasible": False, "certified": False, "hinf_exact": None,
-            "min_damping": None, "violation": None, "evaluations": 0,
-            "budget": int(task["budget"]), "status": "error",
-            "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:2000], "trace": [],
-            "wall_time_s": time.perf_counter() - t0}
-
-
-def run_task(task: dict) -> dict:
-    """Run one task (in whatever process); return its record.  A problem that cannot be built
-    (a model error, a changed file) or a solver that fails is a record with status "error",
-    not the end of the sweep."""
-
-    if config.defaults["threads"] is None:  # one thread per task unless the user chose
-        config.set_defaults(threads=1)
-    t0 = time.perf_counter()
-    n_params = None
-    digest = None
-    bounds = None
-    family = task.get("family")
-    try:
-        bp = P.get(task["problem"])  # a COMPleib file gone since the plan: a failed run
-        family = bp.family
-        prob, digest = P.build_with_digest(task["problem"], task.get("gain_bound"))
-        n_params = int(prob.n_params)
-        bounds = P.bounds_summary(prob)
-        want = task.get("data_sha256")
-        if want is not None and digest != want:
-            raise HinfOptError(f"the data of {task['problem']} changed during the sweep "
-                               f"(SHA-256 {digest[:12]}, planned {want[:12]})")
-    except Exception as exc:  # a problem that cannot be built is a failed run
-        out = _error_fields(task, exc, t0)
-        build_s = out["wall_time_s"]
-    else:
-        build_s = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        try:
-            out = run_solver(prob, bp, task["solver"], int(task["seed"]), int(task["budget"]))
-        except Exception as exc:  # a solver that fails on a problem is a result, not a crash
-            out = _error_fields(task, exc, t1)
-    if interrupts.last_signal() is not None:  # the solver stopped early: not a finished run
-        raise KeyboardInterrupt(interrupts.signal_name(interrupts.last_signal()))
-    rec = {"problem": task["problem"], "family": family, "solver": task["solver"],
-           "seed": int(task["seed"]), "n_params": n_params,
-           "budget_scale": task.get("budget_scale"), **out,
-           "gain_bound": task.get("gain_bound"), "bounds": bounds,
-           "build_time_s": build_s, "host_pid": os.getpid(), "data_sha256": digest}
-    return nonfinite_to_none(rec)
-
-
 class RunStore:
     """The JSON-lines file of finished runs (see the module docstring).  ``folder``: the
     `OutputFolder` it lives in (default: its parent folder, opened when first used)."""
@@ -680,220 +614,10 @@ def _sweep(tasks, store, scheduler, workers, progress, stream, dask_idle_timeout
 
     if todo:
         if isinstance(scheduler, str) and scheduler == "local":
-            _run_local(todo, done, n_workers)
+            run_local(todo, done, n_workers)
         else:
-            _run_dask(todo, done, scheduler, idle_timeout=dask_idle_timeout,
+            run_dask(todo, done, scheduler, idle_timeout=dask_idle_timeout,
                       connect_timeout=connect_timeout, say=prog.say)
     return [have[task_key(t)] for t in tasks if task_key(t) in have]
 
 
-# ---- local worker processes ---------------------------------------------------------------------
-def _init_worker(parent_pid: int):
-    """A forked worker: SIGINT is the parent's business (it ends the workers), SIGTERM ends a
-    worker at once; it dies with its parent (``PR_SET_PDEATHSIG`` with SIGKILL, Linux), even a
-    parent killed with SIGKILL; it leads a process group of its own (what it starts, e.g. a
-    compiler, is killed with it); it holds none of the parent's locks."""
-    from ..solvers.multistart import init_worker
-
-    init_worker(parent_pid, signal.SIGKILL, own_group=True)
-
-
-def _kill_workers(children) -> None:
-    """SIGKILL every worker (``children``: `interrupts.NewChildren` made just before the
-    executor) and its process group; reap them."""
-    procs = children.processes()
-    for proc in procs:
-        pid = proc.pid
-        if pid is None:
-            continue
-        for kill in (lambda: os.killpg(pid, signal.SIGKILL), lambda: os.kill(pid, signal.SIGKILL)):
-            try:
-                kill()
-            except OSError:
-                pass
-    for proc in procs:
-        try:
-            proc.join(10)
-        except Exception:  # noqa: BLE001 - already reaped by the executor
-            pass
-
-
-def _run_local(todo, done, workers):
-    if workers <= 1:
-        for t in todo:
-            done(run_task(t))
-        return
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, wait
-    from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures.process import BrokenProcessPool
-
-    ctx = mp.get_context("fork")
-    children = interrupts.NewChildren()
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(os.getpid(),))
-    clean = False
-    try:
-        futs = {ex.submit(run_task, t): i for i, t in enumerate(todo)}
-        pending = set(futs)
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in sorted(finished, key=futs.get):
-                try:
-                    rec = f.result()
-                except BrokenProcessPool as exc:
-                    raise BenchRunError(f"a worker process died ({exc}); the finished runs are "
-                                        "saved: run the same command again to continue") \
-                        from None
-                done(rec)  # an append that fails ends the sweep now, not after every run
-        clean = True
-    finally:
-        if not clean:  # an error, a failed append, SIGINT/SIGTERM: end the workers now
-            _kill_workers(children)
-        ex.shutdown(wait=True, cancel_futures=True)
-
-
-# ---- Dask ---------------------------------------------------------------------------------------
-def probe_scheduler(address: str, timeout: float = 10.0) -> None:
-    """Connect to a Dask scheduler's address and read its handshake within ``timeout``
-    seconds, reading at most a few kB: a `BenchRunError` says what is wrong (nothing listens,
-    a server that never answers, an HTTP server, a reply that is not Dask's)."""
-    import socket
-    import struct
-    from urllib.parse import urlsplit
-
-    u = urlsplit(address if "://" in address else "tcp://" + address)
-    if u.scheme not in ("tcp", "tls"):
-        raise BenchRunError(f"--scheduler {address}: expected 'local' or tcp://HOST:PORT")
-    if u.scheme == "tls":
-        return  # TLS: distributed's own (bounded) connect; nothing to probe in clear
-    try:
-        host, port = u.hostname, u.port or 8786
-    except ValueError:
-        raise BenchRunError(f"--scheduler {address}: not a valid address (tcp://HOST:PORT)") \
-            from None
-    if not host:
-        raise BenchRunError(f"--scheduler {address}: no host (expected tcp://HOST:PORT)")
-    deadline = time.monotonic() + timeout
-    try:
-        sock = socket.create_connection((host, port), timeout=timeout)
-    except OSError as exc:
-        raise BenchRunError(f"--scheduler {address}: cannot connect "
-                            f"({exc.strerror or exc}); is a Dask scheduler running there?") \
-            from None
-
-    def read(n):
-        buf = b""
-        while len(buf) < n:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                raise socket.timeout()
-            sock.settimeout(left)
-            b = sock.recv(n - len(buf))
-            if not b:
-                raise ConnectionError("the server closed the connection")
-            buf += b
-        return buf
-
-    try:
-        (size,) = struct.unpack("<Q", read(8))
-        if size > 1 << 16:
-            raise BenchRunError(f"--scheduler {address}: the server's first message claims "
-                                f"{size} bytes; that is no Dask handshake (not a Dask "
-                                "scheduler)")
-        body = read(size)
-    except socket.timeout:
-        raise BenchRunError(f"--scheduler {address}: connected, but no Dask handshake came "
-                            f"within {timeout:g} s (an HTTP server, or something else that "
-                            "is not a Dask scheduler, listens there)") from None
-    except (ConnectionError, OSError) as exc:
-        raise BenchRunError(f"--scheduler {address}: the connection ended during the handshake "
-                            f"({exc}); not a Dask scheduler?") from None
-    finally:
-        sock.close()
-    if b"compression" not in body and b"pickle-protocol" not in body:
-        raise BenchRunError(f"--scheduler {address}: the server's reply is not a Dask "
-                            "handshake (not a Dask scheduler)")
-
-
-def _run_dask(todo, done, scheduler, *, idle_timeout=120.0, connect_timeout=10.0, say=None):
-    try:
-        from distributed import Client, as_completed
-        from distributed.client import FutureCancelledError
-    except ImportError as exc:  # pragma: no cover - the optional extra
-        raise ImportError("the Dask scheduler needs the optional extra: "
-                          "pip install 'hinf-opt[dask]'") from exc
-    try:
-        from distributed import KilledWorker
-    except ImportError:  # pragma: no cover - older distributed
-        from distributed.scheduler import KilledWorker
-    own = not isinstance(scheduler, Client)
-    if own:
-        probe_scheduler(scheduler, connect_timeout)
-        try:
-            client = Client(scheduler, timeout=connect_timeout, set_as_default=False)
-        except (OSError, TimeoutError) as exc:
-            raise BenchRunError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-    else:
-        client = scheduler
-    futs = []
-    try:
-        futs = [client.submit(run_task, t, key=f"bench-{i}-{t['problem']}-{t['solver']}-"
-                                              f"{t['seed']}-{t['budget']}", pure=False)
-                for i, t in enumerate(todo)]
-        index = {f.key: i for i, f in enumerate(futs)}
-        ac = as_completed(futs, loop=client.loop)  # not default_client(): the CLI sets none
-        left = len(futs)
-        idle_since = None
-        while left:
-            batch = ac.next_batch(block=False)
-            if not batch:
-                try:
-                    n = len(client.scheduler_info(n_workers=-1).get("workers", {})) \
-                        if hasattr(client, "scheduler_info") else 1
-                except TypeError:  # older distributed: no n_workers argument
-                    n = len(client.scheduler_info().get("workers", {}))
-                except Exception as exc:  # noqa: BLE001 - the scheduler went away
-                    raise BenchRunError(f"lost the Dask scheduler ({type(exc).__name__}: "
-                                        f"{exc}); the finished runs are saved: run the same "
-                                        "command again to continue") from None
-                if n == 0:
-                    idle_since = idle_since or time.monotonic()
-                    if time.monotonic() - idle_since > idle_timeout:
-                        raise BenchRunError(
-                            f"the Dask cluster has had no worker for {idle_timeout:g} s "
-                            f"({left} runs not done); the finished runs are saved: start "
-                            "workers and run the same command again to continue")
-                else:
-                    idle_since = None
-                time.sleep(0.2)
-                continue
-            for f in sorted(batch, key=lambda f: index.get(f.key, 0)):
-                left -= 1
-                try:
-                    rec = f.result()
-                except KilledWorker as exc:  # the run killed its worker(s): a failed run
-                    t = todo[index[f.key]]
-                    rec = nonfinite_to_none({"problem": t["problem"], "family": t["family"],
-                                   "solver": t["solver"], "seed": int(t["seed"]),
-                                   "n_params": None,
-                                   **_error_fields(t, RuntimeError(
-                                       f"its Dask worker died while running it ({exc})"),
-                                       time.perf_counter()),
-                                   "data_sha256": t.get("data_sha256")})
-                except (FutureCancelledError, OSError) as exc:
-                    raise BenchRunError(f"lost the Dask scheduler ({type(exc).__name__}: "
-                                        f"{exc}); the finished runs are saved: run the same "
-                                        "command again to continue") from None
-                done(rec)
-    finally:
-        try:
-            if futs:
-                client.cancel(futs)
-        except Exception:  # noqa: BLE001 - the scheduler may be gone
-            pass
-        if own:
-            try:
-                client.close(timeout=connect_timeout)
-            except Exception:  # noqa: BLE001
-                pass
