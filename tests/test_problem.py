@@ -399,3 +399,44 @@ def test_the_compiled_form_is_built_at_first_use_once_and_shared_by_threads():
     # an attribute that is not part of the compiled form is still an AttributeError
     with pytest.raises(AttributeError, match="no attribute 'not_there'"):
         _ = q.not_there
+
+
+def test_a_problem_is_immutable_and_variants_are_new_problems():
+    """Assigning to a built problem is an error naming `replace`; `replace(...)` declares a new
+    problem from the same arguments with the changes (checked anew, the original untouched);
+    `with_x0` shares the analyses and compiled form; a solve from another x0 leaves the
+    caller's problem as it was."""
+    from hinf_opt.cases.families import random_sof
+
+    sof = random_sof(3, 4, 2, 2)
+    gp = sof.plant
+    p = ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance),
+                   constraints=[ho.Stable(1e-3)], name="a")
+    x0 = np.array(p.x0)
+    for name, value in (("name", "b"), ("x0", x0), ("refine", 2), ("anything", 1)):
+        with pytest.raises(AttributeError, match=r"immutable.*replace"):
+            setattr(p, name, value)
+    with pytest.raises(AttributeError, match="immutable"):
+        del p.name
+    q = p.replace(name="b", constraints=[ho.Stable(1e-2)])
+    assert (p.name, q.name) == ("a", "b")
+    assert [c.margin for c in p.constraints.stable] == [1e-3]
+    assert [c.margin for c in q.constraints.stable] == [1e-2]
+    with pytest.raises(TypeError, match="unknown argument"):
+        p.replace(min_damping=0.1)
+    with pytest.raises(ho.ModelError, match="outside its bounds"):
+        p.replace(x0=p.upper + 1)
+    th = p.from_unit(np.full(p.n_params, 0.4))
+    e = p.evaluate(th)
+    r = p.with_x0(th)
+    assert np.array_equal(r.x0, th) and np.array_equal(p.x0, x0)
+    assert r.compiled_form is p.compiled_form  # nothing compiled again
+    assert r.evaluate(th).objective == e.objective
+    from hinf_opt.solvers import BFGS
+
+    BFGS(starts=0, max_iter=3, processes=1).solve(p, x0=th)
+    assert np.array_equal(p.x0, x0)
+    # the shorthand's own arguments
+    t = ho.cases.load("smib").problem("thesis")
+    t2 = t.replace(min_damping=0.1)
+    assert type(t2) is type(t) and t2.min_damping == 0.1 and t.min_damping != 0.1

@@ -222,6 +222,21 @@ def test_symbolic_mx_and_sx_equal_numeric(case: tuple[Structure, np.ndarray]) ->
 
 @HYPOTHESIS
 @given(structure_and_theta(ALL_FACTORIES))
+def test_the_stacked_realisations_are_the_pointwise_ones(case) -> None:
+    structure, theta = case
+    rng = np.random.default_rng(0)
+    thetas = np.array([theta, *(theta * rng.uniform(0.5, 1.5, size=(2, theta.size)))])
+    stacks = structure.ss_stack(thetas.reshape(3, structure.n_params))
+    for i, th in enumerate(thetas):
+        for got, want in zip(stacks, structure.ss(th), strict=True):
+            assert got[i].shape == want.shape
+            np.testing.assert_array_equal(got[i], want)  # the same arithmetic, mapped
+    with pytest.raises(ValueError, match="shape"):
+        structure.ss_stack(np.zeros((2, structure.n_params + 1)))
+
+
+@HYPOTHESIS
+@given(structure_and_theta(ALL_FACTORIES))
 def test_jacobian_matches_central_differences(case: tuple[Structure, np.ndarray]) -> None:
     """d(Ak, Bk, Ck, Dk)/d(theta) by CasADi (MX and SX) equals central differences.
 

@@ -219,16 +219,13 @@ def _pbil(problem, bp, seed, budget, clock, hybrid, polish_solver="ipopt"):
 def _population(problem, solver, seed, budget, clock):
     from ..solvers import CMAES, DifferentialEvolution
 
-    traced = _Traced(problem, limit=budget, clock=clock)
     if solver == "cmaes":
         rng = np.random.default_rng([int(seed), 7])
-        x0_saved = np.array(problem.x0, float)
-        problem.x0 = problem.from_unit(rng.uniform(size=problem.n_params))
-        try:
-            res = CMAES(evaluations=budget, seed=seed).solve(traced)
-        finally:
-            problem.x0 = x0_saved
+        problem = problem.with_x0(problem.from_unit(rng.uniform(size=problem.n_params)))
+        traced = _Traced(problem, limit=budget, clock=clock)
+        res = CMAES(evaluations=budget, seed=seed).solve(traced)
     else:
+        traced = _Traced(problem, limit=budget, clock=clock)
         # scipy's population is popsize x n_params and it runs at least two generations:
         # shrink popsize (default 15) so that two generations fit the budget
         popsize = int(max(1, min(15, budget // (2 * problem.n_params))))

@@ -188,8 +188,7 @@ def _unit_points(p: int, rng, *, corners: bool) -> np.ndarray:
 
 def _realisations(structure, thetas) -> tuple:
     """Stacks (S, ...) of the realisations (Ak, Bk, Ck, Dk) at the parameter points."""
-    reals = [tuple(np.asarray(x, float) for x in structure.ss(th)) for th in thetas]
-    return tuple(np.array([r[j] for r in reals]) for j in range(4))
+    return structure.ss_stack(np.asarray(thetas, float).reshape(len(thetas), -1))
 
 
 def _gains_at(reals, lam: complex) -> np.ndarray:

@@ -14,7 +14,10 @@ terms and their models; the terms are in `hinf_opt.model.terms`.
 Constructing a problem declares and checks it (signals, bounds, fixed modes, the plants'
 responses on the grids: a bad input is an error at once) and compiles nothing: the compiled
 form (CasADi symbols and functions, the batch evaluator) is built at the first evaluation or
-solve and kept (``compiled`` says whether it has been), so variants are cheap.
+solve and kept (``compiled`` says whether it has been), so variants are cheap.  A built
+problem is immutable (its analyses and compiled form depend on every field): a variant is a new
+problem, ``prob.replace(constraints=[...])`` (any constructor argument), or
+``prob.with_x0(theta)`` (another default start, sharing the compiled form).
 This module declares: the coordinates, the checks, the variants and the solver protocol.  The
 compiled form is `hinf_opt.compile.compiled.CompiledProblem` (``compiled_form``; the evaluation
 and NLP members below forward to it), the verdicts and the `Result` are
@@ -36,6 +39,7 @@ The solver protocol (all a solver may use; `IpoptMultistart`, `PBIL`, `CMAES` an
 ``sigma2(u)``, ``objective_fn(u)``     compiled: the squared objective rows, the objective
 ``make_result(theta, ...)``            the common `Result` (exact norms, certification, modes)
 ``with_structures(...)``               a copy with other loop structures (e.g. rescaled bounds)
+``with_x0(theta)``, ``replace(...)``   a copy with another start; any other variant
 =====================================  ============================================================
 """
 
@@ -136,6 +140,11 @@ class Problem:
     def __init__(self, plants, loops: Sequence[Loop], objective, constraints: Sequence = (), *,
                  name: str = "", variant: str | None = None, x0=None, notes: Sequence[str] = (),
                  fixed_tol: float = 1e-6, refine: int | bool = 0):
+        if "_declared" not in self.__dict__:  # (a subclass records its own arguments first)
+            self.__dict__["_declared"] = dict(
+                plants=plants, loops=loops, objective=objective, constraints=constraints,
+                name=name, variant=variant, x0=x0, notes=notes, fixed_tol=fixed_tol,
+                refine=refine)
         self.plants = _as_plants(plants)
         self.refine = refine  # grid-refinement rounds every solver applies (hinf_opt.solvers.refine)
         self.name = name
@@ -192,6 +201,36 @@ class Problem:
         # the compiled form (CasADi symbols and functions, the batch evaluator) is built at the
         # first use of one of its attributes (`__getattr__`): declaring and checking a problem,
         # or a variant of it, costs no compilation
+        self.__dict__["_frozen"] = True
+
+    # ----- immutable: variants are new problems ----------------------------------------------
+    def __setattr__(self, name, value):
+        if self.__dict__.get("_frozen"):
+            raise AttributeError(
+                f"a {type(self).__name__} is immutable once built (its analyses and compiled "
+                f"form depend on every field): make a variant with "
+                f"problem.replace({name}=...)")
+        super().__setattr__(name, value)
+
+    def __delattr__(self, name):
+        if self.__dict__.get("_frozen"):
+            raise AttributeError(f"a {type(self).__name__} is immutable once built")
+        super().__delattr__(name)
+
+    def replace(self, **changes) -> "Problem":
+        """A new problem declared as this one with ``changes`` to its constructor's arguments
+        (``problem.replace(constraints=[...])``, ``replace(x0=...)``, ``replace(name=...)``),
+        built and checked anew; this problem (and its compiled form) is left as it is.
+        `copy.replace(problem, ...)` (Python 3.13) does the same."""
+        args = dict(self.__dict__["_declared"])
+        unknown = sorted(set(changes) - set(args))
+        if unknown:
+            raise TypeError(f"{type(self).__name__}.replace: unknown argument(s) {unknown}; "
+                            f"it takes {sorted(args)}")
+        args.update(changes)
+        return type(self)(**args)
+
+    __replace__ = replace
 
     # ----- the compiled form, on first use -----------------------------------------------------
     _COMPILED = frozenset({"symbolic", "n_sigma", "_objective_expr", "_objective_rows", "sigma2",
@@ -345,9 +384,19 @@ class Problem:
     def x0(self) -> np.ndarray:
         return self.space.x0
 
-    @x0.setter
-    def x0(self, value):
-        self.space.x0 = self.space.check(value, "x0")
+    def with_x0(self, x0) -> "Problem":
+        """The same problem with another default start: a copy that shares this one's analyses
+        and compiled form (neither depends on the start), so it costs nothing to make."""
+        import copy
+
+        space = copy.copy(self.space)
+        space.x0 = space.check(x0, "x0")
+        new = copy.copy(self)
+        d = new.__dict__
+        d["space"] = space
+        d["_declared"] = {**d["_declared"], "x0": space.x0}
+        d.pop("_exact_problem", None)  # (made from this one's start)
+        return new
 
     def check_theta(self, theta, what: str = "theta") -> np.ndarray:
         return self.space.check(theta, what)
@@ -559,6 +608,12 @@ class TuningProblem(Problem):
                  variant: str | None = None, x0=None, notes: Sequence[str] = (),
                  stability_margin: float = 1e-6, refine: int | bool = 0):
         from .channels import Channel, validate_grid
+
+        self.__dict__["_declared"] = dict(
+            plant=plant, loops=loops, channels=channels, grid=grid, min_damping=min_damping,
+            controller_pole_margin=controller_pole_margin,
+            objective_lower_bound=objective_lower_bound, name=name, variant=variant, x0=x0,
+            notes=notes, stability_margin=stability_margin, refine=refine)
 
         if isinstance(channels, (Channel, dict)) or (
                 isinstance(channels, tuple) and len(channels) == 2 and

@@ -163,7 +163,7 @@ class Multistart:
         ``resume`` / ``checkpoint``: see `solve_from`."""
         problem = self.prepare(problem)
         if x0 is not None:
-            problem.x0 = problem.check_theta(x0, "x0")
+            problem = problem.with_x0(x0)  # (the caller's problem is left as it is)
         return self.solve_from(problem, self.start_points(problem), resume=resume,
                                checkpoint=checkpoint)
 

@@ -318,6 +318,27 @@ class Structure(abc.ABC):
         a, b, c, d = self.ss_function(self._numeric(theta))
         return a.full(), b.full(), c.full(), d.full()
 
+    def ss_stack(self, thetas) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Realisations at many parameter points at once: stacks ``(S, ...)`` of ``Ak, Bk, Ck,
+        Dk`` for ``thetas`` of shape ``(S, n_params)``, equal to :meth:`ss` point by point (one
+        mapped call instead of S)."""
+        t = np.asarray(thetas, dtype=float)
+        if t.ndim != 2 or t.shape[1] != self.n_params:
+            raise ValueError(f"thetas must have shape (S, {self.n_params}) for {self._title()}, "
+                             f"got {t.shape}")
+        S = t.shape[0]
+        if S == 0 or self.n_params == 0:
+            one = self.ss(np.zeros(self.n_params))
+            return tuple(np.repeat(m[None], S, axis=0) for m in one)
+        outs = self.ss_function(ca.DM(t.T))
+        stacks = []
+        for m in outs:
+            m = np.asarray(m.full() if hasattr(m, "full") else m, float)
+            w = m.shape[1] // S
+            stacks.append(m.reshape(m.shape[0], S, w).transpose(1, 0, 2) if w else
+                          np.zeros((S, m.shape[0], 0)))
+        return tuple(stacks)
+
     def to_control(self, theta: Sequence[float] | np.ndarray) -> control.StateSpace:
         """The controller as a :class:`control.StateSpace`."""
         import control
