@@ -16,7 +16,7 @@ import pytest
 
 import hinf_opt as ho
 from hinf_opt import interrupts
-from hinf_opt.io import safeio
+from hinf_opt.io import files, safeio
 from hinf_opt.cli import main
 from hinf_opt.verify.result import Result
 from hinf_opt.solvers import CMAES, PBIL, DifferentialEvolution, IpoptMultistart
@@ -164,7 +164,7 @@ def test_temporary_file_is_unique_and_a_planted_symlink_is_never_followed(tmp_pa
     # even when an attacker guesses the random name, O_EXCL | O_NOFOLLOW refuses it and a
     # fresh name is drawn
     names = iter(["guessed", "guessed", "fresh"])
-    monkeypatch.setattr(safeio.secrets, "token_hex", lambda n: next(names))
+    monkeypatch.setattr(files.secrets, "token_hex", lambda n: next(names))
     (tmp_path / ".o.json.guessed.tmp").symlink_to(victim)
     r.save(out)
     assert victim.read_text() == "victim\n"
