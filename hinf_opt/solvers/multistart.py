@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import interrupts
 from ..errors import HinfOptError, ModelError
+from .base import Solver
 from ..io.safeio import close_inherited_locks
 from ..io.validation import check_choice, check_int
 from ..libwarn import merge_counts
@@ -122,7 +123,7 @@ def _work(args):
     return solver.run_start(problem, u0, i)
 
 
-class Multistart:
+class Multistart(Solver):
     """The multistart driver (see the module docstring), written once for every multistart
     local solver (`IpoptMultistart`, `BFGS`): start points, serial or forked worker starts,
     interrupts, checkpoints and resume, progress lines and the common `Result`.  Fields expected

@@ -5,11 +5,11 @@ objective if feasible, else BIG * (1 + violation)."""
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from .base import Solver
 from .refine import refinable
 from . import ipopt_class
 from ..io.validation import SettingError, check_int, check_real
@@ -19,21 +19,18 @@ __all__ = ["CMAES", "DifferentialEvolution"]
 BIG = 1e12
 
 
-def _penalised(problem, U, counter, best):
+def _penalised(problem, U, run):
     U = U[:, :problem.n_params]  # CMA-ES pads one-parameter problems with a dummy coordinate
     r = problem.evaluate_unit_batch(U)
-    counter["n"] += U.shape[0]
     f, v = r["objective"], r["violation"]
     val = np.where((v <= 0) & np.isfinite(f), f, BIG * (1 + np.where(np.isfinite(v), v, 1e6)))
-    i = int(np.argmin(val))
-    if val[i] < best["val"]:
-        best.update(val=float(val[i]), u=U[i].copy())
+    run.offer(U, val)
     return val
 
 
 @refinable(resolver=ipopt_class)
 @dataclass
-class CMAES:
+class CMAES(Solver):
     """CMA-ES from the ``cma`` package with IPOP restarts (population doubled each restart).
 
     ``cma`` does not run in one dimension (its bound handling fails there: "not yet initialized
@@ -50,61 +47,53 @@ class CMAES:
     name = "cmaes"
 
     def __post_init__(self):
+        self.check()
+
+    def check(self):
         self.evaluations = check_int("evaluations", self.evaluations, 1)
         self.population = check_int("population", self.population, 2, allow_none=True)
         self.sigma0 = check_real("sigma0", self.sigma0, lo=0, lo_open=True)
         self.restarts = check_int("restarts", self.restarts, 0)
-        if self.seed is not None:
-            self.seed = check_int("seed", self.seed, 0)
+        self.check_seed()
 
     def settings(self):
         return {"evaluations": self.evaluations, "population": self.population,
                 "sigma0": self.sigma0, "restarts": self.restarts, "seed": self.seed}
 
-    def solve(self, problem):
+    def message(self, run):
+        return f"CMA-ES, {run.evaluations} evaluations"
+
+    def run(self, problem, run):
         import cma
 
-        self.__post_init__()
-        t0 = time.perf_counter()
         rng = np.random.default_rng(self.seed)
-        counter, best = {"n": 0}, {"val": np.inf, "u": problem.to_unit(problem.x0)}
         p = problem.n_params
         popsize = self.population or 4 + int(3 * np.log(p))
         if self.evaluations < popsize:  # not even one generation would run
             raise SettingError("evaluations", f"an integer >= the population ({popsize}) for "
                                f"this {p}-parameter problem", self.evaluations)
-        history, interrupted = [], False
         pad = 1 if p == 1 else 0  # cma needs two dimensions: a dummy the objective ignores
         x0 = np.concatenate([problem.to_unit(problem.x0), np.full(pad, 0.5)])
-        try:
-            for k in range(self.restarts + 1):
-                left = self.evaluations - counter["n"]
-                if left < popsize:
-                    break
-                es = cma.CMAEvolutionStrategy(
-                    x0, self.sigma0, {"bounds": [0, 1], "popsize": popsize, "verbose": -9,
-                                      "seed": int(rng.integers(1, 2**31 - 1)),
-                                      "maxfevals": left})
-                while not es.stop() and counter["n"] + popsize <= self.evaluations:
-                    X = np.array(es.ask())
-                    es.tell(list(X), list(_penalised(problem, X, counter, best)))
-                    history.append({"restart": k, "evaluations": counter["n"],
-                                    "best": best["val"]})
-                x0 = rng.uniform(size=p + pad)
-                popsize *= 2
-        except KeyboardInterrupt:
-            interrupted = True
-        theta = problem.from_unit(best["u"])
-        return problem.make_result(
-            theta, solver=self.name, status="interrupted" if interrupted else "budget",
-            message=f"CMA-ES, {counter['n']} evaluations", evaluations=counter["n"],
-            wall_time_s=time.perf_counter() - t0, seed=self.seed, settings=self.settings(),
-            history=history)
+        for k in range(self.restarts + 1):
+            left = self.evaluations - run.evaluations
+            if left < popsize:
+                break
+            es = cma.CMAEvolutionStrategy(
+                x0, self.sigma0, {"bounds": [0, 1], "popsize": popsize, "verbose": -9,
+                                  "seed": int(rng.integers(1, 2**31 - 1)),
+                                  "maxfevals": left})
+            while not es.stop() and run.evaluations + popsize <= self.evaluations:
+                X = np.array(es.ask())
+                es.tell(list(X), list(_penalised(problem, X, run)))
+                run.history.append({"restart": k, "evaluations": run.evaluations,
+                                    "best": run.best_value})
+            x0 = rng.uniform(size=p + pad)
+            popsize *= 2
 
 
 @refinable(resolver=ipopt_class)
 @dataclass
-class DifferentialEvolution:
+class DifferentialEvolution(Solver):
     """scipy.optimize.differential_evolution (vectorised, no polish) within a budget."""
 
     evaluations: int = 3000
@@ -115,22 +104,24 @@ class DifferentialEvolution:
     name = "de"
 
     def __post_init__(self):
+        self.check()
+
+    def check(self):
         self.evaluations = check_int("evaluations", self.evaluations, 1)
         self.popsize = check_int("popsize", self.popsize, 1)
-        if self.seed is not None:
-            self.seed = check_int("seed", self.seed, 0)
+        self.check_seed()
 
     def settings(self):
         return {"evaluations": self.evaluations, "popsize": self.popsize, "seed": self.seed,
                 "strategy": self.strategy}
 
-    def solve(self, problem):
+    def message(self, run):
+        return f"differential evolution, {run.evaluations} evaluations"
+
+    def run(self, problem, run):
         from scipy.optimize import differential_evolution
 
-        self.__post_init__()
-        t0 = time.perf_counter()
         p = problem.n_params
-        counter, best = {"n": 0}, {"val": np.inf, "u": problem.to_unit(problem.x0)}
         npop = self.popsize * p
         if self.evaluations < 2 * npop:  # the initial population and one generation
             raise SettingError("evaluations", f"an integer >= 2 x popsize x parameters "
@@ -138,19 +129,9 @@ class DifferentialEvolution:
         maxiter = max(1, self.evaluations // npop - 1)
 
         def fun(X):  # scipy passes (p, S) when vectorized
-            return _penalised(problem, np.atleast_2d(X.T), counter, best)
+            return _penalised(problem, np.atleast_2d(X.T), run)
 
-        interrupted = False
-        try:
-            differential_evolution(fun, [(0.0, 1.0)] * p, popsize=self.popsize, maxiter=maxiter,
-                                   tol=0, atol=0, polish=False, vectorized=True,
-                                   updating="deferred", seed=np.random.default_rng(self.seed),
-                                   strategy=self.strategy)
-        except KeyboardInterrupt:
-            interrupted = True
-        theta = problem.from_unit(best["u"])
-        return problem.make_result(
-            theta, solver=self.name, status="interrupted" if interrupted else "budget",
-            message=f"differential evolution, {counter['n']} evaluations",
-            evaluations=counter["n"], wall_time_s=time.perf_counter() - t0, seed=self.seed,
-            settings=self.settings())
+        differential_evolution(fun, [(0.0, 1.0)] * p, popsize=self.popsize, maxiter=maxiter,
+                               tol=0, atol=0, polish=False, vectorized=True,
+                               updating="deferred", seed=np.random.default_rng(self.seed),
+                               strategy=self.strategy)

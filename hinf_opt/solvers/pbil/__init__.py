@@ -16,6 +16,7 @@ import numpy as np
 
 from ... import interrupts
 from ...errors import ModelError
+from ..base import Solver
 from ..refine import refinable
 from .. import ipopt_class
 from ...io.validation import SettingError, check_choice, check_int, check_real
@@ -97,7 +98,7 @@ def _progress_printer(total_gens: int, enabled: bool):
 
 @refinable(resolver=ipopt_class)
 @dataclass
-class PBIL:
+class PBIL(Solver):
     """PBIL with the thesis' defaults and the options that make it competitive.
 
     ``polish`` > 0 re-solves the best ``polish`` distinct feasible candidates with IPOPT on the
@@ -197,8 +198,7 @@ class PBIL:
         check_choice("polish_solver", self.polish_solver, ("ipopt", "bfgs"))
         if isinstance(self.policy, str):
             check_choice("policy", self.policy, tuple(SELECTION_POLICIES))
-        if self.seed is not None:
-            self.seed = check_int("seed", self.seed, 0)
+        self.check_seed()
 
     def solve(self, problem, *, resume=None, checkpoint=None):
         """Run PBIL (and the polish) on ``problem``; return the common `Result`.
