@@ -128,3 +128,12 @@ def test_variants_keep_the_constraint_and_describe_it():
         assert q.constraints.custom == [c]
     assert "subject to: |K(0)| <= 3" in prob.describe()
     assert "|K(0)| <= 3" in prob.settings()["constraints"]
+
+
+def test_one_constraint_of_a_new_kind_may_be_given_alone():
+    sof = random_sof(1, 6, 2, 2)
+    gp = sof.plant
+    p = ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance),
+                   constraints=DCGainBound(2.0))
+    assert [c.describe() for c in p.constraints.items()
+            if isinstance(c, DCGainBound)] == ["|K(0)| <= 2"]

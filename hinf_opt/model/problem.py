@@ -55,7 +55,8 @@ from ..errors import ModelError, SignalError
 from .closed_loop import Loop
 from .parameters import ParameterSpace
 from .systems import GeneralizedPlant
-from .terms import Constraints, ControllerStable, Damping, Hinf, NormBound, Stable, default_grid
+from .terms import (Constraint, Constraints, ControllerStable, Damping, Hinf, NormBound, Stable,
+                    default_grid)
 
 __all__ = ["Problem", "TuningProblem", "Evaluation", "NLPParts", "provide"]
 
@@ -160,7 +161,7 @@ class Problem:
                              f"{type(objective).__name__}") from None
         if not objective or not all(isinstance(t, Hinf) for t in objective):
             raise ModelError("objective: expected one or more Hinf terms")
-        if isinstance(constraints, (Damping, Stable, NormBound, ControllerStable, Hinf)):
+        if isinstance(constraints, (Constraint, Hinf)):
             constraints = [constraints]
         self.constraints = Constraints.from_list(list(constraints))
         if not (isinstance(fixed_tol, (int, float)) and 0 < fixed_tol < 1):
