@@ -30,7 +30,7 @@ from .model.weights import augment
 __version__ = "0.1.0"
 
 
-_LAZY = {"Problem": ".model.problem", "TuningProblem": ".model.problem",
+_LAZY = {"Problem": ".model.problem", "TuningProblem": ".model.tuning_problem",
          "Result": ".verify.result", "compare": ".verify.result", "IpoptMultistart": ".solvers",
          "BFGS": ".solvers", "PBIL": ".solvers", "CMAES": ".solvers",
          "DifferentialEvolution": ".solvers", "solve": ".solvers"}

@@ -246,7 +246,7 @@ class Case:
         thesis values; ``bounds`` is ``{loop: {param: (lo, hi)}}``; ``structures`` replaces a
         loop's structure (``{loop: Structure}``).
         """
-        from ..model.problem import TuningProblem
+        from ..model.tuning_problem import TuningProblem
         from ..model.structures import Structure
 
         spec = self.problem_spec(variant)
