@@ -8,7 +8,9 @@
   building a problem leaves ``hinf_opt.solvers`` unloaded (checked in a fresh interpreter);
 - the folders are layers and imports go down only: model < io < compile < verify < solvers <
   cases < report < cli, bench (the package's top-level modules, errors, config, blas, ..., are
-  below all of them; the package itself, which wires the layers, above).
+  below all of them; the package itself, which wires the layers, above);
+- the solvers use of a problem only the members of the typed protocol
+  (`hinf_opt.compile.protocol.SolverProblem`), and a `Problem` has them all.
 """
 
 from __future__ import annotations
@@ -217,3 +219,34 @@ def test_every_package_folder_ships_in_the_wheel() -> None:
     src = REPO / "hinf_opt"
     found = {".".join(p.parent.relative_to(REPO).parts) for p in src.rglob("__init__.py")}
     assert found <= listed, sorted(found - listed)
+
+
+def _problem_members_used_by_solvers() -> dict[str, set]:
+    """``problem.<member>`` (and ``prob``, ``pprob``, ``self.problem``) in hinf_opt/solvers."""
+    names = {"problem", "prob", "pprob"}
+    seen: dict[str, set] = {}
+    for f in sorted((ROOT / "solvers").rglob("*.py")):
+        for n in ast.walk(ast.parse(f.read_text(), str(f))):
+            if not isinstance(n, ast.Attribute):
+                continue
+            v = n.value
+            if (isinstance(v, ast.Name) and v.id in names) or (
+                    isinstance(v, ast.Attribute) and v.attr == "problem"
+                    and isinstance(v.value, ast.Name) and v.value.id == "self"):
+                seen.setdefault(n.attr, set()).add(f"{f.relative_to(ROOT)}:{n.lineno}")
+    return seen
+
+
+def test_the_solvers_see_a_problem_only_through_its_protocol() -> None:
+    from hinf_opt.compile.protocol import MEMBERS, SolverProblem
+
+    used = _problem_members_used_by_solvers()
+    assert {"n_params", "to_unit", "make_result", "evaluate_unit_batch"} <= set(used)  # it reads
+    outside = {k: sorted(v) for k, v in used.items() if k not in MEMBERS}
+    assert not outside, f"solvers use problem members outside SolverProblem: {outside}"
+    # a Problem (and the single-model shorthand) is one, every member there
+    p = hinf_opt.cases.load("smib").problem("thesis")
+    assert isinstance(p, SolverProblem)
+    for m in MEMBERS:
+        assert hasattr(p, m), m
+    assert not isinstance(object(), SolverProblem)  # (the check can fail)

@@ -23,24 +23,9 @@ compiled form is `hinf_opt.compile.compiled.CompiledProblem` (``compiled_form``;
 and NLP members below forward to it), the verdicts and the `Result` are
 `hinf_opt.verify.reporting`'s; both are reached through `provide`, not imported.
 
-The solver protocol (all a solver may use; `IpoptMultistart`, `PBIL`, `CMAES` and
-`DifferentialEvolution` use nothing else):
-
-=====================================  ============================================================
-``n_params``, ``param_names``          the search space: bounds ``lower``/``upper``, ``log_scale``,
-``lower``, ``upper``, ``log_scale``,   the default start ``x0``, and the maps between parameters
-``x0``, ``to_unit``, ``from_unit``,    theta and unit coordinates u in [0, 1]^p
-``check_theta``
-``evaluate_unit_batch(U)``             objective, violation, min_damping, ... of many candidates
-``evaluate(theta)``                    one candidate's `Evaluation` (feasible: strictly stable,
-                                       every constraint met, finite objective)
-``nlp(u, ...)``                        the epigraph NLP's pieces as CasADi expressions of u:
-                                       squared objective rows and constraints g(u) <= 0
-``sigma2(u)``, ``objective_fn(u)``     compiled: the squared objective rows, the objective
-``make_result(theta, ...)``            the common `Result` (exact norms, certification, modes)
-``with_structures(...)``               a copy with other loop structures (e.g. rescaled bounds)
-``with_x0(theta)``, ``replace(...)``   a copy with another start; any other variant
-=====================================  ============================================================
+The solver protocol (all a solver may use of a problem, with what each member is) is typed in
+`hinf_opt.compile.protocol.SolverProblem`; a test reads every solver's use of a problem against
+it.
 """
 
 from __future__ import annotations

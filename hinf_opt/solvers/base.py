@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import interrupts
+from ..compile.protocol import SolverProblem
 from ..io.validation import check_int
 
 __all__ = ["Solver", "Run"]
@@ -75,10 +76,10 @@ class Solver:
         """The `Result`'s message for a run that ended (or was interrupted)."""
         return run.message
 
-    def run(self, problem, run: Run) -> None:
+    def run(self, problem: SolverProblem, run: Run) -> None:
         raise NotImplementedError(f"{type(self).__name__}.run(problem, run)")
 
-    def solve(self, problem, x0=None):
+    def solve(self, problem: SolverProblem, x0=None):
         """Run the solver on ``problem`` (from ``x0`` if given, else the problem's start) and
         return the common `Result`; Ctrl+C ends the run with the best design found so far
         (status "interrupted")."""
