@@ -54,6 +54,14 @@ from .fixed_modes import deflate_modes, pbh_measures
 __all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
 
 ROWS_PER_TERM = 6  # mode rows per (Damping/Stable term, model): the largest values
+# relative accuracy of the norms the oracle computes (ab13dd's TOL: the norm lies within
+# [value, value (1 + 2 NORM_TOL)]): three orders below the 1e-6 the solvers' tests ask of the
+# value, and usually one Hamiltonian eigenvalue problem fewer per norm than 1e-10 when ab13dd
+# starts at the last peak.  Measured over 4 x 25 starts of BFGS: CPU per evaluation -10 % on
+# SMIB, -18 % on 3M9B, evaluations per start and endings as good (1e-8 made SMIB's starts
+# longer: values too coarse near convergence).  A design's reported norms are computed anew
+# at 1e-10 (`hinf_opt.verify`).
+NORM_TOL = 1e-9
 # the objective's local pieces (`Oracle.pieces_at`): at most PIECES_PER_TERM peaks per
 # (term, model), the others at least PIECE_LEVEL of its peak and PIECE_SEPARATION (relative)
 # apart in frequency, each moved to its local maximum by PIECE_STEPS secant steps
@@ -316,9 +324,9 @@ class Oracle:
         out = None
         if self.method == "level_set":
             h = self._hints.get(id(pc))
-            out = level_set_norm(Ad, Bd, Cd, Dc, () if h is None else (h,))
+            out = level_set_norm(Ad, Bd, Cd, Dc, () if h is None else (h,), tol=NORM_TOL)
         if out is None:
-            val, w = exact_norm(Ad, Bd, Cd, Dc, hint=self._hints.get(id(pc)))
+            val, w = exact_norm(Ad, Bd, Cd, Dc, tol=NORM_TOL, hint=self._hints.get(id(pc)))
         else:
             val, w = out[0], out[1]
         if math.isfinite(w):
