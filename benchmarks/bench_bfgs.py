@@ -219,6 +219,8 @@ def power(args):
                        "date": time.strftime("%Y-%m-%d")}
                 if args.bfgs_options != "{}":
                     rec["bfgs_options"] = json.loads(args.bfgs_options)
+                if args.pbil_options != "{}":
+                    rec["pbil_options"] = json.loads(args.pbil_options)
                 for name, solver in (
                         ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
                                          **json.loads(args.bfgs_options))),
@@ -226,7 +228,8 @@ def power(args):
                                                      processes=1)),
                         ("pbil+bfgs", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
                                                      polish_solver="bfgs", progress=False,
-                                                     polish_options={"processes": 1})),
+                                                     polish_options={"processes": 1},
+                                                     **json.loads(args.pbil_options))),
                         ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
                                                       progress=False,
                                                       polish_options={"processes": 1}))):
@@ -348,6 +351,8 @@ def main(argv=None):
                     help="power: which of " + ",".join(METHODS_POWER))
     ap.add_argument("--bfgs-options", default="{}",
                     help='power: BFGS options as JSON, e.g. \'{"continuation": 0.75}\'')
+    ap.add_argument("--pbil-options", default="{}",
+                    help="power: JSON of further PBIL.hybrid options for pbil+bfgs")
     ap.add_argument("--record-part", default="power",
                     help='power: the records\' "part" (power; power_bfgs: BFGS runs that '
                          'replace those of "power"; power_bfgs_cont: BFGS with continuation)')

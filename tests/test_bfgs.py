@@ -350,3 +350,19 @@ def test_log_coordinates_map_and_chain_the_gradient():
     # a problem whose parameters may be negative (static gains in [-b, b]) is left as it is
     sof, prob = _sof_problem(0, 4, 1, 1)
     assert type(_coordinates(prob, oracle(prob), "log")).__name__ == "_Identity"
+
+
+def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
+    """``polish_starts=k``: x0 and the k points `BFGS(starts=k, seed)` starts from join PBIL's
+    candidates in the polish (one history entry each), named in the message and settings."""
+    p = ho.cases.load("smib").problem("thesis")
+    kw = dict(population=8, generations=3, seed=2, polish=2, polish_solver="bfgs",
+              progress=False, polish_options={"processes": 1, "max_iter": 15})
+    plain = ho.PBIL.hybrid(**kw).solve(p)
+    more = ho.PBIL.hybrid(polish_starts=2, **kw).solve(p)
+    assert len(more.extra["polish"]) == len(plain.extra["polish"]) + 3
+    assert "and x0 + 2 starts" in more.message
+    assert more.settings["solver"]["polish_starts"] == 2
+    assert "polish_starts" not in plain.settings["solver"]
+    with pytest.raises(ValueError, match="polish_starts"):
+        ho.PBIL.hybrid(polish_starts=-1)

@@ -119,6 +119,11 @@ class PBIL(Solver):
     log-searched parameters are bounded below by their floor and log-scaled (IPOPT is far better
     conditioned there than on a linear [0, 100] s time constant); the design is reported on the
     original problem.
+
+    ``polish_starts`` > 0 also polishes from the problem's x0 and that many seeded
+    space-filling start points (the designs the polish solver's multistart would start from,
+    in the polish's coordinates): a local multistart with PBIL's candidates as further
+    starts.
     """
 
     bits: int = 22
@@ -140,6 +145,7 @@ class PBIL(Solver):
     polish: int = 0
     polish_options: dict = field(default_factory=dict)
     polish_solver: str = "ipopt"
+    polish_starts: int = 0
     log_search: float | dict | None = None
     polish_in_search_space: bool = True
     progress: bool | None = None
@@ -166,6 +172,8 @@ class PBIL(Solver):
         d["polish_options"] = dict(self.polish_options)
         if self.polish_solver != "ipopt":
             d["polish_solver"] = self.polish_solver
+        if self.polish_starts:
+            d["polish_starts"] = self.polish_starts
         d["log_search"] = (dict(self.log_search) if isinstance(self.log_search, dict)
                            else self.log_search)
         if self.log_search is not None:
@@ -195,6 +203,7 @@ class PBIL(Solver):
         self.restart_patience = check_int("restart_patience", self.restart_patience, 1,
                                           allow_none=True)
         self.polish = check_int("polish", self.polish, 0)
+        self.polish_starts = check_int("polish_starts", self.polish_starts, 0)
         check_choice("polish_solver", self.polish_solver, ("ipopt", "bfgs"))
         if isinstance(self.policy, str):
             check_choice("policy", self.policy, tuple(SELECTION_POLICIES))
@@ -252,7 +261,7 @@ class PBIL(Solver):
                                                     lambda: build("running", state("search")))
         if interrupted:
             return build("interrupted", state("search"))
-        if not (self.polish and pool.items):
+        if not (self.polish and (pool.items or self.polish_starts)):
             return build("budget", None)
 
         # ---- the local polish (IPOPT or BFGS) of the best distinct candidates
@@ -262,12 +271,16 @@ class PBIL(Solver):
         opts = {"processes": None, **self.polish_options}
         local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
         ms = local(starts=0, include_x0=False, seed=self.seed, **opts)
-        starts = to_problem(np.array([u for _, u in pool.items]))
+        starts = to_problem(np.array([u for _, u in pool.items]).reshape(-1, problem.n_params))
         if log_idx.size and self.polish_in_search_space:
             pprob = _log_scaled_copy(problem, log_idx, log_floor)
             starts = pprob.to_unit(problem.from_unit(starts))
         else:
             pprob = problem
+        if self.polish_starts:  # x0 and the points the local multistart would start from
+            spread = local(**{**opts, "starts": self.polish_starts, "include_x0": True,
+                              "seed": self.seed}).start_points(problem)
+            starts = np.vstack([pprob.to_unit(problem.from_unit(spread)), starts])
         inner = None
         if checkpoint is not None:
             def inner(build_polish):
@@ -292,12 +305,13 @@ class PBIL(Solver):
         pe = problem.evaluate(pol.theta)
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
+        what = f"{n_c} candidates" + (f" and x0 + {self.polish_starts} starts"
+                                      if self.polish_starts else "")
         if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
             u_best = problem.to_unit(np.asarray(pol.theta))
-            more = f"; {self.polish_solver.upper()} polish of {n_c} candidates -> " \
-                f"{pe.objective:.6g}"
+            more = f"; {self.polish_solver.upper()} polish of {what} -> {pe.objective:.6g}"
         else:
-            more = f"; {self.polish_solver.upper()} polish of {n_c} candidates did not improve"
+            more = f"; {self.polish_solver.upper()} polish of {what} did not improve"
         if pol.status == "interrupted":
             extra_more.update({k: v for k, v in pol.extra.items()
                                if k in ("stop_reason", "error")})
