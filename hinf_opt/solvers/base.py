@@ -59,6 +59,9 @@ class Solver:
     name = "solver"
     seed = None
 
+    def __post_init__(self):  # a dataclass solver checks its settings when it is made
+        self.check()
+
     def check(self) -> None:
         """Validate the settings (a subclass checks its own, then calls `check_seed`)."""
         self.check_seed()

@@ -46,9 +46,6 @@ class CMAES(Solver):
     refine: int | bool = 0
     name = "cmaes"
 
-    def __post_init__(self):
-        self.check()
-
     def check(self):
         self.evaluations = check_int("evaluations", self.evaluations, 1)
         self.population = check_int("population", self.population, 2, allow_none=True)
@@ -102,9 +99,6 @@ class DifferentialEvolution(Solver):
     strategy: str = "best1bin"
     refine: int | bool = 0
     name = "de"
-
-    def __post_init__(self):
-        self.check()
 
     def check(self):
         self.evaluations = check_int("evaluations", self.evaluations, 1)
