@@ -347,7 +347,7 @@ def test_the_automatic_grid_goes_to_a_copy_and_variants_keep_every_setting():
                    refine=2)
     assert t.grid is None and nb.terms[0] is t  # the user's terms as they were
     term = p.objective_terms[0]
-    assert term is not t and p.constraints.norms[0].terms[0] is term and p.terms == [term]
+    assert term is not t and p.constraints.norms[0].terms[0] is term and p.terms == (term,)
     np.testing.assert_array_equal(term.grid, default_grid(p.plants.values()))
     assert p.with_structures({}).refine == 2 and p.with_objective(p.objective_terms).refine == 2
     q = ho.TuningProblem(tp.plant, tp.loops, tp.channels, tp.grid, stability_margin=1e-3,
@@ -418,6 +418,8 @@ def test_a_problem_is_immutable_and_variants_are_new_problems():
             setattr(p, name, value)
     with pytest.raises(AttributeError, match="immutable"):
         del p.name
+    assert all(isinstance(getattr(p, k), tuple) for k in ("loops", "notes", "objective_terms",
+                                                         "terms"))
     q = p.replace(name="b", constraints=[ho.Stable(1e-2)])
     assert (p.name, q.name) == ("a", "b")
     assert [c.margin for c in p.constraints.stable] == [1e-3]

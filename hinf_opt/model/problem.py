@@ -134,8 +134,8 @@ class Problem:
         self.refine = refine  # grid-refinement rounds every solver applies (hinf_opt.solvers.refine)
         self.name = name
         self.variant = variant
-        self.notes = list(notes)
-        self.loops = self._check_loops(loops)
+        self.notes = tuple(notes)
+        self.loops = tuple(self._check_loops(loops))
         if isinstance(objective, Hinf):
             objective = [objective]
         try:
@@ -169,8 +169,8 @@ class Problem:
             nb if all(copies[id(t)] is t for t in nb.terms) else
             replace(nb, terms=tuple(copies[id(t)] for t in nb.terms))
             for nb in self.constraints.norms]
-        self.objective_terms = objective
-        self.terms = list({id(t): t for t in copies.values()}.values())
+        self.objective_terms = tuple(objective)
+        self.terms = tuple({id(t): t for t in copies.values()}.values())
         self._check_terms()
         self.space = ParameterSpace(self.loops, x0)
         if self.space.n == 0:
