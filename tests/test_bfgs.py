@@ -178,6 +178,16 @@ def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
     assert main(["tune", "smib", "--solver", "bfgs", "--population", "8", "--out",
                  str(tmp_path / "x.json")]) == 2
     assert "not used by --solver bfgs" in capsys.readouterr().err
+    out3 = tmp_path / "pb3.json"
+    assert main(["tune", "smib", "--solver", "pbil+bfgs", "--population", "8",
+                 "--generations", "3", "--polish", "1", "--polish-starts", "1",
+                 "--processes", "1", "--out", str(out3), "--quiet"]) == 0
+    capsys.readouterr()
+    r3 = ho.Result.load(out3)
+    assert "and x0 + 1 starts" in r3.message and len(r3.extra["polish"]) == 3
+    assert main(["tune", "smib", "--solver", "pbil", "--polish-starts", "2", "--out",
+                 str(tmp_path / "y.json")]) == 2
+    assert "--polish-starts: not used by --solver pbil" in capsys.readouterr().err
 
 
 def test_bench_runs_bfgs_within_its_budget():

@@ -28,7 +28,7 @@ from ..solvers.registry import LOCAL, NAMES as SOLVERS, POLISHED, RESUMABLE
 
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
 SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
-            "generations", "evaluations", "polish", "processes", "refine")
+            "generations", "evaluations", "polish", "polish_starts", "processes", "refine")
 DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0, "refine": 0}
 # settings that only some solvers use: giving them to another solver is an error
 ONLY_FOR = {"starts": LOCAL,
@@ -36,6 +36,7 @@ ONLY_FOR = {"starts": LOCAL,
             "generations": POLISHED + ("cmaes", "de"),
             "evaluations": ("cmaes", "de"),
             "polish": ("ipopt",) + POLISHED,
+            "polish_starts": ("pbil+ipopt", "pbil+bfgs"),
             "refine": tuple(n for n in SOLVERS if n != "bfgs")}  # the exact norm: no grid
 
 
@@ -94,6 +95,9 @@ def add_tune_parser(sub):
     s.add_argument("--polish", type=_int_arg(0), default=None,
                    help="local polish of the best N candidates (pbil+ipopt and pbil+bfgs: "
                         "default 3)")
+    s.add_argument("--polish-starts", type=_int_arg(0), default=None, metavar="N",
+                   help="pbil+ipopt and pbil+bfgs: also polish from x0 and the N start points "
+                        "--solver ipopt/bfgs --starts N would use (default 0)")
     s.add_argument("--processes", type=_int_arg(1), default=None, help="multistart worker processes (ipopt, bfgs and the polish)")
     s.add_argument("--refine", type=_int_arg(0), nargs="?", const=3, default=None,
                    metavar="ROUNDS",
@@ -243,6 +247,8 @@ def build_solver(run: dict, case, quiet: bool):
             kw["log_search"] = 1e-3
         if run["solver"] == "pbil+bfgs":
             kw["polish_solver"] = "bfgs"
+        if run.get("polish_starts"):
+            kw["polish_starts"] = run["polish_starts"]
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
                     progress=progress, polish_options={"processes": run["processes"]},
                     refine=refine, **kw)
