@@ -187,3 +187,65 @@ def test_the_certification_tolerance_edge(gap, status):
     row = rep["certification"]["terms"][0]
     assert (row["exact"] - row["sampled"]) / row["sampled"] == pytest.approx(gap, rel=1e-6)
     assert row["status"] == status and rep["certified"] == (status == "ok")
+
+
+class _Channel:
+    def __init__(self, A, B, C, D):
+        self.A, self.B, self.C, self.D = A, B, C, D
+
+
+class _OneChannel:  # what `_channel_norm` reads of a closed loop
+    def __init__(self, A, B, C, D):
+        self._ch = _Channel(A, B, C, D)
+
+    def channel(self, io):
+        return self._ch
+
+
+class _Term:
+    inputs, outputs = ["w1", "w2"], ["z1", "z2"]
+
+
+def _axis_mode_next_to_a_slow_one(c, eps, *, hidden=True, seed=0):
+    """A mode at s = 0 (an angle reference) coupled by ``c`` to a stable one at -eps: a
+    nearly defective pair, the zero mode unobservable and uncontrollable (unless not
+    ``hidden``), with stable modes besides, in random orthogonal coordinates."""
+    rng = np.random.default_rng(seed)
+    n = 8
+    A = np.diag(np.r_[0.0, -eps, -np.linspace(1, 50, n - 2)])
+    A[0, 1] = c
+    A[2:, 2:] += np.triu(rng.normal(size=(n - 2, n - 2)), 1)
+    B = rng.normal(size=(n, 2))
+    C = rng.normal(size=(2, n))
+    if hidden:
+        B[0], C[:, 0] = 0.0, 0.0
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    return (Q @ A @ Q.T, Q @ B, C @ Q.T, np.zeros((2, 2))), (A, B, C)
+
+
+@pytest.mark.parametrize("c, eps", [(200.0, 0.0076), (100.0, 0.002)])
+def test_a_hidden_axis_mode_next_to_a_slow_mode_is_split_off(c, eps):
+    """A fixed mode on the axis that the channel does not see, but whose close stable
+    neighbour makes the whole-channel PBH test cluster the two (as a four-machine system's
+    angle reference and a slow mode did, reporting a feasible design's norm infinite): the
+    exact norm is the norm without it, as python-control finds on the system without that
+    state (to 1e-5 relative: the pair's eigenvector condition number, c / eps = 3e4 to 5e4,
+    times rounding).  A visible axis mode stays infinite."""
+    from hinf_opt.compile.fixed_modes import split_hidden
+    from hinf_opt.verify.reporting import _axis_tol, _channel_norm
+
+    (A, B, C, D), (A0, B0, C0) = _axis_mode_next_to_a_slow_one(c, eps)
+    lam = np.linalg.eigvals(A)
+    on = lam.real >= -_axis_tol(A, lam)
+    assert on.sum() == 1
+    Ah = split_hidden(A, B, C, 1e-6)[0]  # the whole-channel test alone does not hide it
+    lh = np.linalg.eigvals(Ah)
+    assert np.any(lh.real >= -_axis_tol(Ah, lh))
+    value, w = _channel_norm(_OneChannel(A, B, C, D), _Term, excluded=[lam[on][0]])
+    ref = control.norm(control.ss(A0[1:, 1:], B0[1:], C0[:, 1:], D), "inf")
+    assert value == pytest.approx(ref, rel=1e-5)
+    (A, B, C, D), _ = _axis_mode_next_to_a_slow_one(c, eps, hidden=False)
+    lam = np.linalg.eigvals(A)
+    on = lam.real >= -_axis_tol(A, lam)
+    assert _channel_norm(_OneChannel(A, B, C, D), _Term,
+                         excluded=list(lam[on]))[0] == float("inf")
