@@ -440,7 +440,15 @@ class Oracle:
                 if key is not None:
                     known.append((complex(cand[i]), kd))
         if "visible" in kinds:
-            return None, None, None
+            # the whole-channel test may cluster an axis mode with a close stable neighbour:
+            # the candidates split off exactly decide (`structural_modes.hidden_apart`)
+            from .structural_modes import hidden_apart
+
+            apart = hidden_apart(A, B, C, np.zeros((C.shape[0], B.shape[1])),
+                                 lam.real >= -tol, 1e-6)
+            if apart is None:
+                return None, None, None
+            return apart[1]
         unobs = [complex(mu) for mu, kd in zip(cand, kinds) if kd == "unobs"]
         unctrl = [complex(mu) for mu, kd in zip(cand, kinds) if kd == "unctrl"]
         A, B, C = deflate_modes(A, B, C, unobs, left=False)

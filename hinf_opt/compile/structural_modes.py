@@ -525,6 +525,60 @@ def split_off_selected(A, B, C, D, lam, h):
     return (T22, Bz[k:], C2, D), (T11, B1, Cz[:, :k])
 
 
+def hidden_apart(A, B, C, D, on, tol: float = 1e-6):
+    """Whether every eigenvalue ``on`` (a boolean array over A's eigenvalues, numpy's order) is
+    hidden in (A, B, C) when it is split off exactly (`split_off_selected`, on the balanced
+    system): per mode ``"unobs"`` or ``"unctrl"`` (its right eigenvector unobservable, or its
+    left one uncontrollable, at ``tol``, with C's rows and B's columns normalised as
+    `fixed_modes.unit_rows` does), and the rest ``(A2, B2, C2)``; None when one of them is
+    seen or they cannot be split off.  The whole-system PBH test (`fixed_modes.pbh_clusters`)
+    clusters a mode with a close, nearly defective neighbour (a power system's angle
+    reference at 0 and a slow mode at -0.008, coupled by 200) and then sees neither hidden;
+    apart, the hidden one is."""
+    from .fixed_modes import balance
+
+    Ab, Bb, Cb = balance(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
+    lam = np.linalg.eigvals(A)
+    lamb = np.linalg.eigvals(Ab)
+    want = lam[np.asarray(on, bool)]
+    if want.size == 0:
+        return [], (Ab, Bb, Cb)
+    # the same eigenvalues in the balanced system's order (a diagonal similarity)
+    pick = np.zeros(lamb.size, bool)
+    for mu in want:
+        d = np.abs(lamb - mu) + np.where(pick, np.inf, 0.0)
+        pick[int(np.argmin(d))] = True
+    (A2, B2, C2, _), part = split_off_selected(Ab, Bb, Cb, D, lamb, pick)
+    if part is None:
+        return None
+    A1, B1, C1 = part
+    Cn1 = _scaled_as_unit_rows(Cb, C1)
+    Bn1 = _scaled_as_unit_rows(Bb.T, B1.T).T
+    mu, vl, vr = scipy.linalg.eig(A1, left=True, right=True)
+    kinds = []
+    for i in range(mu.size):
+        u = vr[:, i] / max(np.linalg.norm(vr[:, i]), 1e-300)
+        w = vl[:, i] / max(np.linalg.norm(vl[:, i]), 1e-300)
+        obs = float(np.linalg.norm(Cn1 @ u)) if Cn1.size else 0.0
+        ctr = float(np.linalg.norm(np.conj(w) @ Bn1)) if Bn1.size else 0.0
+        if obs <= tol:
+            kinds.append("unobs")
+        elif ctr <= tol:
+            kinds.append("unctrl")
+        else:
+            return None
+    return kinds, (A2, B2, C2)
+
+
+def _scaled_as_unit_rows(M, M1):
+    """``M1`` (rows matching M's) scaled as `fixed_modes.unit_rows` scales M: each row by the
+    inverse of M's row norm, then all by the inverse 2-norm of M so scaled."""
+    r = np.linalg.norm(M, axis=1)
+    inv = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
+    s = np.linalg.norm(M * inv[:, None], 2) if M.size else 1.0
+    return (M1 * inv[:, None]) / (s if s > 0 else 1.0)
+
+
 def part_size(part) -> float:
     """The largest singular value of the split-off part's response on the imaginary axis
     (sampled at 0 and around its eigenvalues: a few modes, one peak each)."""

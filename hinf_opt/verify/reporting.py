@@ -113,7 +113,7 @@ def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
     decomposition, exact): the other modes split_hidden finds hidden are stable and may be
     only nearly hidden (on the four-machine example a washout mode with PBH measure 1e-8 of
     ||C|| is 2e-6 of the channel's norm at its peak), so they stay in."""
-    from ..compile.structural_modes import split_off_selected
+    from ..compile.structural_modes import hidden_apart, split_off_selected
 
     ch = cl.channel((term.inputs, term.outputs))
     A, B, C, D = ch.A, ch.B, ch.C, ch.D
@@ -132,10 +132,10 @@ def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
                     # seen by the PBH test of the whole channel; where it cannot tell an
                     # axis mode from a close neighbour (a nearly defective pair is one cluster
                     # there), the test on the axis modes split off exactly decides
-                    split = _split_if_hidden(A, B, C, D, on, tol)
-                    if split is None:
+                    apart = hidden_apart(A, B, C, D, on, tol)
+                    if apart is None:
                         return math.inf, None  # an excluded fixed mode the channel sees
-                    A, B, C = split
+                    A, B, C = apart[1]
                     Ah = None
             if Ah is not None:
                 (A2, B2, C2, _), part = split_off_selected(A, B, C, D, lam, on)
@@ -146,48 +146,6 @@ def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
     except UnstableClosedLoopError:
         return math.inf, None
     return float(r.value), float(r.peak_frequency)
-
-
-def _split_if_hidden(A, B, C, D, on, tol):
-    """The channel without the modes ``on`` (split off exactly by the ordered Schur form, on
-    the balanced channel) when each of them is hidden there: its right eigenvector unobservable
-    or its left one uncontrollable at ``tol`` (the PBH measures of `fixed_modes.pbh_clusters`,
-    with the channel's output rows and input columns normalised as `fixed_modes.unit_rows`
-    does, but on the decoupled part alone, so that a close stable neighbour does not blur
-    them); else None."""
-    import scipy.linalg
-
-    from ..compile.structural_modes import split_off_selected
-
-    Ab, Bb, Cb = balance(A, B, C)
-    lam = np.linalg.eigvals(Ab)
-    onb = lam.real >= -_axis_tol(Ab, lam)
-    if int(onb.sum()) != int(np.sum(on)):
-        return None
-    (A2, B2, C2, _), part = split_off_selected(Ab, Bb, Cb, D, lam, onb)
-    if part is None:
-        return None
-    A1, B1, C1 = part
-    Cn1 = _rows_as_unit_rows(Cb, C1)        # the part's output rows, scaled as C's
-    Bn1 = _rows_as_unit_rows(Bb.T, B1.T).T  # its input columns, scaled as B's
-    mu, vl, vr = scipy.linalg.eig(A1, left=True, right=True)
-    for i in range(mu.size):
-        u = vr[:, i] / max(np.linalg.norm(vr[:, i]), 1e-300)
-        w = vl[:, i] / max(np.linalg.norm(vl[:, i]), 1e-300)
-        obs = float(np.linalg.norm(Cn1 @ u)) if Cn1.size else 0.0
-        ctr = float(np.linalg.norm(np.conj(w) @ Bn1)) if Bn1.size else 0.0
-        if min(obs, ctr) > tol:
-            return None
-    return A2, B2, C2
-
-
-def _rows_as_unit_rows(M, M1):
-    """``M1`` (rows matching M's) scaled as `fixed_modes.unit_rows` scales M: each row by
-    the inverse of M's row norm, then all by the inverse 2-norm of M so scaled."""
-    r = np.linalg.norm(M, axis=1)
-    inv = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
-    s = np.linalg.norm(M * inv[:, None], 2) if M.size else 1.0
-    return (M1 * inv[:, None]) / (s if s > 0 else 1.0)
 
 
 def _dc_value(problem, model, term, controllers):
