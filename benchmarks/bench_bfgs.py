@@ -226,10 +226,12 @@ def power(args):
                                          **json.loads(args.bfgs_options))),
                         ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
                                                      processes=1)),
-                        ("pbil+bfgs", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
-                                                     polish_solver="bfgs", progress=False,
-                                                     polish_options={"processes": 1},
-                                                     **json.loads(args.pbil_options))),
+                        ("pbil+bfgs", ho.PBIL.hybrid(**{
+                            "population": 30, "generations": 60, "seed": seed,
+                            "polish_solver": "bfgs", "progress": False,
+                            **json.loads(args.pbil_options),
+                            "polish_options": {"processes": 1, **json.loads(
+                                args.pbil_options).get("polish_options", {})}})),
                         ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
                                                       progress=False,
                                                       polish_options={"processes": 1}))):

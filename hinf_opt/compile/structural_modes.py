@@ -532,9 +532,9 @@ def hidden_apart(A, B, C, D, on, tol: float = 1e-6):
     left one uncontrollable, at ``tol``, with C's rows and B's columns normalised as
     `fixed_modes.unit_rows` does), and the rest ``(A2, B2, C2)``; None when one of them is
     seen or they cannot be split off.  The whole-system PBH test (`fixed_modes.pbh_clusters`)
-    clusters a mode with a close, nearly defective neighbour (a power system's angle
-    reference at 0 and a slow mode at -0.008, coupled by 200) and then sees neither hidden;
-    apart, the hidden one is."""
+    clusters a mode with a close, nearly defective neighbour (a four-machine system's angle
+    reference at 0 and a slow mode at -0.0076) and then sees neither hidden; apart, the
+    hidden one is."""
     from .fixed_modes import balance
 
     Ab, Bb, Cb = balance(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
