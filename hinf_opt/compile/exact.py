@@ -57,9 +57,9 @@ ROWS_PER_TERM = 6  # mode rows per (Damping/Stable term, model): the largest val
 # relative accuracy of the norms the oracle computes (ab13dd's TOL: the norm lies within
 # [value, value (1 + 2 NORM_TOL)]): three orders below the 1e-6 the solvers' tests ask of the
 # value, and usually one Hamiltonian eigenvalue problem fewer per norm than 1e-10 when ab13dd
-# starts at the last peak.  Measured over 4 x 25 starts of BFGS: CPU per evaluation -10 % on
-# SMIB, -18 % on 3M9B, evaluations per start and endings as good (1e-8 made SMIB's starts
-# longer: values too coarse near convergence).  A design's reported norms are computed anew
+# starts at the last peak.  Measured over 4 x 25 starts of BFGS (benchmarks/bench_norm_tol.py):
+# CPU per evaluation 5-18 % less on SMIB and 3M9B, evaluations per start and endings as good
+# (1e-8 made SMIB's starts longer: values too coarse near convergence).  A design's reported norms are computed anew
 # at 1e-10 (`hinf_opt.verify`).
 NORM_TOL = 1e-9
 # the objective's local pieces (`Oracle.pieces_at`): at most PIECES_PER_TERM peaks per
