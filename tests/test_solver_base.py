@@ -88,5 +88,13 @@ def test_a_start_of_the_caller_leaves_the_problem_as_it_was():
 
 
 def test_every_solver_is_a_solver():
+    """Each shipped solver is a `Solver` whose `check` (run when it is made) validates its
+    settings, the seed among them."""
     for cls in (ho.IpoptMultistart, ho.BFGS, ho.PBIL, ho.CMAES, ho.DifferentialEvolution):
         assert issubclass(cls, Solver), cls
+        s = cls()
+        s.seed = -1
+        with pytest.raises(ValueError, match="seed"):
+            s.check()
+        with pytest.raises(ValueError, match="seed"):
+            cls(seed=-1)

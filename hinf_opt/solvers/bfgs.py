@@ -136,7 +136,7 @@ class BFGS(Multistart):
     kind = "bfgs"
     converged_statuses = ("converged",)
 
-    def __post_init__(self):
+    def check(self):  # (run when the solver is made: `Solver.__post_init__`)
         self._check_common()
         self.max_iter = check_int("max_iter", self.max_iter, 1)
         if self.max_evaluations is not None:

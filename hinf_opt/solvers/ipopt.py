@@ -130,7 +130,7 @@ class IpoptMultistart(Multistart):
                 "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options),
                 "refine": self.refine}
 
-    def __post_init__(self):
+    def check(self):  # (run when the solver is made: `Solver.__post_init__`)
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
         self.processes = check_int("processes", self.processes, 1, allow_none=True)
         self.max_iter = check_int("max_iter", self.max_iter, 1)

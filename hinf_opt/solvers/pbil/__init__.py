@@ -180,7 +180,7 @@ class PBIL(Solver):
             d["polish_in_search_space"] = self.polish_in_search_space
         return d
 
-    def __post_init__(self):
+    def check(self):  # (run when the solver is made: `Solver.__post_init__`)
         self._validate()
 
     def _validate(self):
