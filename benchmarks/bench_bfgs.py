@@ -209,6 +209,7 @@ def power(args):
     import hinf_opt as ho
 
     print(load())
+    pbil_options = json.loads(args.pbil_options)
     for machines in [int(x) for x in args.machines.split(",")]:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             for zeta in [float(z) for z in args.floors.split(",")]:
@@ -219,8 +220,8 @@ def power(args):
                        "date": time.strftime("%Y-%m-%d")}
                 if args.bfgs_options != "{}":
                     rec["bfgs_options"] = json.loads(args.bfgs_options)
-                if args.pbil_options != "{}":
-                    rec["pbil_options"] = json.loads(args.pbil_options)
+                if pbil_options:
+                    rec["pbil_options"] = pbil_options
                 for name, solver in (
                         ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
                                          **json.loads(args.bfgs_options))),
@@ -228,10 +229,9 @@ def power(args):
                                                      processes=1)),
                         ("pbil+bfgs", ho.PBIL.hybrid(**{
                             "population": 30, "generations": 60, "seed": seed,
-                            "polish_solver": "bfgs", "progress": False,
-                            **json.loads(args.pbil_options),
-                            "polish_options": {"processes": 1, **json.loads(
-                                args.pbil_options).get("polish_options", {})}})),
+                            "polish_solver": "bfgs", "progress": False, **pbil_options,
+                            "polish_options": {"processes": 1,
+                                               **pbil_options.get("polish_options", {})}})),
                         ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
                                                       progress=False,
                                                       polish_options={"processes": 1}))):

@@ -243,7 +243,7 @@ def test_a_hidden_axis_mode_next_to_a_slow_mode_is_split_off(c, eps):
     assert np.any(lh.real >= -_axis_tol(Ah, lh))
     from hinf_opt.compile.structural_modes import hidden_apart
 
-    kinds, rest = hidden_apart(A, B, C, D, on)  # what the exact oracle uses, too
+    kinds, rest = hidden_apart(A, B, C, D, lam, on)  # what the exact oracle uses, too
     assert kinds == ["unobs"] and rest[0].shape == (7, 7)
     value, w = _channel_norm(_OneChannel(A, B, C, D), _Term, excluded=[lam[on][0]])
     ref = control.norm(control.ss(A0[1:, 1:], B0[1:], C0[:, 1:], D), "inf")
@@ -253,4 +253,4 @@ def test_a_hidden_axis_mode_next_to_a_slow_mode_is_split_off(c, eps):
     on = lam.real >= -_axis_tol(A, lam)
     assert _channel_norm(_OneChannel(A, B, C, D), _Term,
                          excluded=list(lam[on]))[0] == float("inf")
-    assert hidden_apart(A, B, C, D, on) is None
+    assert hidden_apart(A, B, C, D, lam, on) is None

@@ -444,7 +444,7 @@ class Oracle:
             # the candidates split off exactly decide (`structural_modes.hidden_apart`)
             from .structural_modes import hidden_apart
 
-            apart = hidden_apart(A, B, C, np.zeros((C.shape[0], B.shape[1])),
+            apart = hidden_apart(A, B, C, np.zeros((C.shape[0], B.shape[1])), lam,
                                  lam.real >= -tol, 1e-6)
             if apart is None:
                 return None, None, None

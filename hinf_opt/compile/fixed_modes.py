@@ -104,15 +104,18 @@ def balance(A, B, C):
     return A * (1.0 / sc)[:, None] * sc[None, :], B / sc[:, None], C * sc[None, :]
 
 
-def unit_rows(M):
+def unit_rows(M, like=None):
     """Each row scaled to unit length (a zero row stays zero), then the whole to unit 2-norm:
-    the measurements' (or, for B^T, the controls') units and their number drop out."""
+    the measurements' (or, for B^T, the controls') units and their number drop out.  With
+    ``like`` (a matrix with M's rows), M is scaled as ``like`` would be."""
     M = np.asarray(M, float)
     if M.size == 0:
         return M
-    r = np.linalg.norm(M, axis=1)
-    M = M / np.where(r > 0, r, 1.0)[:, None]
-    s = np.linalg.norm(M, 2)
+    ref = M if like is None else np.asarray(like, float)
+    r = np.linalg.norm(ref, axis=1)
+    d = np.where(r > 0, r, 1.0)[:, None]
+    M = M / d
+    s = np.linalg.norm(M if like is None else ref / d, 2)
     return M / s if s > 0 else M
 
 

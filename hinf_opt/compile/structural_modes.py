@@ -525,8 +525,9 @@ def split_off_selected(A, B, C, D, lam, h):
     return (T22, Bz[k:], C2, D), (T11, B1, Cz[:, :k])
 
 
-def hidden_apart(A, B, C, D, on, tol: float = 1e-6):
-    """Whether every eigenvalue ``on`` (a boolean array over A's eigenvalues, numpy's order) is
+def hidden_apart(A, B, C, D, lam, on, tol: float = 1e-6):
+    """Whether every eigenvalue ``lam[on]`` (``lam``: A's eigenvalues, ``on`` a boolean array
+    over them) is
     hidden in (A, B, C) when it is split off exactly (`split_off_selected`, on the balanced
     system): per mode ``"unobs"`` or ``"unctrl"`` (its right eigenvector unobservable, or its
     left one uncontrollable, at ``tol``, with C's rows and B's columns normalised as
@@ -535,12 +536,11 @@ def hidden_apart(A, B, C, D, on, tol: float = 1e-6):
     clusters a mode with a close, nearly defective neighbour (a four-machine system's angle
     reference at 0 and a slow mode at -0.0076) and then sees neither hidden; apart, the
     hidden one is."""
-    from .fixed_modes import balance
+    from .fixed_modes import balance, unit_rows
 
     Ab, Bb, Cb = balance(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
-    lam = np.linalg.eigvals(A)
     lamb = np.linalg.eigvals(Ab)
-    want = lam[np.asarray(on, bool)]
+    want = np.asarray(lam)[np.asarray(on, bool)]
     if want.size == 0:
         return [], (Ab, Bb, Cb)
     # the same eigenvalues in the balanced system's order (a diagonal similarity)
@@ -552,8 +552,8 @@ def hidden_apart(A, B, C, D, on, tol: float = 1e-6):
     if part is None:
         return None
     A1, B1, C1 = part
-    Cn1 = _scaled_as_unit_rows(Cb, C1)
-    Bn1 = _scaled_as_unit_rows(Bb.T, B1.T).T
+    Cn1 = unit_rows(C1, like=Cb)          # the part's output rows, scaled as C's
+    Bn1 = unit_rows(B1.T, like=Bb.T).T    # its input columns, scaled as B's
     mu, vl, vr = scipy.linalg.eig(A1, left=True, right=True)
     kinds = []
     for i in range(mu.size):
@@ -568,15 +568,6 @@ def hidden_apart(A, B, C, D, on, tol: float = 1e-6):
         else:
             return None
     return kinds, (A2, B2, C2)
-
-
-def _scaled_as_unit_rows(M, M1):
-    """``M1`` (rows matching M's) scaled as `fixed_modes.unit_rows` scales M: each row by the
-    inverse of M's row norm, then all by the inverse 2-norm of M so scaled."""
-    r = np.linalg.norm(M, axis=1)
-    inv = np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
-    s = np.linalg.norm(M * inv[:, None], 2) if M.size else 1.0
-    return (M1 * inv[:, None]) / (s if s > 0 else 1.0)
 
 
 def part_size(part) -> float:

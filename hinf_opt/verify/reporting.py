@@ -132,7 +132,7 @@ def _channel_norm(cl, term, band=None, tol=1e-6, excluded=()):
                     # seen by the PBH test of the whole channel; where it cannot tell an
                     # axis mode from a close neighbour (a nearly defective pair is one cluster
                     # there), the test on the axis modes split off exactly decides
-                    apart = hidden_apart(A, B, C, D, on, tol)
+                    apart = hidden_apart(A, B, C, D, lam, on, tol)
                     if apart is None:
                         return math.inf, None  # an excluded fixed mode the channel sees
                     A, B, C = apart[1]

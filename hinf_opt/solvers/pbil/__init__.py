@@ -267,6 +267,7 @@ class PBIL(Solver):
         # ---- the local polish (IPOPT or BFGS) of the best distinct candidates
         from ..bfgs import BFGS
         from ..ipopt import IpoptMultistart, WorkerDiedError
+        from ..multistart import start_points
 
         opts = {"processes": None, **self.polish_options}
         local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
@@ -278,8 +279,7 @@ class PBIL(Solver):
         else:
             pprob = problem
         if self.polish_starts:  # x0 and the points the local multistart would start from
-            spread = local(**{**opts, "starts": self.polish_starts, "include_x0": True,
-                              "seed": self.seed}).start_points(problem)
+            spread = start_points(problem, self.polish_starts, self.seed, ms.sampler, True)
             starts = np.vstack([pprob.to_unit(problem.from_unit(spread)), starts])
         inner = None
         if checkpoint is not None:
