@@ -22,7 +22,10 @@ Reported per size: the share of instances where each method is within 1 % of the
 method found, and the median wall seconds (one process) of each method's whole run.
 
 ``power``: `families.power_system_problem` (PSS on every machine, band damping) at each floor,
-``bfgs`` and ``ipopt`` (same starts) and ``pbil+bfgs`` / ``pbil+ipopt`` (PBIL.hybrid, 30 x 60).
+``bfgs`` and ``ipopt`` (same starts) and ``pbil+bfgs`` / ``pbil+ipopt`` (PBIL.hybrid, 30 x 60,
+the polish from PBIL's 3 candidates and from x0 + ``--starts`` points, as the hybrid's default
+does with the local solver's default count; records before 2026-12-25 without
+``polish_starts`` in their ``pbil_options`` polished the candidates only).
 
 Results are appended as JSON lines to ``--out`` (default benchmarks/results/bfgs_<part>.jsonl)
 and summarised on stdout; ``--summary-only`` re-prints a summary from that file.
@@ -220,20 +223,22 @@ def power(args):
                        "date": time.strftime("%Y-%m-%d")}
                 if args.bfgs_options != "{}":
                     rec["bfgs_options"] = json.loads(args.bfgs_options)
-                if pbil_options:
-                    rec["pbil_options"] = pbil_options
+                rec["pbil_options"] = {"polish_starts": args.starts, **pbil_options}
                 for name, solver in (
                         ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
                                          **json.loads(args.bfgs_options))),
                         ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
                                                      processes=1)),
+                        # the hybrids' default rule at this run's start count: the polish
+                        # also starts from x0 and the --starts points of the local solver
                         ("pbil+bfgs", ho.PBIL.hybrid(**{
                             "population": 30, "generations": 60, "seed": seed,
-                            "polish_solver": "bfgs", "progress": False, **pbil_options,
+                            "polish_solver": "bfgs", "progress": False,
+                            "polish_starts": args.starts, **pbil_options,
                             "polish_options": {"processes": 1,
                                                **pbil_options.get("polish_options", {})}})),
                         ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
-                                                      progress=False,
+                                                      progress=False, polish_starts=args.starts,
                                                       polish_options={"processes": 1}))):
                     if name not in args.methods.split(","):
                         continue
@@ -354,7 +359,8 @@ def main(argv=None):
     ap.add_argument("--bfgs-options", default="{}",
                     help='power: BFGS options as JSON, e.g. \'{"continuation": 0.75}\'')
     ap.add_argument("--pbil-options", default="{}",
-                    help="power: JSON of further PBIL.hybrid options for pbil+bfgs")
+                    help="power: JSON of further PBIL.hybrid options for pbil+bfgs "
+                         '(e.g. \'{"polish_starts": 0}\': the candidates only)')
     ap.add_argument("--record-part", default="power",
                     help='power: the records\' "part" (power; power_bfgs: BFGS runs that '
                          'replace those of "power"; power_bfgs_cont: BFGS with continuation)')

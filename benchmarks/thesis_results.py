@@ -72,7 +72,8 @@ def main(argv=None):
     rec("wscc_0.202_thesis_pbil", seeds=len(objs), at_or_below_1_5253=int(sum(
         o <= 1.5253 for o in objs)), best=min(objs), median=float(np.median(objs)),
         worst=max(objs))
-    hy = [ho.PBIL.hybrid(population=30, generations=100, seed=s, progress=False).solve(p)
+    hy = [ho.PBIL.hybrid(population=30, generations=100, seed=s, progress=False,
+                         polish_starts=0).solve(p)
           for s in seeds]
     rec("wscc_0.202_pbil_hybrid", seeds=len(hy),
         within_1pct_of_1_0525=int(sum(r.objective <= WSCC_BEST * 1.01 for r in hy)),

@@ -44,8 +44,10 @@ def build(seed: int = 1, grid_points: int = 200) -> ho.Problem:
 def solve(prob: ho.Problem, *, quick: bool = False, seed: int = 1):
     # refine=2: the exact peaks join the grid until the sampled objective is the true norm
     sqp = ho.IpoptMultistart(starts=4 if quick else 16, seed=seed, refine=2).solve(prob)
+    # polish_starts=0: the polish starts from PBIL's candidates only (the local multistart is
+    # `sqp` beside it; by default the hybrid would also polish from that multistart's starts)
     ga = ho.PBIL.hybrid(population=20 if quick else 30, generations=25 if quick else 60,
-                        seed=seed, progress=False, refine=2).solve(prob)
+                        seed=seed, progress=False, refine=2, polish_starts=0).solve(prob)
     return sqp, ga
 
 

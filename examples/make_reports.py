@@ -39,7 +39,8 @@ def main(argv=None) -> int:
         runs = {}
         for label, solver in (("ipopt", ho.IpoptMultistart(starts=24, seed=1, refine=3)),
                               ("pbil.hybrid", ho.PBIL.hybrid(seed=1, refine=3,
-                                                             progress=False))):
+                                                             progress=False,
+                                                             polish_starts=0))):
             r = solver.solve(prob)
             r.save(out / f"{label}.json")
             runs[f"ours: {label}"] = r

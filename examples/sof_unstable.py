@@ -34,7 +34,8 @@ def main(argv=None) -> int:
     prob = build(args.seed)
     print(prob.describe())
     sqp = ho.IpoptMultistart(starts=8, seed=1).solve(prob)
-    ga = ho.PBIL.hybrid(population=30, generations=40, seed=1, progress=False).solve(prob)
+    ga = ho.PBIL.hybrid(population=30, generations=40, seed=1, progress=False,
+                        polish_starts=0).solve(prob)  # candidates only: beside the multistart
     print(ho.compare([sqp, ga]))
     for r in (sqp, ga):
         print(r.summary())

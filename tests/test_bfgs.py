@@ -368,7 +368,7 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     p = ho.cases.load("smib").problem("thesis")
     kw = dict(population=8, generations=3, seed=2, polish=2, polish_solver="bfgs",
               progress=False, polish_options={"processes": 1, "max_iter": 15})
-    plain = ho.PBIL.hybrid(**kw).solve(p)
+    plain = ho.PBIL.hybrid(polish_starts=0, **kw).solve(p)
     more = ho.PBIL.hybrid(polish_starts=2, **kw).solve(p)
     assert len(more.extra["polish"]) == len(plain.extra["polish"]) + 3
     assert "and x0 + 2 starts" in more.message
@@ -376,3 +376,11 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     assert "polish_starts" not in plain.settings["solver"]
     with pytest.raises(ValueError, match="polish_starts"):
         ho.PBIL.hybrid(polish_starts=-1)
+    # by default the polish also starts where the polish solver alone would (x0 and its default
+    # number of starts); without a polish there is nothing to start
+    assert ho.PBIL.hybrid(polish_solver="bfgs").polish_starts == ho.BFGS().starts
+    assert ho.PBIL.hybrid().polish_starts == ho.IpoptMultistart().starts
+    assert ho.PBIL.hybrid(polish=0).polish_starts == 0 and ho.PBIL().polish_starts == 0
+    default = ho.PBIL.hybrid(**{**kw, "polish": 1}).solve(p)
+    assert len(default.extra["polish"]) == 1 + 1 + ho.BFGS().starts
+    assert default.settings["solver"]["polish_starts"] == ho.BFGS().starts

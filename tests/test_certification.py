@@ -56,7 +56,7 @@ def test_smib_dc_gaming_design_is_not_certified():
 @pytest.mark.slow  # quick tier under 2 minutes: moved to the slow tier
 def test_refinement_leaves_the_dc_gaming_basin():
     p = ho.cases.load("smib").problem("thesis")
-    r = ho.PBIL.hybrid(seed=0, progress=False, refine=3).solve(p)
+    r = ho.PBIL.hybrid(seed=0, progress=False, refine=3, polish_starts=0).solve(p)
     log = r.extra["refinement"]
     assert log[0]["objective"] == pytest.approx(1.1225, abs=2e-3) and not log[0]["certified"]
     ref, _ = smib_closed_loop_norm(r.theta)

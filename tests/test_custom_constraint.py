@@ -67,7 +67,7 @@ def test_a_new_constraint_kind_is_met_by_every_solver_and_reported_when_not():
     for solver in (ho.BFGS(starts=2, seed=0),
                    ho.IpoptMultistart(starts=2, seed=0, processes=1),
                    ho.PBIL.hybrid(population=20, generations=15, seed=0, progress=False,
-                                  polish_options={"processes": 1})):
+                                  polish_starts=2, polish_options={"processes": 1})):
         r = solver.solve(prob)
         assert r.feasible, (type(solver).__name__, r.unmet)
         assert float(np.max(np.abs(r.theta))) <= kmax * (1 + 1e-6)

@@ -62,7 +62,8 @@ def test_four_machine_example_checked_with_python_control():
 
     prob = four_machine.build(grid_points=150)
     sqp = ho.IpoptMultistart(starts=2, seed=1).solve(prob)
-    ga = ho.PBIL.hybrid(population=16, generations=12, seed=1, progress=False).solve(prob)
+    ga = ho.PBIL.hybrid(population=16, generations=12, seed=1, progress=False,
+                        polish_starts=0).solve(prob)
     for r in (sqp, ga):
         assert r.feasible, r.unmet
         assert len(r.fixed_modes) == 2 and all(f["kind"] == "unobservable"
@@ -93,7 +94,8 @@ def test_sof_example_both_solvers_return_a_stable_loop():
     gp = prob.plants["nominal"]
     assert np.max(np.linalg.eigvals(gp.A).real) > 0  # open-loop unstable
     sqp = ho.IpoptMultistart(starts=3, seed=1).solve(prob)
-    ga = ho.PBIL.hybrid(population=20, generations=15, seed=1, progress=False).solve(prob)
+    ga = ho.PBIL.hybrid(population=20, generations=15, seed=1, progress=False,
+                        polish_starts=0).solve(prob)
     for r in (sqp, ga):
         assert r.feasible, r.unmet
         K = np.array(r.controllers[0]["D"])

@@ -166,13 +166,13 @@ def test_wscc_unconstrained_norm_at_least_one_rule():
 
 @pytest.mark.slow
 def test_global_search_reaches_the_best_known_3m9b_design(wscc):
-    """PBIL as shipped for global search (PBIL.hybrid: thesis settings, log-uniform search from
-    1e-3, IPOPT polish of the best 3): within 1 % of the best known 1.0525 in at least 10 of 20
+    """PBIL as shipped for global search, candidates only (PBIL.hybrid: thesis settings,
+    log-uniform search from 1e-3, IPOPT polish of the best 3; no extra starts): within 1 % of the best known 1.0525 in at least 10 of 20
     seeds at no more than 10x the thesis budget (30000 evaluations, polish included)."""
     wins, evals = 0, []
     for seed in range(20):
         r = PBIL.hybrid(population=30, generations=100, seed=seed, progress=False,
-                        polish_options={"processes": 1}).solve(wscc)
+                        polish_starts=0, polish_options={"processes": 1}).solve(wscc)
         evals.append(r.evaluations)
         wins += r.feasible and r.objective <= 1.0525 * 1.01
     assert max(evals) <= 30000

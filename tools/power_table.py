@@ -14,7 +14,8 @@ for f in files:
         r = json.loads(l)
         if r["machines"] != M: continue
         tag = {"power": "", "power_bfgs": "", "power_bfgs_cont": "+cont.75", "power_bfgs_cont05": "+cont.5",
-               "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75"}[r["part"]]
+               "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75",
+               "power_hybrid_default": "+starts"}[r["part"]]
         for m in ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt"):
             if m in r and r[m].get("theta") is not None:
                 recs.append((r["seed"], round(r["zeta"], 3), m + tag, np.array(r[m]["theta"]), r[m]["seconds"], r["part"]))

@@ -17,8 +17,9 @@ until fewer than ``MIN_START`` evaluations are left; a start that still overshoo
 dropped.  ``pbil`` is the thesis PBIL
 (the case's thesis settings where it has them, else population 30, 22 bits) with
 ``generations = budget // population``.  ``pbil+ipopt`` is `PBIL.hybrid` with 60 % of the
-budget for PBIL and the rest for the IPOPT polish of its best 3 candidates (``max_evaluations``
-a third of the rest each); when the polish overshoots, PBIL's own best is the run's design.
+budget for PBIL and the rest for the IPOPT polish of its best 3 candidates only
+(``polish_starts=0``: not the hybrid's default, which also polishes from IPOPT's own starts;
+``max_evaluations`` a third of the rest each); when the polish overshoots, PBIL's own best is the run's design.
 ``bfgs`` runs seeded Sobol starts like ``ipopt``, each with ``max_evaluations`` the evaluations
 left; one evaluation is one call of the exact oracle (`hinf_opt.compile.exact`: the exact norm, the
 constraint rows and all their gradients at one point; the spectral-abscissa phase counts the
@@ -193,6 +194,7 @@ def _pbil(problem, bp, seed, budget, clock, hybrid, polish_solver="ipopt"):
         gens = max(1, int(budget * (1 - POLISH_SHARE)) // pop)
         share = (budget - gens * pop) / 3.0
         solver = PBIL.hybrid(population=pop, generations=gens, seed=seed, progress=False,
+                             polish_starts=0,  # the budget's polish share: candidates only
                              polish_options={"processes": 1,
                                              "max_evaluations": max(MIN_START, int(share))},
                              polish_solver=polish_solver, **kw)

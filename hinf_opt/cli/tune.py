@@ -97,7 +97,8 @@ def add_tune_parser(sub):
                         "default 3)")
     s.add_argument("--polish-starts", type=_int_arg(0), default=None, metavar="N",
                    help="pbil+ipopt and pbil+bfgs: also polish from x0 and the N start points "
-                        "--solver ipopt/bfgs --starts N would use (default 0)")
+                        "--solver ipopt/bfgs --starts N would use (default: their default "
+                        "number of starts, 20; 0: PBIL's candidates only)")
     s.add_argument("--processes", type=_int_arg(1), default=None, help="multistart worker processes (ipopt, bfgs and the polish)")
     s.add_argument("--refine", type=_int_arg(0), nargs="?", const=3, default=None,
                    metavar="ROUNDS",
@@ -245,10 +246,10 @@ def build_solver(run: dict, case, quiet: bool):
               if k in pb}
         if run["solver"] != "pbil":  # the shipped global search (PBIL.hybrid)
             kw["log_search"] = 1e-3
+            # None: x0 and as many starts as the polish solver's own default
+            kw["polish_starts"] = run.get("polish_starts")
         if run["solver"] == "pbil+bfgs":
             kw["polish_solver"] = "bfgs"
-        if run.get("polish_starts"):
-            kw["polish_starts"] = run["polish_starts"]
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
                     progress=progress, polish_options={"processes": run["processes"]},
                     refine=refine, **kw)

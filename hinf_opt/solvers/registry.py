@@ -12,8 +12,10 @@ SOLVERS = {
     "ipopt": "IpoptMultistart: the epigraph NLP on the sampled grid from seeded starts (SQP)",
     "bfgs": "BFGS: the nonsmooth BFGS-SQP on the exact norm from seeded starts",
     "pbil": "PBIL: the thesis' population-based incremental learning",
-    "pbil+ipopt": "PBIL.hybrid: PBIL's global search, then an IPOPT polish of its best designs",
-    "pbil+bfgs": "PBIL.hybrid(polish_solver='bfgs'): PBIL, then a BFGS polish",
+    "pbil+ipopt": "PBIL.hybrid: PBIL's global search, then IPOPT from its best designs and "
+                  "from IPOPT's own starts",
+    "pbil+bfgs": "PBIL.hybrid(polish_solver='bfgs'): PBIL, then BFGS from its best designs and "
+                 "from BFGS's own starts",
     "cmaes": "CMAES: CMA-ES with IPOP restarts",
     "de": "DifferentialEvolution: scipy's differential evolution",
 }

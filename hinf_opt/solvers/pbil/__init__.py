@@ -123,7 +123,10 @@ class PBIL(Solver):
     ``polish_starts`` > 0 also polishes from the problem's x0 and that many seeded
     space-filling start points (the designs the polish solver's multistart would start from,
     in the polish's coordinates): a local multistart with PBIL's candidates as further
-    starts.
+    starts.  ``None`` (the default of `PBIL.hybrid`): as many as the polish solver's own
+    default number of starts (`BFGS.starts`, `IpoptMultistart.starts`), so that the hybrid
+    starts its polish from every point that solver alone would start from with the same seed,
+    and PBIL's candidates besides.  The value used is in ``settings()``.
     """
 
     bits: int = 22
@@ -145,7 +148,7 @@ class PBIL(Solver):
     polish: int = 0
     polish_options: dict = field(default_factory=dict)
     polish_solver: str = "ipopt"
-    polish_starts: int = 0
+    polish_starts: int | None = 0
     log_search: float | dict | None = None
     polish_in_search_space: bool = True
     progress: bool | None = None
@@ -155,10 +158,15 @@ class PBIL(Solver):
     @classmethod
     def hybrid(cls, **overrides) -> "PBIL":
         """The shipped global search: thesis PBIL settings, linearly bounded parameters searched
-        log-uniformly from 1e-3, then an IPOPT polish of the best 3 distinct candidates in those
-        log coordinates.  On 3M9B (zeta >= 0.202) it reaches within 1 % of the best known 1.0525
-        in 19/20 seeds at about 3500 evaluations (benchmarks/pbil_3m9b_variants.py)."""
-        return cls(**{"log_search": 1e-3, "polish": 3, **overrides})
+        log-uniformly from 1e-3, then a local polish (IPOPT, or BFGS with
+        ``polish_solver="bfgs"``) in those log coordinates from the best 3 distinct candidates
+        and from the start points of the polish solver's own multistart (``polish_starts=None``:
+        x0 and its default number of starts; 0 polishes the candidates only, the thesis'
+        method).  The candidates alone: on 3M9B (zeta >= 0.202) within 1 % of the best known
+        1.0525 in 19/20 seeds at about 3500 evaluations (benchmarks/pbil_3m9b_variants.py);
+        with the starts, on the four-machine PSS problems at zeta 0.20 within 1 % of the best
+        known design on 10 of 10 seeds, where the candidates alone reach 5 (README)."""
+        return cls(**{"log_search": 1e-3, "polish": 3, "polish_starts": None, **overrides})
 
     @property
     def name(self) -> str:
@@ -203,8 +211,14 @@ class PBIL(Solver):
         self.restart_patience = check_int("restart_patience", self.restart_patience, 1,
                                           allow_none=True)
         self.polish = check_int("polish", self.polish, 0)
-        self.polish_starts = check_int("polish_starts", self.polish_starts, 0)
         check_choice("polish_solver", self.polish_solver, ("ipopt", "bfgs"))
+        if self.polish_starts is None:  # the polish solver's own default number of starts
+            from ..bfgs import BFGS
+            from ..ipopt import IpoptMultistart
+
+            self.polish_starts = (BFGS if self.polish_solver == "bfgs" else
+                                  IpoptMultistart).starts if self.polish else 0
+        self.polish_starts = check_int("polish_starts", self.polish_starts, 0)
         if isinstance(self.policy, str):
             check_choice("policy", self.policy, tuple(SELECTION_POLICIES))
         self.check_seed()
