@@ -2,6 +2,8 @@
 QP against scipy, and `ho.BFGS` on generated and thesis problems (results checked with
 python-control's norm of an independently built closed loop)."""
 
+import json
+
 import control
 import numpy as np
 import pytest
@@ -384,3 +386,38 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     default = ho.PBIL.hybrid(**{**kw, "polish": 1}).solve(p)
     assert len(default.extra["polish"]) == 1 + 1 + ho.BFGS().starts
     assert default.settings["solver"]["polish_starts"] == ho.BFGS().starts
+
+
+@pytest.mark.parametrize("local", ["bfgs", "ipopt"])
+def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_between_groups(local):
+    """The polish's starts group runs on the problem as the local solver alone would: its
+    endings are that solver's (same seed and count) bit for bit, so the hybrid ends no worse;
+    a Ctrl+C in the candidates group keeps the finished starts group, and the resumed run is
+    the uninterrupted one."""
+    p = ho.cases.load("smib").problem("thesis")
+    opts = {"processes": 1, "max_iter": 15}
+    alone = (ho.BFGS if local == "bfgs" else ho.IpoptMultistart)(starts=2, seed=3, **opts)
+    ref = alone.solve(p)
+    kw = dict(population=8, generations=3, seed=3, polish=2, polish_solver=local,
+              progress=False, polish_options=opts, polish_starts=2)
+    full = ho.PBIL.hybrid(**kw).solve(p)
+    assert [h["theta"] for h in full.extra["polish"][:3]] == [h["theta"] for h in ref.history]
+    assert (full.feasible, -full.objective) >= (ref.feasible, -ref.objective)
+    def ck(build):  # Ctrl+C once the first start of the candidates group has finished
+        pol = (build().checkpoint or {}).get("polish")
+        if isinstance(pol, dict) and pol.get("group") == 1:
+            raise KeyboardInterrupt
+
+    part = ho.PBIL.hybrid(**kw).solve(p, checkpoint=ck)
+    assert part.status == "interrupted"
+    pol = part.checkpoint["polish"]
+    assert pol["kind"] == "pbil_polish" and pol["group"] == 1 and len(pol["done"]) == 1
+    assert len(pol["running"]["outcomes"]) == 1
+    assert len(part.extra["polish"]) == 4
+    resumed = ho.PBIL.hybrid(**kw).solve(p, resume=part.checkpoint)
+    assert resumed.theta == full.theta and resumed.objective == full.objective
+    assert resumed.extra["polish"] == full.extra["polish"]
+    damaged = json.loads(json.dumps(part.checkpoint))
+    damaged["polish"]["group"] = 0
+    with pytest.raises(ho.ModelError, match="polish"):
+        ho.PBIL.hybrid(**kw).solve(p, resume=damaged)

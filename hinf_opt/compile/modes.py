@@ -49,18 +49,19 @@ def n_mode_rows(n: int) -> int:
     return (n + 1) // 2
 
 
-def _g(lam, spec: ModeSpec):
-    mag = np.abs(lam)
+def _g(lam, spec: ModeSpec, mag=None):
+    mag = np.abs(lam) if mag is None else mag
     if spec.ratio:
         return (lam.real + spec.shift) / np.maximum(mag, 1e-12) + spec.zeta
     return lam.real + spec.zeta * mag + spec.shift
 
 
-def _rows(lam, spec: ModeSpec, m: int):
-    """Indices of the modes that fill the ``m`` rows (descending g), -1 for padding."""
+def _rows(lam, spec: ModeSpec, m: int, mag=None, upper=None):
+    """Indices of the modes that fill the ``m`` rows (descending g), -1 for padding.  ``mag``,
+    ``upper``: |lam| and the indices with Im >= 0, when the caller has them."""
     n = lam.size
-    g = _g(lam, spec)
-    upper = np.flatnonzero(lam.imag >= 0)
+    g = _g(lam, spec, mag)
+    upper = np.flatnonzero(lam.imag >= 0) if upper is None else upper
     cand = upper if upper.size >= m else np.arange(n)
     if spec.band is not None:
         # a mode on the band's edge (to BAND_TOL, relative) counts as in the band: the rows
@@ -122,25 +123,27 @@ def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
     mode any spec uses (the same numbers as `mode_jacobian(...) @ Ja` to rounding)."""
     n = lam.size
     p = Ja.shape[1]
-    picks = [_rows(lam, spec, m) for spec in specs]
-    used = sorted({int(i) for _, idx in picks for i in idx if i >= 0})
-    out = []
-    if used:
-        ii = np.array(used)
+    mag = np.abs(lam)
+    upper = np.flatnonzero(lam.imag >= 0)
+    picks = [_rows(lam, spec, m, mag, upper) for spec in specs]
+    every = np.concatenate([idx for _, idx in picks]) if picks else np.zeros(0, int)
+    ii = np.unique(every[every >= 0])
+    if ii.size:
         u = vr[:, ii]
         v = vl[:, ii]
         s = np.sum(np.conj(v) * u, axis=0)
         s = np.where(np.abs(s) < 1e-300, 1e-300, s)
         G = (np.conj(v)[:, None, :] * (u / s)[None, :, :]).reshape(n * n, ii.size, order="F")
         dl = G.T @ Ja  # d lambda / d theta, one row per used mode (complex)
-        where = {k: r for r, k in enumerate(used)}
+        where = np.zeros(n, int)
+        where[ii] = np.arange(ii.size)
+    out = []
     for spec, (g, idx) in zip(specs, picks):
         vals = np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
         J = np.zeros((m, p))
         sel = np.flatnonzero(idx >= 0)
         if sel.size:
-            rows = np.array([where[int(i)] for i in idx[sel]])
-            J[sel] = _row_derivative(lam[idx[sel]], dl[rows].T, spec).T
+            J[sel] = _row_derivative(lam[idx[sel]], dl[where[idx[sel]]].T, spec).T
         out.append((vals, J))
     return out
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from ... import interrupts
 from ...errors import ModelError
+from ...libwarn import merge_counts
 from ..base import Solver
 from ..refine import refinable
 from .. import ipopt_class
@@ -94,6 +95,32 @@ def _progress_printer(total_gens: int, enabled: bool):
             print(f"[pbil] generation {g}/{total_gens}: best {best:.6g}{feas}, "
                   f"{time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     return show
+
+
+def _polish_summary(r) -> dict:
+    """What the hybrid keeps of one polish group's Result (the checkpoint holds it)."""
+    return {"theta": [float(x) for x in r.theta], "objective": float(r.objective),
+            "feasible": bool(r.feasible), "evaluations": int(r.evaluations),
+            "history": [{k: h[k] for k in ("status", "objective", "min_damping", "feasible",
+                                           "iterations", "theta") if k in h}
+                        for h in r.history],
+            "casadi_warnings": dict(r.extra.get("casadi_warnings") or {})}
+
+
+def _restore_polish(ck, n_groups):
+    """(finished group summaries, the group to go on with, its own checkpoint) from the
+    polish part of a hybrid's checkpoint made with ``polish_starts``."""
+    ok = (isinstance(ck, dict) and ck.get("kind") == "pbil_polish"
+          and isinstance(ck.get("done"), list) and ck.get("group") == len(ck["done"])
+          and 0 <= ck["group"] < n_groups
+          and all(isinstance(q, dict) and {"theta", "objective", "feasible", "evaluations",
+                                            "history", "casadi_warnings"} <= set(q)
+                  for q in ck["done"]))
+    if not ok:
+        raise ModelError("damaged checkpoint: its polish part is not that of a PBIL hybrid "
+                         "with polish_starts (or was made with other settings)",
+                         field="checkpoint.polish")
+    return [dict(q) for q in ck["done"]], ck["group"], ck.get("running")
 
 
 @refinable(resolver=ipopt_class)
@@ -286,51 +313,85 @@ class PBIL(Solver):
         opts = {"processes": None, **self.polish_options}
         local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
         ms = local(starts=0, include_x0=False, seed=self.seed, **opts)
-        starts = to_problem(np.array([u for _, u in pool.items]).reshape(-1, problem.n_params))
+        cand = to_problem(np.array([u for _, u in pool.items]).reshape(-1, problem.n_params))
         if log_idx.size and self.polish_in_search_space:
             pprob = _log_scaled_copy(problem, log_idx, log_floor)
-            starts = pprob.to_unit(problem.from_unit(starts))
+            cand = pprob.to_unit(problem.from_unit(cand))
         else:
             pprob = problem
-        if self.polish_starts:  # x0 and the points the local multistart would start from
-            spread = start_points(problem, self.polish_starts, self.seed, ms.sampler, True)
-            starts = np.vstack([pprob.to_unit(problem.from_unit(spread)), starts])
-        inner = None
-        if checkpoint is not None:
-            def inner(build_polish):
-                checkpoint(lambda: build("running", state("polish",
-                                                          build_polish().checkpoint)))
-        try:
-            pol = ms.solve_from(pprob, starts, resume=polish_ck, checkpoint=inner)
-        except KeyboardInterrupt:
-            return build("interrupted", state("polish"),
-                         message_more="; interrupted before a polish start finished")
-        except WorkerDiedError as exc:
-            return build("interrupted", state("polish"),
-                         extra_more={"stop_reason": "worker_died", "error": str(exc)},
-                         message_more=f"; polish stopped: {exc}")
+        # the polish groups: x0 and the points the local solver alone would start from, on the
+        # problem as it would (the same endings), then PBIL's candidates (in the search space)
+        groups = []
+        if self.polish_starts:
+            groups.append((problem, start_points(problem, self.polish_starts, self.seed,
+                                                 ms.sampler, True)))
+        if cand.shape[0]:
+            groups.append((pprob, cand))
+        done, first, ck0 = [], 0, polish_ck
+        if self.polish_starts and polish_ck is not None:
+            done, first, ck0 = _restore_polish(polish_ck, len(groups))
+
+        def pstate(gi, ck):
+            """The polish part of the checkpoint: the running group's own checkpoint, and with
+            the starts group the finished groups' summaries."""
+            if not self.polish_starts:
+                return ck
+            return {"kind": "pbil_polish", "group": gi, "done": list(done), "running": ck}
+
+        def group_checkpoint(gi):
+            if checkpoint is None:
+                return None
+            return lambda build_polish: checkpoint(lambda: build("running", state(
+                "polish", pstate(gi, build_polish().checkpoint))))
+
+        pol, gi = None, first
+        for gi in range(first, len(groups)):
+            gprob, U = groups[gi]
+            try:
+                pol = ms.solve_from(gprob, U, resume=ck0 if gi == first else None,
+                                    checkpoint=group_checkpoint(gi))
+            except KeyboardInterrupt:
+                if not done:
+                    return build("interrupted", state("polish"),
+                                 message_more="; interrupted before a polish start finished")
+                pol = None
+                break
+            except WorkerDiedError as exc:
+                return build("interrupted", state("polish", pstate(gi, None)),
+                             extra_more={"stop_reason": "worker_died", "error": str(exc)},
+                             message_more=f"; polish stopped: {exc}")
+            if pol.status == "interrupted":
+                break
+            done.append(_polish_summary(pol))
+            pol = None
+        parts = done + ([_polish_summary(pol)] if pol is not None else [])
+        interrupted = len(done) < len(groups)
+        best = max(parts, key=lambda q: (q["feasible"], -q["objective"]))
         u_best = to_problem(np.asarray(core.best.x, float)[None])[0]
-        extra_more = {"polish": [{k: h[k] for k in ("status", "objective", "min_damping",
-                                                    "feasible", "iterations", "theta")
-                                  if k in h} for h in pol.history],
-                      "polish_evaluations": pol.evaluations,
-                      **({"casadi_warnings": pol.extra["casadi_warnings"]}
-                         if pol.extra.get("casadi_warnings") else {})}
-        pe = problem.evaluate(pol.theta)
+        extra_more = {"polish": [h for q in parts for h in q["history"]],
+                      "polish_evaluations": sum(q["evaluations"] for q in parts),
+                      **({"casadi_warnings": merge_counts(*[q["casadi_warnings"]
+                                                            for q in parts])}
+                         if any(q["casadi_warnings"] for q in parts) else {})}
+        pe = problem.evaluate(best["theta"])
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
         what = f"{n_c} candidates" + (f" and x0 + {self.polish_starts} starts"
                                       if self.polish_starts else "")
         if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
-            u_best = problem.to_unit(np.asarray(pol.theta))
+            u_best = problem.to_unit(np.asarray(best["theta"]))
             more = f"; {self.polish_solver.upper()} polish of {what} -> {pe.objective:.6g}"
         else:
             more = f"; {self.polish_solver.upper()} polish of {what} did not improve"
-        if pol.status == "interrupted":
-            extra_more.update({k: v for k, v in pol.extra.items()
-                               if k in ("stop_reason", "error")})
-            return build("interrupted", state("polish", pol.checkpoint), u_best, extra_more,
-                         more + f" ({pol.message})")
+        if interrupted:
+            if pol is not None:
+                extra_more.update({k: v for k, v in pol.extra.items()
+                                   if k in ("stop_reason", "error")})
+                more += f" ({pol.message})"
+            else:
+                more += " (interrupted before a start of the next polish group finished)"
+            return build("interrupted", state("polish", pstate(
+                gi, pol.checkpoint if pol is not None else None)), u_best, extra_more, more)
         return build("budget", None, u_best, extra_more, more)
 
     def _core_options(self) -> dict:
