@@ -272,71 +272,63 @@ def _power_problem(machines, seed, zeta):
                       name=f"power {machines}m s{seed} z{zeta}")
 
 
-def _power_summary(out, floors=(0.15, 0.20)):
-    """Per (machines, seed): every method's exact norm at each floor, and at the higher floor
-    the best design any method found at the lower one that also meets the higher (each lower
-    floor design checked on the higher floor's problem, exact norm).  Records of part
-    "power_bfgs" (BFGS and PBIL + BFGS run again) replace those methods' entries of "power"."""
-    recs = [json.loads(x) for x in open(out) if x.strip()]
-    table, cont = {}, {}
-    for r in recs:
-        if r.get("part") == "power_bfgs_cont" and "bfgs" in r:
-            cont[(r["machines"], r["seed"], round(r["zeta"], 4))] = r["bfgs"]
-        if r.get("part") not in ("power", "power_bfgs"):
-            continue
-        key = (r["machines"], r["seed"], round(r["zeta"], 4))
-        row = table.setdefault(key, {})
-        for m in METHODS_POWER:
-            if m in r and (r["part"] == "power_bfgs" or m not in row or
-                           row[m].get("_part") != "power_bfgs"):
-                row[m] = {**r[m], "_part": r["part"]}
-    lo, hi = floors
-    lines, worse, worse1, total = [], 0, 0, 0
-    cworse = cworse1 = ctotal = 0
-    for (mach, seed, z) in sorted(table):
-        if z != round(hi, 4) or (mach, seed, round(lo, 4)) not in table:
-            continue
-        low = table[(mach, seed, round(lo, 4))]
-        high = table[(mach, seed, z)]
-        ph = _power_problem(mach, seed, hi).exact()
-        ref = float("inf")
-        for m, e in low.items():
-            if e.get("theta") is None:
+# how the power table names a record's methods by its part ("power", "power_bfgs": as run)
+PART_TAGS = {"power": "", "power_bfgs": "", "power_bfgs_cont": "+cont.75",
+             "power_bfgs_cont05": "+cont.5", "power_portfolio": "+starts",
+             "power_portfolio_cont": "+starts+cont.75", "power_hybrid_default": "+default"}
+
+
+def power_table(machines, files, floors=(0.15, 0.20)):
+    """The table of the power runs at the higher floor: per seed, the best design any method
+    found at the lower floor that meets the higher one (every design re-evaluated by this
+    checkout's exact problem), and each method's ending at the higher floor against it (within
+    1 % counted).  A method is named by its record's part (`PART_TAGS`); of the same (seed,
+    floor, method) the record read last counts."""
+    lo, hi = (round(z, 3) for z in floors)
+    last = {}
+    for f in files:
+        for line in open(f):
+            if not line.strip():
                 continue
-            ev = ph.evaluate(np.asarray(e["theta"], float))
-            if ev.feasible:
-                ref = min(ref, float(ev.objective))
-        cells = []
-        for m in METHODS_POWER:
-            e = high.get(m)
-            if e is None:
-                cells.append("-")
+            r = json.loads(line)
+            if r["machines"] != machines:
                 continue
-            v = e["exact"]
-            total += math.isfinite(ref)  # (no reference: no 0.15 design meets 0.20)
-            worse += v > ref * (1 + 1e-6)
-            worse1 += v > ref * 1.01
-            cells.append(f"{v:.6g} ({e['seconds']:.0f} s)")
-        c = cont.get((mach, seed, z))
-        if c is None:
-            cells.append("-")
-        else:
-            ctotal += math.isfinite(ref)
-            cworse += c["exact"] > ref * (1 + 1e-6)
-            cworse1 += c["exact"] > ref * 1.01
-            cells.append(f"{c['exact']:.6g} ({c['seconds']:.0f} s)")
-        lines.append(f"| {mach}, {seed} | " + " | ".join(
-            f"{low[m]['exact']:.6g}" if m in low else "-" for m in METHODS_POWER) +
-            f" | {ref:.6g} | " + " | ".join(cells) + " |")
-    print("| machines, seed | " + " | ".join(f"{m} at {lo}" for m in METHODS_POWER) +
-          f" | best {lo} design meeting {hi} | " +
-          " | ".join(f"{m} at {hi}" for m in METHODS_POWER) +
-          f" | bfgs, continuation, at {hi} |")
-    print("|---" * (3 + 2 * len(METHODS_POWER)) + "|")
-    print("\n".join(lines))
-    print(f"at {hi}: {worse} of {total} endings above the best {lo} design that meets {hi}, "
-          f"{worse1} more than 1 % above; BFGS with continuation: {cworse} of {ctotal} above, "
-          f"{cworse1} more than 1 % above")
+            tag = PART_TAGS.get(r["part"], "+" + r["part"])
+            for m in METHODS_POWER:
+                if m in r and r[m].get("theta") is not None:
+                    last[(r["seed"], round(r["zeta"], 3), m + tag)] = (
+                        np.array(r[m]["theta"]), r[m]["seconds"])
+    seeds = sorted({s for s, _, _ in last})
+    methods = sorted({m for _, z, m in last if z == hi})
+    wins = {m: [] for m in methods}
+    rows = []
+    for seed in seeds:
+        ph = _power_problem(machines, seed, hi).exact()
+        ref, who = math.inf, None
+        for (s, z, m), (th, _) in last.items():
+            if s == seed and z == lo:
+                e = ph.evaluate(th)
+                if e.feasible and e.objective < ref:
+                    ref, who = float(e.objective), m
+        line = [f"{seed}", f"{ref:.6g} ({who})"]
+        for m in methods:
+            if (seed, hi, m) not in last:
+                line.append("-")
+                continue
+            th, sec = last[(seed, hi, m)]
+            e = ph.evaluate(th)
+            v = float(e.objective) if e.feasible else math.inf
+            if math.isfinite(ref):
+                wins[m].append(v <= ref * 1.01)
+            rel = (v / ref - 1) * 100 if math.isfinite(ref) else float("nan")
+            line.append(f"{v:.6g} ({rel:+.1f} %, {sec:.0f} s)")
+        rows.append(line)
+    print(f"| seed | best {lo} design meeting {hi} | " + " | ".join(methods) + " |")
+    print("|---" * (2 + len(methods)) + "|")
+    for line in rows:
+        print("| " + " | ".join(line) + " |")
+    print("within 1 %: " + ", ".join(f"{m} {sum(v)}/{len(v)}" for m, v in wins.items()))
+    return wins
 
 
 METHODS_POWER = ("bfgs", "ipopt", "pbil+bfgs", "pbil+ipopt")
@@ -376,7 +368,9 @@ def main(argv=None):
         if args.part == "sof":
             _sof_summary(args.out)
         if args.part == "power":
-            _power_summary(args.out)
+            for machines in [int(x) for x in args.machines.split(",")]:
+                power_table(machines, [args.out],
+                            tuple(float(z) for z in args.floors.split(",")))
         return
     {"thesis": thesis, "sof": sof, "power": power}[args.part](args)
 

@@ -148,12 +148,13 @@ class PBIL(Solver):
     original problem.
 
     ``polish_starts`` > 0 also polishes from the problem's x0 and that many seeded
-    space-filling start points (the designs the polish solver's multistart would start from,
-    in the polish's coordinates): a local multistart with PBIL's candidates as further
-    starts.  ``None`` (the default of `PBIL.hybrid`): as many as the polish solver's own
-    default number of starts (`BFGS.starts`, `IpoptMultistart.starts`), so that the hybrid
-    starts its polish from every point that solver alone would start from with the same seed,
-    and PBIL's candidates besides.  The value used is in ``settings()``.
+    space-filling start points, on the problem itself: exactly the run the polish solver alone
+    would make with the same seed and number of starts (its endings bit for bit), so the
+    polish's best is no worse than that solver's result; PBIL's candidates are polished after
+    it, in the search space (the design: the better of the polish's best and PBIL's, by the
+    problem's objective).  ``None`` (the default of `PBIL.hybrid`): as many as the polish solver's own
+    default number of starts (`BFGS.starts`, `IpoptMultistart.starts`).  The value used is in
+    ``settings()``.
     """
 
     bits: int = 22
@@ -186,13 +187,13 @@ class PBIL(Solver):
     def hybrid(cls, **overrides) -> "PBIL":
         """The shipped global search: thesis PBIL settings, linearly bounded parameters searched
         log-uniformly from 1e-3, then a local polish (IPOPT, or BFGS with
-        ``polish_solver="bfgs"``) in those log coordinates from the best 3 distinct candidates
-        and from the start points of the polish solver's own multistart (``polish_starts=None``:
-        x0 and its default number of starts; 0 polishes the candidates only, the thesis'
-        method).  The candidates alone: on 3M9B (zeta >= 0.202) within 1 % of the best known
-        1.0525 in 19/20 seeds at about 3500 evaluations (benchmarks/pbil_3m9b_variants.py);
-        with the starts, on the four-machine PSS problems at zeta 0.20 within 1 % of the best
-        known design on 10 of 10 seeds, where the candidates alone reach 5 (README)."""
+        ``polish_solver="bfgs"``): the polish solver's own multistart on the problem
+        (``polish_starts=None``: x0 and its default number of starts), then the best 3 distinct
+        candidates in those log coordinates (``polish_starts=0``: the candidates only, the
+        thesis' method).  The candidates alone: on 3M9B (zeta >= 0.202) within 1 % of the best
+        known 1.0525 in 19/20 seeds at about 3500 evaluations
+        (benchmarks/pbil_3m9b_variants.py); the power-system figures with the starts are in the
+        README."""
         return cls(**{"log_search": 1e-3, "polish": 3, "polish_starts": None, **overrides})
 
     @property
