@@ -273,9 +273,11 @@ def _power_problem(machines, seed, zeta):
 
 
 # how the power table names a record's methods by its part ("power", "power_bfgs": as run)
-PART_TAGS = {"power": "", "power_bfgs": "", "power_bfgs_cont": "+cont.75",
-             "power_bfgs_cont05": "+cont.5", "power_portfolio": "+starts",
-             "power_portfolio_cont": "+starts+cont.75", "power_hybrid_default": "+default"}
+# ("power_hybrid_default": the runs of 2026-12-25, every method as this version ships it;
+# "power", "power_bfgs": earlier versions' runs, the hybrids polishing their candidates only)
+PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+earlier",
+             "power_bfgs_cont": "+cont.75", "power_bfgs_cont05": "+cont.5",
+             "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75"}
 
 
 def power_table(machines, files, floors=(0.15, 0.20)):
