@@ -389,11 +389,12 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
 
 
 @pytest.mark.parametrize("local", ["bfgs", "ipopt"])
-def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_between_groups(local):
+def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_between_groups(
+        local, tmp_path):
     """The polish's starts group runs on the problem as the local solver alone would: its
     endings are that solver's (same seed and count) bit for bit, so the hybrid ends no worse;
-    a Ctrl+C in the candidates group keeps the finished starts group, and the resumed run is
-    the uninterrupted one."""
+    a Ctrl+C in the candidates group keeps the finished starts group, the result file holding
+    that checkpoint loads (schema), and the resumed run is the uninterrupted one."""
     p = ho.cases.load("smib").problem("thesis")
     opts = {"processes": 1, "max_iter": 15}
     alone = (ho.BFGS if local == "bfgs" else ho.IpoptMultistart)(starts=2, seed=3, **opts)
@@ -414,6 +415,7 @@ def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_betwee
     assert pol["kind"] == "pbil_polish" and pol["group"] == 1 and len(pol["done"]) == 1
     assert len(pol["running"]["outcomes"]) == 1
     assert len(part.extra["polish"]) == 4
+    part = ho.Result.load(part.save(tmp_path / "part.json"))
     resumed = ho.PBIL.hybrid(**kw).solve(p, resume=part.checkpoint)
     assert resumed.theta == full.theta and resumed.objective == full.objective
     assert resumed.extra["polish"] == full.extra["polish"]

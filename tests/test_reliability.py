@@ -420,7 +420,7 @@ def test_pbil_generation_loop_is_run_pbil_exactly(wscc):
 @pytest.mark.slow
 def test_pbil_ipopt_interrupted_during_the_polish_keeps_the_search_and_resumes(tmp_path, capsys):
     args = ["wscc_3m9b", "--solver", "pbil+ipopt", "--population", "20", "--generations", "20",
-            "--polish", "4", "--processes", "1", "--quiet"]
+            "--polish", "4", "--polish-starts", "2", "--processes", "1", "--quiet"]
     out = tmp_path / "run.json"
     p = subprocess.Popen(tune_cmd(*args, "--out", out, "--checkpoint-every", "0.01"), env=ENV,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -430,7 +430,11 @@ def test_pbil_ipopt_interrupted_during_the_polish_keeps_the_search_and_resumes(t
     if part.status != "interrupted":
         pytest.skip("the polish ended before the signal arrived")  # (not seen in practice)
     assert part.checkpoint["phase"] == "polish" and len(part.history) == 20
-    assert 1 <= len(part.checkpoint["polish"]["outcomes"]) < 4
+    # the polish's two groups: x0 + 2 starts on the problem, then the 4 candidates
+    pol = part.checkpoint["polish"]
+    assert pol["kind"] == "pbil_polish" and pol["group"] == len(pol["done"]) in (0, 1)
+    running = len((pol["running"] or {}).get("outcomes", []))
+    assert 1 <= 3 * pol["group"] + running < 7
     resumed = subprocess.run(tune_cmd("--resume", out, "--quiet"), env=ENV,
                              capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr
