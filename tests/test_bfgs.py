@@ -155,7 +155,8 @@ def test_bfgs_rejects_bad_settings():
 
 def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
     """`hinf-opt tune --solver bfgs` and `--solver pbil+bfgs` write results whose designs
-    meet the floor; the resumable runs list names bfgs; options of other solvers are refused."""
+    meet the floor; the resumable runs list names bfgs; options of other solvers are refused;
+    the hybrid's polish shows its progress."""
     import json
 
     from hinf_opt.cli import main
@@ -183,10 +184,13 @@ def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
     out3 = tmp_path / "pb3.json"
     assert main(["tune", "smib", "--solver", "pbil+bfgs", "--population", "8",
                  "--generations", "3", "--polish", "1", "--polish-starts", "1",
-                 "--processes", "1", "--out", str(out3), "--quiet"]) == 0
-    capsys.readouterr()
+                 "--processes", "1", "--out", str(out3)]) == 0
+    err = capsys.readouterr().err  # the polish's groups and starts have progress lines
     r3 = ho.Result.load(out3)
     assert "and x0 + 1 starts" in r3.message and len(r3.extra["polish"]) == 3
+    assert "[pbil+bfgs] BFGS polish: x0 + 1 starts on the problem" in err
+    assert "BFGS polish: 1 candidates of the search" in err
+    assert err.count("[bfgs] start") == 3
     assert main(["tune", "smib", "--solver", "pbil", "--polish-starts", "2", "--out",
                  str(tmp_path / "y.json")]) == 2
     assert "--polish-starts: not used by --solver pbil" in capsys.readouterr().err

@@ -294,8 +294,8 @@ class PBIL(Solver):
                                 wall0 + time.perf_counter() - t0, stop_reason, u_best,
                                 extra_more, message_more)
 
-        show = _progress_printer(self.generations,
-                                 sys.stderr.isatty() if self.progress is None else self.progress)
+        progress = sys.stderr.isatty() if self.progress is None else bool(self.progress)
+        show = _progress_printer(self.generations, progress)
         interrupted = False
         if phase == "search":
             stop_reason, interrupted = self._search(problem, core, to_problem, pool,
@@ -311,7 +311,8 @@ class PBIL(Solver):
         from ..ipopt import IpoptMultistart, WorkerDiedError
         from ..multistart import start_points
 
-        opts = {"processes": None, **self.polish_options}
+        # the polish's starts print progress lines as the search's generations do
+        opts = {"processes": None, "verbose": progress, **self.polish_options}
         local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
         ms = local(starts=0, include_x0=False, seed=self.seed, **opts)
         cand = to_problem(np.array([u for _, u in pool.items]).reshape(-1, problem.n_params))
@@ -348,6 +349,13 @@ class PBIL(Solver):
         pol, gi = None, first
         for gi in range(first, len(groups)):
             gprob, U = groups[gi]
+            if ms.verbose:  # (a group's lines count its best so far from its own starts)
+                feas = [q["objective"] for q in done if q["feasible"]]
+                print(f"[{self.name}] {self.polish_solver.upper()} polish: " + (
+                    f"x0 + {self.polish_starts} starts on the problem" if gi == 0
+                    and self.polish_starts else f"{U.shape[0]} candidates of the search"
+                    + (f" (the starts' best: {min(feas):.6g})" if feas else "")),
+                    file=sys.stderr, flush=True)
             try:
                 pol = ms.solve_from(gprob, U, resume=ck0 if gi == first else None,
                                     checkpoint=group_checkpoint(gi))
