@@ -393,6 +393,27 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
 
 
 @pytest.mark.parametrize("local", ["bfgs", "ipopt"])
+def test_the_hybrid_checks_its_polish_options_when_made(local):
+    """What the hybrid sets itself, a name the polish solver does not know and a value it
+    refuses are errors naming the option when the hybrid is made, not after the search."""
+    def made(**po):
+        return ho.PBIL.hybrid(polish_solver=local, polish_options=po)
+
+    for k, use in (("starts", "polish_starts="), ("include_x0", "polish_starts="),
+                   ("seed", "seed=")):
+        with pytest.raises(ho.ModelError, match=rf"polish_options\['{k}'\].*use {use}"):
+            made(**{k: 1})
+    with pytest.raises(ho.ModelError, match=r"polish_options\['bogus'\]: expected an option of "
+                       + ("BFGS" if local == "bfgs" else "IpoptMultistart") + r" \(.*max_iter"):
+        made(bogus=1)
+    with pytest.raises(ho.ModelError, match=r"polish_options\['max_iter'\]: .*>= 1, got -1"):
+        made(max_iter=-1)
+    with pytest.raises(ho.ModelError, match="polish_options: expected a dict"):
+        ho.PBIL.hybrid(polish_options=[1])
+    assert made(max_iter=20, processes=1).polish_options == {"max_iter": 20, "processes": 1}
+
+
+@pytest.mark.parametrize("local", ["bfgs", "ipopt"])
 def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_between_groups(
         local, tmp_path):
     """The polish's starts group runs on the problem as the local solver alone would: its

@@ -247,9 +247,38 @@ class PBIL(Solver):
             self.polish_starts = (BFGS if self.polish_solver == "bfgs" else
                                   IpoptMultistart).starts if self.polish else 0
         self.polish_starts = check_int("polish_starts", self.polish_starts, 0)
+        self._check_polish_options()
         if isinstance(self.policy, str):
             check_choice("policy", self.policy, tuple(SELECTION_POLICIES))
         self.check_seed()
+
+    # the polish solver's settings the hybrid sets itself, and the setting that does it
+    _POLISH_OWN = {"starts": "polish_starts", "include_x0": "polish_starts", "seed": "seed"}
+
+    def _check_polish_options(self):
+        """``polish_options`` are options of the polish solver, checked when the hybrid is made
+        (not when its polish begins, after the search)."""
+        from ..bfgs import BFGS
+        from ..ipopt import IpoptMultistart
+
+        if not isinstance(self.polish_options, dict):
+            raise SettingError("polish_options", "a dict of the polish solver's options",
+                               self.polish_options)
+        local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
+        for k, v in self.polish_options.items():
+            if k in self._POLISH_OWN:
+                raise SettingError(f"polish_options[{k!r}]", "no value here (the hybrid sets "
+                                   f"it: use {self._POLISH_OWN[k]}=)", v)
+            if k not in local.__dataclass_fields__:
+                raise SettingError(f"polish_options[{k!r}]", f"an option of {local.__name__} ("
+                                   + ", ".join(f for f in local.__dataclass_fields__
+                                               if f not in self._POLISH_OWN) + ")", v)
+        if self.polish:  # the values, as the polish solver checks them
+            try:
+                local(starts=0, include_x0=False, seed=self.seed, **self.polish_options)
+            except SettingError as exc:
+                raise SettingError(f"polish_options[{exc.setting!r}]", exc.expected,
+                                   exc.got) from None
 
     def solve(self, problem, *, resume=None, checkpoint=None):
         """Run PBIL (and the polish) on ``problem``; return the common `Result`.
