@@ -1,0 +1,57 @@
+"""Probe: does BFGS do better in PBIL's log-scaled copy of a power-system problem than in its own
+log coordinates?
+
+From the same x0 + k Sobol starts (those of ``BFGS(starts=k, seed=seed)``), one BFGS multistart
+on the problem as it is (BFGS's ``coordinates="log"``: nonnegative parameters spread over
+their decades, 0 reachable) and one on the copy PBIL's hybrid polishes its candidates in
+(linear parameters bounded below by 1e-3 and log-scaled); both endings measured by the exact
+problem. One JSON line per seed:
+
+    python benchmarks/probe_log_coordinates.py --machines 4 --seeds 0,1,2 --zeta 0.20
+"""
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def main(argv=None):
+    import hinf_opt as ho
+    from bench_bfgs import _power_problem
+    from hinf_opt.solvers.multistart import start_points
+    from hinf_opt.solvers.pbil import _log_scaled_copy, _log_search_spec
+
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--machines", type=int, default=4)
+    ap.add_argument("--seeds", default="0,1,2,3,4,5,6,7,8,9")
+    ap.add_argument("--zeta", type=float, default=0.20)
+    ap.add_argument("--starts", type=int, default=8)
+    ap.add_argument("--floor", type=float, default=1e-3, help="PBIL's log_search floor")
+    args = ap.parse_args(argv)
+    for seed in [int(s) for s in args.seeds.split(",")]:
+        p = _power_problem(args.machines, seed, args.zeta)
+        pe = p.exact()
+        ms = ho.BFGS(starts=0, include_x0=False, seed=seed, processes=1)
+        U = start_points(p, args.starts, seed, ms.sampler, True)
+        idx, floor = _log_search_spec(p, args.floor)
+        pp = _log_scaled_copy(p, idx, floor)
+        out = {"machines": args.machines, "seed": seed, "zeta": args.zeta,
+               "starts": args.starts}
+        for name, prob, UU in (("own", p, U), ("pbil_log", pp, pp.to_unit(p.from_unit(U)))):
+            t = time.perf_counter()
+            r = ms.solve_from(prob, UU)
+            ev = pe.evaluate(np.asarray(r.theta, float))
+            out[name] = {"exact": float(ev.objective) if ev.feasible else float("inf"),
+                         "seconds": round(time.perf_counter() - t, 1),
+                         "evaluations": int(r.evaluations)}
+        print(json.dumps(out), flush=True)
+
+
+if __name__ == "__main__":
+    main()
