@@ -241,11 +241,7 @@ class PBIL(Solver):
         self.polish = check_int("polish", self.polish, 0)
         check_choice("polish_solver", self.polish_solver, ("ipopt", "bfgs"))
         if self.polish_starts is None:  # the polish solver's own default number of starts
-            from ..bfgs import BFGS
-            from ..ipopt import IpoptMultistart
-
-            self.polish_starts = (BFGS if self.polish_solver == "bfgs" else
-                                  IpoptMultistart).starts if self.polish else 0
+            self.polish_starts = self._polish_class().starts if self.polish else 0
         self.polish_starts = check_int("polish_starts", self.polish_starts, 0)
         self._check_polish_options()
         if isinstance(self.policy, str):
@@ -255,16 +251,20 @@ class PBIL(Solver):
     # the polish solver's settings the hybrid sets itself, and the setting that does it
     _POLISH_OWN = {"starts": "polish_starts", "include_x0": "polish_starts", "seed": "seed"}
 
-    def _check_polish_options(self):
-        """``polish_options`` are options of the polish solver, checked when the hybrid is made
-        (not when its polish begins, after the search)."""
+    def _polish_class(self):
+        """The polish solver's class (`BFGS` or `IpoptMultistart`)."""
         from ..bfgs import BFGS
         from ..ipopt import IpoptMultistart
 
+        return BFGS if self.polish_solver == "bfgs" else IpoptMultistart
+
+    def _check_polish_options(self):
+        """``polish_options`` are options of the polish solver, checked when the hybrid is made
+        (not when its polish begins, after the search)."""
         if not isinstance(self.polish_options, dict):
             raise SettingError("polish_options", "a dict of the polish solver's options",
                                self.polish_options)
-        local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
+        local = self._polish_class()
         for k, v in self.polish_options.items():
             if k in self._POLISH_OWN:
                 raise SettingError(f"polish_options[{k!r}]", "no value here (the hybrid sets "
@@ -336,14 +336,12 @@ class PBIL(Solver):
             return build("budget", None)
 
         # ---- the local polish (IPOPT or BFGS) of the best distinct candidates
-        from ..bfgs import BFGS
-        from ..ipopt import IpoptMultistart, WorkerDiedError
+        from ..ipopt import WorkerDiedError
         from ..multistart import start_points
 
         # the polish's starts print progress lines as the search's generations do
         opts = {"processes": None, "verbose": progress, **self.polish_options}
-        local = BFGS if self.polish_solver == "bfgs" else IpoptMultistart
-        ms = local(starts=0, include_x0=False, seed=self.seed, **opts)
+        ms = self._polish_class()(starts=0, include_x0=False, seed=self.seed, **opts)
         cand = to_problem(np.array([u for _, u in pool.items]).reshape(-1, problem.n_params))
         if log_idx.size and self.polish_in_search_space:
             pprob = _log_scaled_copy(problem, log_idx, log_floor)
