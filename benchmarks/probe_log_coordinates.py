@@ -5,7 +5,10 @@ From the same x0 + k Sobol starts (those of ``BFGS(starts=k, seed=seed)``), one 
 on the problem as it is (BFGS's ``coordinates="log"``: nonnegative parameters spread over
 their decades, 0 reachable) and one on the copy PBIL's hybrid polishes its candidates in
 (linear parameters bounded below by 1e-3 and log-scaled); both endings measured by the exact
-problem. One JSON line per seed:
+problem. ``--variants`` adds BFGS in its own log coordinates with other ranges: "bounds" (a
+parameter with lower > 0 on the pure log scale of its bounds, decades = log10(upper / lower); one
+with lower = 0 over 3 decades as "own"), "bounds:D" (those with lower = 0 over D decades). One
+JSON line per seed:
 
     python benchmarks/probe_log_coordinates.py --machines 4 --seeds 0,1,2 --zeta 0.20
 """
@@ -33,17 +36,35 @@ def main(argv=None):
     ap.add_argument("--zeta", type=float, default=0.20)
     ap.add_argument("--starts", type=int, default=8)
     ap.add_argument("--floor", type=float, default=1e-3, help="PBIL's log_search floor")
+    ap.add_argument("--variants", default="own,pbil_log")
+    ap.add_argument("--start-offset", type=int, default=0,
+                    help="draw the starts with seed (problem seed + this)")
     args = ap.parse_args(argv)
+    from hinf_opt.solvers import bfgs as _bfgs
+
+    shipped = _bfgs._log_decades
+
+    def decades_rule(name):
+        if name == "own":
+            return shipped
+        zero = float(name.split(":")[1]) if ":" in name else _bfgs.LOG_DECADES
+
+        def rule(lo, hi):
+            return np.where(lo > 0, np.log10(hi / np.where(lo > 0, lo, 1.0)), zero)
+        return rule
+
     for seed in [int(s) for s in args.seeds.split(",")]:
         p = _power_problem(args.machines, seed, args.zeta)
         pe = p.exact()
         ms = ho.BFGS(starts=0, include_x0=False, seed=seed, processes=1)
-        U = start_points(p, args.starts, seed, ms.sampler, True)
+        U = start_points(p, args.starts, seed + args.start_offset, ms.sampler, True)
         idx, floor = _log_search_spec(p, args.floor)
         pp = _log_scaled_copy(p, idx, floor)
         out = {"machines": args.machines, "seed": seed, "zeta": args.zeta,
-               "starts": args.starts}
-        for name, prob, UU in (("own", p, U), ("pbil_log", pp, pp.to_unit(p.from_unit(U)))):
+               "starts": args.starts, "start_offset": args.start_offset}
+        for name in args.variants.split(","):
+            prob, UU = (pp, pp.to_unit(p.from_unit(U))) if name == "pbil_log" else (p, U)
+            _bfgs._log_decades = shipped if name == "pbil_log" else decades_rule(name)
             t = time.perf_counter()
             r = ms.solve_from(prob, UU)
             ev = pe.evaluate(np.asarray(r.theta, float))

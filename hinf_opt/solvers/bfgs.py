@@ -445,15 +445,15 @@ class _Identity:
 
 class _LogCoordinates(_Identity):
     """The oracle in coordinates x in which the nonnegative, linearly scaled parameters are
-    spread over their decades: u = (exp(a x) - 1) / (exp(a) - 1) with a = LOG_DECADES ln 10
-    (u = 0 and 1 at x = 0 and 1: the same box and the same feasible set, nothing cut off at a
-    floor), the others unchanged; gradients chained by du/dx."""
+    spread over their decades: u = (exp(a x) - 1) / (exp(a) - 1) with a = ``decades`` ln 10
+    per parameter (u = 0 and 1 at x = 0 and 1: the same box and the same feasible set, nothing
+    cut off at a floor), the others unchanged; gradients chained by du/dx."""
 
-    def __init__(self, orc, idx):
+    def __init__(self, orc, idx, decades):
         super().__init__(orc)
         self.idx = idx
-        self.a = LOG_DECADES * math.log(10.0)
-        self.em = math.expm1(self.a)
+        self.a = np.asarray(decades, float) * math.log(10.0)
+        self.em = np.expm1(self.a)
 
     def to_u(self, x):
         u = np.array(x, float)
@@ -483,12 +483,19 @@ class _LogCoordinates(_Identity):
         return q
 
 
+def _log_decades(lo, hi):
+    """Each log coordinate's range in decades (the "log" coordinates)."""
+    return np.full(lo.shape, LOG_DECADES)
+
+
 def _coordinates(problem, orc, kind):
     if kind == "linear":
         return _Identity(orc)
     lo, hi = np.asarray(problem.lower, float), np.asarray(problem.upper, float)
     idx = np.flatnonzero((lo >= 0) & (hi > lo) & ~np.asarray(problem.log_scale, bool))
-    return _LogCoordinates(orc, idx) if idx.size else _Identity(orc)
+    if not idx.size:
+        return _Identity(orc)
+    return _LogCoordinates(orc, idx, _log_decades(lo[idx], hi[idx]))
 
 
 def _worst_row(x, q, scale) -> nonsmooth.Iterate:
