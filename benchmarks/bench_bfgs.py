@@ -276,6 +276,7 @@ def _power_problem(machines, seed, zeta):
 # ("power_hybrid_default": the runs of 2026-12-25, every method as this version ships it;
 # "power", "power_bfgs": earlier versions' runs, the hybrids polishing their candidates only)
 PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+earlier",
+             "power_default_starts": "+20starts", "power_candidates_only": "+candidates",
              "power_bfgs_cont": "+cont.75", "power_bfgs_cont05": "+cont.5",
              "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75"}
 

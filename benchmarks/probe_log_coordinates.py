@@ -7,7 +7,10 @@ their decades, 0 reachable) and one on the copy PBIL's hybrid polishes its candi
 (linear parameters bounded below by 1e-3 and log-scaled); both endings measured by the exact
 problem. ``--variants`` adds BFGS in its own log coordinates with other ranges: "bounds" (a
 parameter with lower > 0 on the pure log scale of its bounds, decades = log10(upper / lower); one
-with lower = 0 over 3 decades as "own"), "bounds:D" (those with lower = 0 over D decades). One
+with lower = 0 over 3 decades as "own"), "bounds:D" (those with lower = 0 over D decades), "pbil_log_positive" (the copy with only the
+parameters whose lower bound is > 0 log-scaled, the others in BFGS's own log coordinates: the
+same coordinates as "bounds" computed another way, so any difference between the two is
+rounding carried along the runs). One
 JSON line per seed:
 
     python benchmarks/probe_log_coordinates.py --machines 4 --seeds 0,1,2 --zeta 0.20
@@ -62,9 +65,12 @@ def main(argv=None):
         pp = _log_scaled_copy(p, idx, floor)
         out = {"machines": args.machines, "seed": seed, "zeta": args.zeta,
                "starts": args.starts, "start_offset": args.start_offset}
+        pos = np.asarray(p.lower)[idx] > 0
+        pt = _log_scaled_copy(p, idx[pos], floor[pos])  # only those with lower > 0
         for name in args.variants.split(","):
-            prob, UU = (pp, pp.to_unit(p.from_unit(U))) if name == "pbil_log" else (p, U)
-            _bfgs._log_decades = shipped if name == "pbil_log" else decades_rule(name)
+            prob = {"pbil_log": pp, "pbil_log_positive": pt}.get(name, p)
+            UU = U if prob is p else prob.to_unit(p.from_unit(U))
+            _bfgs._log_decades = shipped if prob is not p else decades_rule(name)
             t = time.perf_counter()
             r = ms.solve_from(prob, UU)
             ev = pe.evaluate(np.asarray(r.theta, float))
