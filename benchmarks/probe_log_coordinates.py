@@ -10,7 +10,8 @@ parameter with lower > 0 on the pure log scale of its bounds, decades = log10(up
 with lower = 0 over 3 decades as "own"), "bounds:D" (those with lower = 0 over D decades), "pbil_log_positive" (the copy with only the
 parameters whose lower bound is > 0 log-scaled, the others in BFGS's own log coordinates: the
 same coordinates as "bounds" computed another way, so any difference between the two is
-rounding carried along the runs). One
+rounding carried along the runs), "floored_bounds" (the copy's bounds, gains from 1e-3, in
+BFGS's own map with the "bounds" ranges: PBIL's copy up to rounding). One
 JSON line per seed:
 
     python benchmarks/probe_log_coordinates.py --machines 4 --seeds 0,1,2 --zeta 0.20
@@ -65,12 +66,13 @@ def main(argv=None):
         pp = _log_scaled_copy(p, idx, floor)
         out = {"machines": args.machines, "seed": seed, "zeta": args.zeta,
                "starts": args.starts, "start_offset": args.start_offset}
+        pf = _floored_copy(p, idx, floor)  # the copy's bounds, linearly scaled
         pos = np.asarray(p.lower)[idx] > 0
         pt = _log_scaled_copy(p, idx[pos], floor[pos])  # only those with lower > 0
         for name in args.variants.split(","):
-            prob = {"pbil_log": pp, "pbil_log_positive": pt}.get(name, p)
+            prob = {"pbil_log": pp, "pbil_log_positive": pt, "floored_bounds": pf}.get(name, p)
             UU = U if prob is p else prob.to_unit(p.from_unit(U))
-            _bfgs._log_decades = shipped if prob is not p else decades_rule(name)
+            _bfgs._log_decades = (decades_rule(name) if prob is p or prob is pf else shipped)
             t = time.perf_counter()
             r = ms.solve_from(prob, UU)
             ev = pe.evaluate(np.asarray(r.theta, float))
@@ -78,6 +80,24 @@ def main(argv=None):
                          "seconds": round(time.perf_counter() - t, 1),
                          "evaluations": int(r.evaluations)}
         print(json.dumps(out), flush=True)
+
+
+def _floored_copy(problem, idx, floor):
+    """The problem with parameters ``idx`` bounded below by ``floor``, scaling unchanged."""
+    want = {problem.param_names[i]: float(f) for i, f in zip(idx, floor)}
+    structures = {}
+    for lp in problem.loops:
+        s = lp.structure
+        mine = {n: want[f"{lp.name}.{n}"] for n in s.names if f"{lp.name}.{n}" in want}
+        if mine:
+            i0 = {n: problem.param_names.index(f"{lp.name}.{n}") for n in mine}
+            structures[lp.name] = s.bounds(**{n: (f, float(problem.upper[i0[n]]))
+                                               for n, f in mine.items()})
+    lower = np.concatenate([(structures.get(lp.name) or lp.structure).lower
+                            for lp in problem.loops])
+    upper = np.concatenate([(structures.get(lp.name) or lp.structure).upper
+                            for lp in problem.loops])
+    return problem.with_structures(structures, x0=np.clip(problem.x0, lower, upper))
 
 
 if __name__ == "__main__":

@@ -368,6 +368,36 @@ def test_log_coordinates_map_and_chain_the_gradient():
     assert type(_coordinates(prob, oracle(prob), "log")).__name__ == "_Identity"
 
 
+def test_log_coordinates_chain_the_pieces_once_however_often_a_point_is_asked():
+    """The local pieces' gradients in "log" coordinates are the oracle's chained by du/dx, also
+    when a point is asked again (a restart starts from the previous phase's last point)."""
+    from types import SimpleNamespace
+
+    from hinf_opt.solvers.bfgs import _LogCoordinates
+
+    G_u = np.array([[1.0, 2.0, 3.0], [-1.0, 0.5, 4.0]])
+
+    class Inner:  # an oracle whose pieces_at sets fresh u-gradients each time, as Oracle's
+        row_scale = np.ones(0)
+        evaluations = 0
+
+        def evaluate(self, u, objective=True):
+            return SimpleNamespace(u=u, f=1.0, g=np.ones(3), J=np.zeros((0, 3)),
+                                   g_max_real=np.ones(3), F=None, G=None)
+
+        def pieces_at(self, q):
+            q.F, q.G = np.array([1.0, 0.9]), G_u.copy()
+            return q
+
+    m = _LogCoordinates(Inner(), np.array([0, 2]), np.array([3.0, 2.0]))
+    q = m.evaluate(np.array([0.4, 0.5, 0.9]))
+    want = G_u * q._dudx[None, :]
+    assert q._dudx[1] == 1.0 and q._dudx[0] != 1.0
+    for _ in range(3):
+        q = m.pieces_at(q)
+        assert np.array_equal(q.G, want)
+
+
 def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     """``polish_starts=k``: x0 and the k points `BFGS(starts=k, seed)` starts from join PBIL's
     candidates in the polish (one history entry each), named in the message and settings."""

@@ -476,9 +476,12 @@ class _LogCoordinates(_Identity):
         return q
 
     def pieces_at(self, q):
-        had = q.G is not None
+        # the oracle sets F and G afresh (gradients in u) or leaves them: clear them first,
+        # so that G is chained exactly once however often a point is asked (a restart asks
+        # its first point again; before, that G kept the oracle's u-gradients)
+        q.F = q.G = None
         q = self.orc.pieces_at(q)
-        if q.G is not None and not had:
+        if q.G is not None:
             q.G = q.G * q._dudx[None, :]
         return q
 
