@@ -66,7 +66,7 @@ def main(argv=None):
         pp = _log_scaled_copy(p, idx, floor)
         out = {"machines": args.machines, "seed": seed, "zeta": args.zeta,
                "starts": args.starts, "start_offset": args.start_offset}
-        pf = _floored_copy(p, idx, floor)  # the copy's bounds, linearly scaled
+        pf = _log_scaled_copy(p, idx, floor, log_scale=False)  # the copy's bounds only
         pos = np.asarray(p.lower)[idx] > 0
         pt = _log_scaled_copy(p, idx[pos], floor[pos])  # only those with lower > 0
         for name in args.variants.split(","):
@@ -80,24 +80,6 @@ def main(argv=None):
                          "seconds": round(time.perf_counter() - t, 1),
                          "evaluations": int(r.evaluations)}
         print(json.dumps(out), flush=True)
-
-
-def _floored_copy(problem, idx, floor):
-    """The problem with parameters ``idx`` bounded below by ``floor``, scaling unchanged."""
-    want = {problem.param_names[i]: float(f) for i, f in zip(idx, floor)}
-    structures = {}
-    for lp in problem.loops:
-        s = lp.structure
-        mine = {n: want[f"{lp.name}.{n}"] for n in s.names if f"{lp.name}.{n}" in want}
-        if mine:
-            i0 = {n: problem.param_names.index(f"{lp.name}.{n}") for n in mine}
-            structures[lp.name] = s.bounds(**{n: (f, float(problem.upper[i0[n]]))
-                                               for n, f in mine.items()})
-    lower = np.concatenate([(structures.get(lp.name) or lp.structure).lower
-                            for lp in problem.loops])
-    upper = np.concatenate([(structures.get(lp.name) or lp.structure).upper
-                            for lp in problem.loops])
-    return problem.with_structures(structures, x0=np.clip(problem.x0, lower, upper))
 
 
 if __name__ == "__main__":

@@ -567,8 +567,9 @@ def _search_map(problem, idx, floor):
     return to_problem
 
 
-def _log_scaled_copy(problem, idx, floor):
-    """The problem with parameters ``idx`` bounded below by ``floor`` and log-scaled."""
+def _log_scaled_copy(problem, idx, floor, log_scale: bool = True):
+    """The problem with parameters ``idx`` bounded below by ``floor`` and log-scaled (with
+    ``log_scale=False``: the bounds only, their scaling kept)."""
     want = {problem.param_names[i]: float(f) for i, f in zip(idx, floor)}
     structures = {}
     for lp in problem.loops:
@@ -577,7 +578,7 @@ def _log_scaled_copy(problem, idx, floor):
         if mine:
             i0 = {n: problem.param_names.index(f"{lp.name}.{n}") for n in mine}
             s = s.bounds(**{n: (f, float(problem.upper[i0[n]])) for n, f in mine.items()})
-            structures[lp.name] = s.with_log_scale(*mine)
+            structures[lp.name] = s.with_log_scale(*mine) if log_scale else s
     lower = np.concatenate([(structures.get(lp.name) or lp.structure).lower
                             for lp in problem.loops])
     upper = np.concatenate([(structures.get(lp.name) or lp.structure).upper
