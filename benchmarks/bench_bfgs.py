@@ -281,13 +281,9 @@ PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+ea
              "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75"}
 
 
-def power_table(machines, files, floors=(0.15, 0.20)):
-    """The table of the power runs at the higher floor: per seed, the best design any method
-    found at the lower floor that meets the higher one (every design re-evaluated by this
-    checkout's exact problem), and each method's ending at the higher floor against it (within
-    1 % counted).  A method is named by its record's part (`PART_TAGS`); of the same (seed,
-    floor, method) the record read last counts."""
-    lo, hi = (round(z, 3) for z in floors)
+def _power_records(machines, files):
+    """{(seed, floor, method + tag): (theta, seconds)} of the power records in ``files``; of
+    the same key the record read last counts."""
     last = {}
     for f in files:
         for line in open(f):
@@ -301,11 +297,16 @@ def power_table(machines, files, floors=(0.15, 0.20)):
                 if m in r and r[m].get("theta") is not None:
                     last[(r["seed"], round(r["zeta"], 3), m + tag)] = (
                         np.array(r[m]["theta"]), r[m]["seconds"])
-    seeds = sorted({s for s, _, _ in last})
-    methods = sorted({m for _, z, m in last if z == hi})
-    wins = {m: [] for m in methods}
-    rows = []
-    for seed in seeds:
+    return last
+
+
+def power_references(machines, files, floors=(0.15, 0.20), records=None):
+    """Per seed, (value, method) of the best design any method found at the lower floor that
+    meets the higher one, by this checkout's exact problem at the higher floor."""
+    lo, hi = (round(z, 3) for z in floors)
+    last = _power_records(machines, files) if records is None else records
+    out = {}
+    for seed in sorted({s for s, _, _ in last}):
         ph = _power_problem(machines, seed, hi).exact()
         ref, who = math.inf, None
         for (s, z, m), (th, _) in last.items():
@@ -313,6 +314,26 @@ def power_table(machines, files, floors=(0.15, 0.20)):
                 e = ph.evaluate(th)
                 if e.feasible and e.objective < ref:
                     ref, who = float(e.objective), m
+        out[seed] = (ref, who)
+    return out
+
+
+def power_table(machines, files, floors=(0.15, 0.20)):
+    """The table of the power runs at the higher floor: per seed, the best design any method
+    found at the lower floor that meets the higher one (every design re-evaluated by this
+    checkout's exact problem), and each method's ending at the higher floor against it (within
+    1 % counted).  A method is named by its record's part (`PART_TAGS`); of the same (seed,
+    floor, method) the record read last counts."""
+    lo, hi = (round(z, 3) for z in floors)
+    last = _power_records(machines, files)
+    seeds = sorted({s for s, _, _ in last})
+    methods = sorted({m for _, z, m in last if z == hi})
+    wins = {m: [] for m in methods}
+    rows = []
+    refs = power_references(machines, files, floors, last)
+    for seed in seeds:
+        ph = _power_problem(machines, seed, hi).exact()
+        ref, who = refs[seed]
         line = [f"{seed}", f"{ref:.6g} ({who})"]
         for m in methods:
             if (seed, hi, m) not in last:

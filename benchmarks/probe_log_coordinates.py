@@ -43,6 +43,8 @@ def main(argv=None):
     ap.add_argument("--variants", default="own,pbil_log")
     ap.add_argument("--start-offset", type=int, default=0,
                     help="draw the starts with seed (problem seed + this)")
+    ap.add_argument("--per-start", action="store_true",
+                    help="also record each start's ending (exact norm, inf if infeasible)")
     args = ap.parse_args(argv)
     from hinf_opt.solvers import bfgs as _bfgs
 
@@ -79,6 +81,10 @@ def main(argv=None):
             out[name] = {"exact": float(ev.objective) if ev.feasible else float("inf"),
                          "seconds": round(time.perf_counter() - t, 1),
                          "evaluations": int(r.evaluations)}
+            if args.per_start:
+                out[name]["per_start"] = [
+                    pe.evaluate(np.asarray(h["theta"], float)).objective
+                    if h.get("feasible") else float("inf") for h in r.history]
         print(json.dumps(out), flush=True)
 
 
