@@ -62,7 +62,7 @@ def main(argv=None):
     for seed in [int(s) for s in args.seeds.split(",")]:
         p = _power_problem(args.machines, seed, args.zeta)
         pe = p.exact()
-        ms = ho.BFGS(starts=0, include_x0=False, seed=seed, processes=1)
+        ms = ho.BFGS(starts=0, include_x0=False, seed=seed, processes=1, perturbed=0)
         U = start_points(p, args.starts, seed + args.start_offset, ms.sampler, True)
         idx, floor = _log_search_spec(p, args.floor)
         pp = _log_scaled_copy(p, idx, floor)

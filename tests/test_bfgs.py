@@ -86,7 +86,7 @@ def test_bfgs_stabilises_and_beats_the_known_gain(seed, n, m, p):
     ends stable, and the best design's norm (python-control, on a closed loop built with numpy)
     is below the norm of the gain the plant was built around."""
     sof, prob = _sof_problem(seed, n, m, p)
-    r = ho.BFGS(starts=2, seed=0, processes=1).solve(prob)
+    r = ho.BFGS(starts=2, seed=0, processes=1, perturbed=0).solve(prob)
     assert r.feasible and len(r.history) == 3
     assert all(h["feasible"] for h in r.history)
     K = np.asarray(r.theta, float).reshape(sof.known_gain.shape)
@@ -100,9 +100,9 @@ def test_bfgs_stabilises_and_beats_the_known_gain(seed, n, m, p):
 
 def test_bfgs_is_deterministic_and_resumes():
     sof, prob = _sof_problem(0, 4, 1, 1)
-    solver = ho.BFGS(starts=3, seed=5, processes=1)
+    solver = ho.BFGS(starts=3, seed=5, processes=1, perturbed=0)
     a = solver.solve(prob)
-    b = ho.BFGS(starts=3, seed=5, processes=1).solve(prob)
+    b = ho.BFGS(starts=3, seed=5, processes=1, perturbed=0).solve(prob)
     assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
     # interrupted after the second finished start (an event, not a clock), then resumed
     seen = []
@@ -112,13 +112,53 @@ def test_bfgs_is_deterministic_and_resumes():
         if len(seen) == 2:
             raise KeyboardInterrupt
 
-    part = ho.BFGS(starts=3, seed=5, processes=1).solve(prob, checkpoint=ck)
+    part = ho.BFGS(starts=3, seed=5, processes=1, perturbed=0).solve(prob, checkpoint=ck)
     assert part.status == "interrupted" and len(part.history) == 2
-    full = ho.BFGS(starts=3, seed=5, processes=1).solve(prob, resume=part.checkpoint)
+    full = ho.BFGS(starts=3, seed=5, processes=1, perturbed=0).solve(prob, resume=part.checkpoint)
     assert [h["theta"] for h in full.history] == [h["theta"] for h in a.history]
     assert full.objective == a.objective
     with pytest.raises(ho.ModelError, match="settings"):
-        ho.BFGS(starts=3, seed=5, processes=1, max_iter=7).solve(prob, resume=part.checkpoint)
+        ho.BFGS(starts=3, seed=5, processes=1, perturbed=0, max_iter=7).solve(prob, resume=part.checkpoint)
+
+
+def test_bfgs_perturbed_starts_are_drawn_around_the_best_ending_and_resume():
+    """``perturbed=k``: k more starts after the given ones, seeded steps from the first round's
+    best ending in BFGS's coordinates; a run interrupted in either round resumes to the
+    uninterrupted one."""
+    sof, prob = _sof_problem(0, 4, 1, 1)
+    kw = dict(starts=3, seed=5, processes=1, perturbed=3)
+    a = ho.BFGS(**kw).solve(prob)
+    assert [h["start"] for h in a.history] == list(range(7))
+    first = ho.BFGS(starts=3, seed=5, processes=1, perturbed=0).solve(prob)  # the first round
+    assert [h["theta"] for h in a.history[:4]] == [h["theta"] for h in first.history]
+    assert a.objective <= first.objective
+    # the second round starts where the first one's best ended, up to the radius
+    tiny = ho.BFGS(**{**kw, "perturb_radius": 1e-9}).solve(prob)
+    best = min((h for h in tiny.history[:4] if h["feasible"]), key=lambda h: h["objective"])
+    for h in tiny.history[4:]:
+        assert np.allclose(h["theta0"], best["theta"], rtol=1e-6, atol=1e-9)
+    wide = ho.BFGS(**{**kw, "perturb_radius": 0.3}).solve(prob)
+    assert not np.allclose(wide.history[4]["theta0"], best["theta"], rtol=1e-3)
+    assert [h["theta"] for h in ho.BFGS(**kw).solve(prob).history] == \
+        [h["theta"] for h in a.history]
+    for stop_after in (2, 5):  # in the first round, in the second
+        seen = []
+
+        def ck(build, stop_after=stop_after):
+            seen.append(1)
+            if len(seen) == stop_after:
+                raise KeyboardInterrupt
+
+        part = ho.BFGS(**kw).solve(prob, checkpoint=ck)
+        assert part.status == "interrupted" and len(part.history) == stop_after
+        full = ho.BFGS(**kw).solve(prob, resume=json.loads(json.dumps(part.checkpoint)))
+        assert [h["theta"] for h in full.history] == [h["theta"] for h in a.history]
+    with pytest.raises(ho.ModelError, match="settings"):
+        ho.BFGS(**{**kw, "perturbed": 2}).solve(prob, resume=part.checkpoint)
+    for bad in ({"perturbed": -1}, {"perturb_radius": 0.0}, {"perturb_radius": 1.5},
+                {"perturb_radius": float("nan")}):
+        with pytest.raises(ho.ModelError):
+            ho.BFGS(**bad)
 
 
 def test_bfgs_workers_equal_serial():
@@ -134,7 +174,8 @@ def test_bfgs_smib_meets_the_thesis_floor():
     thesis' 0.89), in either of BFGS's coordinates."""
     prob = cases.load("smib").problem()
     for coordinates in ("log", "linear"):
-        r = ho.BFGS(starts=4, seed=1, processes=1, coordinates=coordinates).solve(prob)
+        r = ho.BFGS(starts=4, seed=1, processes=1, coordinates=coordinates,
+                    perturbed=0).solve(prob)
         assert r.feasible
         assert r.min_damping >= 0.274 - 1e-6
         assert r.objective <= 0.8892 * 1.005
@@ -163,7 +204,7 @@ def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
 
     out = tmp_path / "b.json"
     assert main(["tune", "smib", "--solver", "bfgs", "--starts", "1", "--processes", "1",
-                 "--out", str(out), "--quiet"]) == 0
+                 "--perturbed", "0", "--out", str(out), "--quiet"]) == 0
     line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     r = ho.Result.load(out)
     assert line["solver"] == "bfgs" == r.solver and r.feasible and len(r.history) == 2
@@ -187,10 +228,11 @@ def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
                  "--processes", "1", "--out", str(out3)]) == 0
     err = capsys.readouterr().err  # the polish's groups and starts have progress lines
     r3 = ho.Result.load(out3)
-    assert "and x0 + 1 starts" in r3.message and len(r3.extra["polish"]) == 3
+    k = ho.BFGS().perturbed  # each group's perturbed round after its starts
+    assert "and x0 + 1 starts" in r3.message and len(r3.extra["polish"]) == 3 + 2 * k
     assert "[pbil+bfgs] BFGS polish: x0 + 1 starts on the problem" in err
     assert "BFGS polish: 1 candidates of the search" in err
-    assert err.count("[bfgs] start") == 3
+    assert err.count("[bfgs] start") == 3 + 2 * k
     assert main(["tune", "smib", "--solver", "pbil", "--polish-starts", "2", "--out",
                  str(tmp_path / "y.json")]) == 2
     assert "--polish-starts: not used by --solver pbil" in capsys.readouterr().err
@@ -225,7 +267,7 @@ def test_log_sampler_spreads_starts_over_the_decades():
     assert np.mean(k < 0.63) == pytest.approx(0.5, abs=0.1)  # the geometric mid-point
     U2 = start_points(p, 64, 0, "sobol", include_x0=False)
     assert np.mean(np.array([p.from_unit(u) for u in U2])[:, 0] < 0.63) < 0.1
-    r = ho.BFGS(starts=2, seed=0, sampler="log", processes=1).solve(p)
+    r = ho.BFGS(starts=2, seed=0, sampler="log", processes=1, perturbed=0).solve(p)
     assert r.feasible and r.settings["solver"]["sampler"] == "log"
 
 
@@ -266,6 +308,21 @@ def test_cli_bfgs_interrupted_and_resumed(tmp_path, capsys, monkeypatch):
     a, b = ho.Result.load(part), ho.Result.load(full)
     assert [h["theta"] for h in a.history] == [h["theta"] for h in b.history]
     assert a.objective == b.objective
+
+
+def test_cli_perturbed_starts(tmp_path, capsys):
+    """``--perturbed N`` reaches BFGS (and is recorded in the result); a solver that has no
+    perturbed starts refuses it."""
+    from hinf_opt.cli import main
+
+    out = tmp_path / "r.json"
+    assert main(["tune", "smib", "--solver", "bfgs", "--starts", "1", "--perturbed", "2",
+                 "--processes", "1", "--out", str(out), "--quiet"]) == 0
+    r = ho.Result.load(out)
+    assert r.settings["solver"]["perturbed"] == 2 and len(r.history) == 4
+    assert main(["tune", "smib", "--solver", "ipopt", "--perturbed", "2",
+                 "--out", str(tmp_path / "x.json"), "--quiet"]) != 0
+    assert "--perturbed" in capsys.readouterr().err
 
 
 def test_pieces_qp_matches_scipy():
@@ -403,7 +460,7 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     candidates in the polish (one history entry each), named in the message and settings."""
     p = ho.cases.load("smib").problem("thesis")
     kw = dict(population=8, generations=3, seed=2, polish=2, polish_solver="bfgs",
-              progress=False, polish_options={"processes": 1, "max_iter": 15})
+              progress=False, polish_options={"processes": 1, "max_iter": 15, "perturbed": 0})
     plain = ho.PBIL.hybrid(polish_starts=0, **kw).solve(p)
     more = ho.PBIL.hybrid(polish_starts=2, **kw).solve(p)
     assert len(more.extra["polish"]) == len(plain.extra["polish"]) + 3
@@ -420,6 +477,10 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     default = ho.PBIL.hybrid(**{**kw, "polish": 1}).solve(p)
     assert len(default.extra["polish"]) == 1 + 1 + ho.BFGS().starts
     assert default.settings["solver"]["polish_starts"] == ho.BFGS().starts
+    # the polish is BFGS with its options: each group's perturbed round after its starts
+    pert = ho.PBIL.hybrid(polish_starts=2, **{**kw, "polish_options": {
+        **kw["polish_options"], "perturbed": 2}}).solve(p)
+    assert len(pert.extra["polish"]) == len(more.extra["polish"]) + 2 + 2
 
 
 @pytest.mark.parametrize("local", ["bfgs", "ipopt"])
@@ -457,7 +518,9 @@ def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_betwee
     kw = dict(population=8, generations=3, seed=3, polish=2, polish_solver=local,
               progress=False, polish_options=opts, polish_starts=2)
     full = ho.PBIL.hybrid(**kw).solve(p)
-    assert [h["theta"] for h in full.extra["polish"][:3]] == [h["theta"] for h in ref.history]
+    k = len(ref.history)  # x0 + 2 starts (and with BFGS its perturbed round)
+    assert k == 3 + (ho.BFGS().perturbed if local == "bfgs" else 0)
+    assert [h["theta"] for h in full.extra["polish"][:k]] == [h["theta"] for h in ref.history]
     assert (full.feasible, -full.objective) >= (ref.feasible, -ref.objective)
     def ck(build):  # Ctrl+C once the first start of the candidates group has finished
         pol = (build().checkpoint or {}).get("polish")
@@ -469,7 +532,7 @@ def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_betwee
     pol = part.checkpoint["polish"]
     assert pol["kind"] == "pbil_polish" and pol["group"] == 1 and len(pol["done"]) == 1
     assert len(pol["running"]["outcomes"]) == 1
-    assert len(part.extra["polish"]) == 4
+    assert len(part.extra["polish"]) == k + 1
     part = ho.Result.load(part.save(tmp_path / "part.json"))
     resumed = ho.PBIL.hybrid(**kw).solve(p, resume=part.checkpoint)
     assert resumed.theta == full.theta and resumed.objective == full.objective

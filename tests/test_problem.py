@@ -436,7 +436,7 @@ def test_a_problem_is_immutable_and_variants_are_new_problems():
     assert r.evaluate(th).objective == e.objective
     from hinf_opt.solvers import BFGS
 
-    BFGS(starts=0, max_iter=3, processes=1).solve(p, x0=th)
+    BFGS(starts=0, max_iter=3, processes=1, perturbed=0).solve(p, x0=th)
     assert np.array_equal(p.x0, x0)
     # the shorthand's own arguments
     t = ho.cases.load("smib").problem("thesis")

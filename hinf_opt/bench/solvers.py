@@ -152,7 +152,7 @@ def _ipopt(problem, seed, budget, clock, local="ipopt"):
         if interrupts.last_signal() is not None:  # SIGINT/SIGTERM stopped the last start
             raise KeyboardInterrupt(interrupts.signal_name(interrupts.last_signal()))
         ms = cls(starts=0, include_x0=False, seed=seed, processes=1,
-                 max_evaluations=int(left))
+                 max_evaluations=int(left), **_one_round(local))
         r = ms.solve_from(problem, u0[None])
         if used + r.evaluations > budget:
             dropped += 1
@@ -179,6 +179,11 @@ def _ipopt(problem, seed, budget, clock, local="ipopt"):
                    start_outcomes=starts, **_warned(warned))
 
 
+def _one_round(local) -> dict:
+    """The budgeted runs draw and count their own starts: BFGS without its perturbed round."""
+    return {"perturbed": 0} if local == "bfgs" else {}
+
+
 def _warned(counts) -> dict:
     """The CasADi warnings of a run, counted (libwarn), as a record field when there are
     any."""
@@ -196,7 +201,8 @@ def _pbil(problem, bp, seed, budget, clock, hybrid, polish_solver="ipopt"):
         solver = PBIL.hybrid(population=pop, generations=gens, seed=seed, progress=False,
                              polish_starts=0,  # the budget's polish share: candidates only
                              polish_options={"processes": 1,
-                                             "max_evaluations": max(MIN_START, int(share))},
+                                             "max_evaluations": max(MIN_START, int(share)),
+                                             **_one_round(polish_solver)},
                              polish_solver=polish_solver, **kw)
     else:
         gens = max(1, budget // pop)

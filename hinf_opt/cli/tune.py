@@ -28,7 +28,8 @@ from ..solvers.registry import LOCAL, NAMES as SOLVERS, POLISHED, RESUMABLE
 
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
 SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
-            "generations", "evaluations", "polish", "polish_starts", "processes", "refine")
+            "generations", "evaluations", "polish", "polish_starts", "processes", "refine",
+            "perturbed")
 DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0, "refine": 0}
 # settings that only some solvers use: giving them to another solver is an error
 ONLY_FOR = {"starts": LOCAL,
@@ -37,7 +38,14 @@ ONLY_FOR = {"starts": LOCAL,
             "evaluations": ("cmaes", "de"),
             "polish": ("ipopt",) + POLISHED,
             "polish_starts": ("pbil+ipopt", "pbil+bfgs"),
+            "perturbed": ("bfgs", "pbil+bfgs"),
             "refine": tuple(n for n in SOLVERS if n != "bfgs")}  # the exact norm: no grid
+
+
+def _bfgs_default(name: str):
+    from ..solvers.bfgs import BFGS
+
+    return BFGS.__dataclass_fields__[name].default
 
 
 def _int_arg(minimum: int):
@@ -99,6 +107,10 @@ def add_tune_parser(sub):
                    help="pbil+ipopt and pbil+bfgs: also polish from x0 and the N start points "
                         "--solver ipopt/bfgs --starts N would use (default: their default "
                         "number of starts, 20; 0: PBIL's candidates only)")
+    s.add_argument("--perturbed", type=_int_arg(0), default=None, metavar="N",
+                   help="bfgs and pbil+bfgs's polish: after the starts, N more starts at random "
+                        "perturbations of the best ending (default: BFGS's, %d; 0: none)"
+                        % _bfgs_default("perturbed"))
     s.add_argument("--processes", type=_int_arg(1), default=None, help="multistart worker processes (ipopt, bfgs and the polish)")
     s.add_argument("--refine", type=_int_arg(0), nargs="?", const=3, default=None,
                    metavar="ROUNDS",
@@ -234,8 +246,9 @@ def build_solver(run: dict, case, quiet: bool):
                                polish=run["polish"] if run["polish"] is not None else 0,
                                verbose=not quiet, refine=refine)
     if run["solver"] == "bfgs":  # the exact norm: nothing to refine
+        more = {} if run.get("perturbed") is None else {"perturbed": run["perturbed"]}
         return BFGS(starts=run["starts"], seed=run["seed"], processes=run["processes"],
-                    verbose=not quiet)
+                    verbose=not quiet, **more)
     pb = thesis_pbil_settings(case, run["variant"])
     pop = run["population"] if run["population"] is not None else pb.get("population", 30)
     gens = run["generations"] if run["generations"] is not None else pb.get("generations", 100)
@@ -250,8 +263,11 @@ def build_solver(run: dict, case, quiet: bool):
             kw["polish_starts"] = run.get("polish_starts")
         if run["solver"] == "pbil+bfgs":
             kw["polish_solver"] = "bfgs"
+        popts = {"processes": run["processes"]}
+        if run["solver"] == "pbil+bfgs" and run.get("perturbed") is not None:
+            popts["perturbed"] = run["perturbed"]
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
-                    progress=progress, polish_options={"processes": run["processes"]},
+                    progress=progress, polish_options=popts,
                     refine=refine, **kw)
     budget = run["evaluations"] if run["evaluations"] is not None else pop * gens
     if run["solver"] == "cmaes":

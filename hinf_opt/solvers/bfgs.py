@@ -15,7 +15,9 @@ From each start (the problem's x0 and seeded Sobol/LHS points, in worker process
    frequencies (``pieces``, see `hinf_opt.compile.exact`), not by one linearisation of their max;
 3. **Restart** (``restarts``) a start that stalled or whose line search failed without a small
    stationarity measure, from its end with a fresh Hessian approximation;
-4. optionally **sample gradients** (``gradient_sampling``: rounds of 2p + 1 gradients in a
+4. optionally (``perturbed``) **more starts near the best ending**: seeded perturbations of it,
+   run as further starts (iterated local search);
+5. optionally **sample gradients** (``gradient_sampling``: rounds of 2p + 1 gradients in a
    ball around the end, radii 1e-4, 1e-5, 1e-6 in unit coordinates; a gradient-sampling step when
    the measure is not small), which gives each start a stationarity certificate.
 
@@ -39,7 +41,7 @@ from ..blas import blas_threads_limited
 from ..model.terms import FEAS_TOL
 from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
-from .multistart import Multistart
+from .multistart import MAX_STARTS, Multistart
 
 __all__ = ["BFGS"]
 
@@ -110,6 +112,14 @@ class BFGS(Multistart):
         None (default), or a factor f in (0, 1): each start first meets f times every
         damping floor (looser tolerance, half the iterations), then the problem's own floors
         from its end (for high or band-limited floors, at about twice the time per start)
+    perturbed
+        after the starts, this many more starts at random perturbations of the best ending
+        (iterated local search: the local optima of these problems often lie near each other,
+        and a start near a good one tends to end in a better one than a fresh start does);
+        0: none
+    perturb_radius
+        the perturbations' standard deviation in BFGS's coordinates (each in [0, 1]; with the
+        "log" coordinates 0.15 is about half a decade of a time constant or gain)
     verbose
         one line per start on stderr
     """
@@ -130,6 +140,8 @@ class BFGS(Multistart):
     pieces: bool = True
     coordinates: str = "log"
     continuation: float | None = None
+    perturbed: int = 8
+    perturb_radius: float = 0.15
     verbose: bool = False
 
     name = "bfgs"
@@ -150,6 +162,9 @@ class BFGS(Multistart):
         if self.continuation is not None:
             self.continuation = check_real("continuation", self.continuation, lo=0, hi=1,
                                            hi_open=True)
+        self.perturbed = check_int("perturbed", self.perturbed, 0, hi=MAX_STARTS)
+        self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
+                                         lo_open=True, hi=1)
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.exact, bool):
@@ -162,7 +177,8 @@ class BFGS(Multistart):
                 "tol": self.tol, "restarts": self.restarts,
                 "gradient_sampling": self.gradient_sampling, "exact": self.exact,
                 "stall": self.stall, "reach": self.reach, "pieces": self.pieces,
-                "coordinates": self.coordinates, "continuation": self.continuation}
+                "coordinates": self.coordinates, "continuation": self.continuation,
+                "perturbed": self.perturbed, "perturb_radius": self.perturb_radius}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -171,6 +187,28 @@ class BFGS(Multistart):
         from ..compile.exact import oracle
 
         oracle(problem)
+
+    def extra_starts(self) -> int:
+        return self.perturbed
+
+    def more_starts(self, problem, outcomes):
+        """The perturbed starts: the best ending (as the Result picks it) in BFGS's
+        coordinates plus seeded normal steps of standard deviation ``perturb_radius``, clipped
+        to the box."""
+        done = [o for o in outcomes if "theta" in o]
+        if not self.perturbed or not done:
+            return None
+        from ..compile.exact import oracle
+
+        feas = [o for o in done if o["feasible"]]
+        best = min(feas, key=lambda o: o["objective"]) if feas else \
+            min(done, key=lambda o: (o["violation"], o["objective"]))
+        cc = _coordinates(problem, oracle(problem), self.coordinates)
+        x = cc.to_x(np.clip(problem.to_unit(np.asarray(best["theta"], float)), 0.0, 1.0))
+        seed = [int(self.seed), PERTURB_STREAM] if isinstance(self.seed, int) else self.seed
+        rng = np.random.default_rng(seed)
+        X = np.clip(x + self.perturb_radius * rng.normal(size=(self.perturbed, x.size)), 0, 1)
+        return np.clip(cc.to_u(X), 0.0, 1.0)
 
     # ---------------------------------------------------------------------------------------
     def run_start(self, problem, u0, index: int) -> dict:
@@ -412,6 +450,7 @@ class BFGS(Multistart):
                                            "stationarity": float(measure)}
 
 
+PERTURB_STREAM = 19  # the perturbed starts' random stream: numpy Generator([seed, 19])
 CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage ends
 LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
 

@@ -212,6 +212,14 @@ class Multistart(Solver):
         stop = died = None
         if phase == "starts":
             stop, died = self._run_all(problem, U0, done, on_outcome)
+            if stop is None and self.extra_starts():
+                # the second round (e.g. BFGS's perturbed starts): drawn from the first
+                # round's outcomes alone, so a resumed run draws the same points
+                U1 = self.more_starts(problem, [done[i] for i in sorted(done) if i < n])
+                if U1 is not None and len(U1):
+                    Uall = np.vstack([U0, np.asarray(U1, float)])
+                    n = Uall.shape[0]
+                    stop, died = self._run_all(problem, Uall, done, on_outcome)
         outcomes = [done[i] for i in sorted(done)]
         if stop is None and outcomes:
             after = self.after_starts(problem, outcomes)
@@ -241,6 +249,16 @@ class Multistart(Solver):
     def finished(self, outcome) -> bool:
         """Whether a start of the serial path finished (else it was interrupted: dropped)."""
         return outcome.get("status") != "interrupted"
+
+    def extra_starts(self) -> int:
+        """How many starts `more_starts` adds after the given ones (0: none; a checkpoint's
+        outcomes may number the given starts plus these)."""
+        return 0
+
+    def more_starts(self, problem, outcomes):
+        """Unit-coordinate start points of a second round, from the first round's outcomes (in
+        start order); None for none.  Run as starts n, n + 1, ... after the n given ones."""
+        return None
 
     def after_starts(self, problem, outcomes):
         """A phase after the starts (outcomes in start order); its outcomes, or None if it was
@@ -274,10 +292,11 @@ class Multistart(Solver):
                              field="checkpoint.settings")
         for o in ck.get("outcomes", []):
             ok = isinstance(o, dict) and isinstance(o.get("start"), int) and \
-                0 <= o["start"] < U0.shape[0] and len(o.get("theta", ())) == U0.shape[1]
+                0 <= o["start"] < U0.shape[0] + self.extra_starts() and \
+                len(o.get("theta", ())) == U0.shape[1]
             if not ok:
                 raise ModelError(f"damaged checkpoint: outcome {str(o)[:80]} does not fit the "
-                                 f"{U0.shape[0]} starts of this problem",
+                                 f"{U0.shape[0] + self.extra_starts()} starts of this problem",
                                  field="checkpoint.outcomes")
             done[o["start"]] = dict(o)
         return ck.get("phase", "starts"), float(ck.get("wall_time_s", 0.0))

@@ -412,8 +412,10 @@ class PBIL(Solver):
         pe = problem.evaluate(best["theta"])
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
+        k = getattr(ms, "perturbed", 0)  # BFGS: each group's perturbed round
         what = f"{n_c} candidates" + (f" and x0 + {self.polish_starts} starts"
-                                      if self.polish_starts else "")
+                                      if self.polish_starts else "") + \
+            (f" (each group + {k} perturbed)" if k else "")
         if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
             u_best = problem.to_unit(np.asarray(best["theta"]))
             more = f"; {self.polish_solver.upper()} polish of {what} -> {pe.objective:.6g}"
