@@ -41,7 +41,7 @@ from ..blas import blas_threads_limited
 from ..model.terms import FEAS_TOL
 from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
-from .multistart import MAX_STARTS, Multistart
+from .multistart import MAX_STARTS, Multistart, best_outcome
 
 __all__ = ["BFGS"]
 
@@ -200,9 +200,7 @@ class BFGS(Multistart):
             return None
         from ..compile.exact import oracle
 
-        feas = [o for o in done if o["feasible"]]
-        best = min(feas, key=lambda o: o["objective"]) if feas else \
-            min(done, key=lambda o: (o["violation"], o["objective"]))
+        best = best_outcome(done)
         cc = _coordinates(problem, oracle(problem), self.coordinates)
         x = cc.to_x(np.clip(problem.to_unit(np.asarray(best["theta"], float)), 0.0, 1.0))
         seed = [int(self.seed), PERTURB_STREAM] if isinstance(self.seed, int) else self.seed

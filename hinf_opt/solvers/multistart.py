@@ -385,10 +385,7 @@ class Multistart(Solver):
                 died=None):
         done = sorted([o for o in outcomes if "theta" in o], key=lambda o: o["start"])
         feas = [o for o in done if o["feasible"]]
-        if feas:
-            best = min(feas, key=lambda o: o["objective"])
-        else:
-            best = min(done, key=lambda o: (o["violation"], o["objective"]))
+        best = best_outcome(done)
         evals = sum(o["evaluations"] for o in done)
         if override is not None:
             status = override
@@ -423,6 +420,15 @@ class Multistart(Solver):
                           + (f" ({r.unmet[0]})" if r.unmet else ""))
         r.checkpoint = checkpoint
         return r
+
+
+def best_outcome(done):
+    """The ending a Result reports: the feasible one of least objective, else the one of least
+    violation (then objective); first in start order on ties."""
+    feas = [o for o in done if o["feasible"]]
+    if feas:
+        return min(feas, key=lambda o: o["objective"])
+    return min(done, key=lambda o: (o["violation"], o["objective"]))
 
 
 def _jsonable(o):
