@@ -10,7 +10,8 @@ __all__ = ["SOLVERS", "NAMES", "RESUMABLE", "LOCAL", "POLISHED"]
 #: name -> what it is (the class behind it and how it is set up)
 SOLVERS = {
     "ipopt": "IpoptMultistart: the epigraph NLP on the sampled grid from seeded starts (SQP)",
-    "bfgs": "BFGS: the nonsmooth BFGS-SQP on the exact norm from seeded starts",
+    "bfgs": "BFGS: the nonsmooth BFGS-SQP on the exact norm from seeded starts, then from "
+            "perturbations of the best ending",
     "pbil": "PBIL: the thesis' population-based incremental learning",
     "pbil+ipopt": "PBIL.hybrid: PBIL's global search, then IPOPT from its best designs and "
                   "from IPOPT's own starts",
