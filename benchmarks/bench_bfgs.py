@@ -34,6 +34,7 @@ and summarised on stdout; ``--summary-only`` re-prints a summary from that file.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -302,6 +303,12 @@ def _power_records(machines, files):
     return last
 
 
+@functools.lru_cache(maxsize=None)
+def _exact_power(machines, seed, zeta):
+    """The exact power problem, built once per (machines, seed, floor) for the tables."""
+    return _power_problem(machines, seed, zeta).exact()
+
+
 def power_references(machines, files, floors=(0.15, 0.20), records=None):
     """Per seed, (value, method) of the best design any method found at the lower floor that
     meets the higher one, by this checkout's exact problem at the higher floor."""
@@ -309,7 +316,7 @@ def power_references(machines, files, floors=(0.15, 0.20), records=None):
     last = _power_records(machines, files) if records is None else records
     out = {}
     for seed in sorted({s for s, _, _ in last}):
-        ph = _power_problem(machines, seed, hi).exact()
+        ph = _exact_power(machines, seed, hi)
         ref, who = math.inf, None
         for (s, z, m), (th, _) in last.items():
             if s == seed and z == lo:
@@ -334,7 +341,7 @@ def power_table(machines, files, floors=(0.15, 0.20)):
     rows = []
     refs = power_references(machines, files, floors, last)
     for seed in seeds:
-        ph = _power_problem(machines, seed, hi).exact()
+        ph = _exact_power(machines, seed, hi)
         ref, who = refs[seed]
         line = [f"{seed}", f"{ref:.6g} ({who})"]
         for m in methods:
