@@ -34,6 +34,42 @@ def test_bfgs_minimises_a_nonsmooth_function():
     assert np.allclose(out.x, [0.3, 0.6], atol=1e-6)
 
 
+def test_trial_limits_with_an_exact_bound_take_the_same_steps():
+    """`Options.trial_limits`: a ``fun`` that returns a bounded trial exactly where the trial's
+    penalty exceeds the limit (its lower bound then the value itself) gives the same run, bit
+    for bit, with fewer full evaluations; a bounded trial is never accepted."""
+    def value(x):
+        a, b = x[0] - 0.3, x[1] - 0.6
+        return abs(a) + 2 * abs(b) + a * a + 0.5 * abs(x[0] + x[1] - 0.8), a, b
+
+    def fun(x):
+        f, a, b = value(x)
+        s = np.sign(x[0] + x[1] - 0.8)
+        return _it(x, f, [np.sign(a) + 2 * a + 0.5 * s, 2 * np.sign(b) + 0.5 * s],
+                   [x[0] - 0.7], [[1.0, 0.0]])
+
+    seen = {"bounded": 0}
+
+    def fun_limits(x, limit=None):
+        if limit is not None:
+            rho, phi_max = limit
+            f = value(x)[0]
+            it = nonsmooth.Iterate(x, f, None, np.array([x[0] - 0.7]), None, None, bounded=True)
+            if not (it.phi(rho) <= phi_max):
+                seen["bounded"] += 1
+                return it
+        return fun(x)
+
+    lo, hi = np.zeros(2), np.ones(2)
+    x0 = np.array([0.95, 0.05])
+    a = nonsmooth.minimise(fun, x0, lo, hi, nonsmooth.Options(max_iter=200))
+    b = nonsmooth.minimise(fun_limits, x0, lo, hi,
+                           nonsmooth.Options(max_iter=200, trial_limits=True))
+    assert seen["bounded"] > 0
+    assert a.history == b.history and np.array_equal(a.x, b.x) and a.status == b.status
+    assert a.evaluations == b.evaluations and a.stationarity == b.stationarity
+
+
 def test_bfgs_sqp_meets_a_nonsmooth_constraint():
     # min (x1 - 0.9)^2 + (x2 - 0.8)^2  s.t.  max(x1, x2) <= 0.5: the solution (0.5, 0.5) sits on
     # the constraint's kink
@@ -185,7 +221,7 @@ def test_bfgs_smib_meets_the_thesis_floor():
 
 def test_bfgs_rejects_bad_settings():
     for kw in ({"starts": -1}, {"max_iter": 0}, {"tol": 0.0}, {"restarts": -2},
-               {"exact": "yes"}, {"sampler": "grid"}):
+               {"exact": "yes"}, {"sampler": "grid"}, {"trial_bounds": 1}):
         with pytest.raises(ho.ModelError):
             ho.BFGS(**kw)
     with pytest.raises(ho.ModelError, match="exact"):
@@ -541,3 +577,50 @@ def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_betwee
     damaged["polish"]["group"] = 0
     with pytest.raises(ho.ModelError, match="polish"):
         ho.PBIL.hybrid(**kw).solve(p, resume=damaged)
+
+
+@pytest.mark.parametrize("which", ["smib", "sof"])
+def test_bfgs_rejects_by_a_bound_only_trials_the_exact_values_reject(which):
+    """With ``trial_bounds`` (the default) every trial the oracle's lower bound rejects is also
+    rejected by its exact objective and rows (the cutoff asked again with them), so the line
+    search takes the steps it would take on exact values; the rejections are not rare (they
+    are the point).  With ``trial_bounds=False`` no cutoff is asked."""
+    from hinf_opt.compile.exact import oracle
+    from hinf_opt.solvers.multistart import start_points
+
+    if which == "smib":
+        prob = cases.load("smib").problem("thesis")
+    else:
+        prob = _sof_problem(5, 9, 3, 3, damping=0.1)[1]
+    solver = ho.BFGS(starts=0, include_x0=False, processes=1, perturbed=0)
+    pe = solver.prepare(prob)
+    orc = oracle(pe)
+    plain = orc.evaluate
+    seen = {"bounded": 0, "full": 0}
+
+    def checked(u, objective=True, cutoff=None):
+        q = plain(u, objective=objective, cutoff=cutoff)
+        if cutoff is None:
+            return q
+        if not q.bounded:
+            seen["full"] += 1
+            return q
+        seen["bounded"] += 1
+        st = (dict(orc._hints), {k: list(v) for k, v in orc._tracked.items()}, orc._key)
+        full = plain(u, objective=objective)
+        orc._hints, orc._tracked, orc._key = st
+        assert q.f <= full.f and np.array_equal(q.c, full.c)
+        assert cutoff(full.f, full.c), "a trial the exact values do not reject"
+        return q
+
+    orc.evaluate = checked
+    try:
+        for i, u0 in enumerate(start_points(prob, 3, 1, "sobol", True)):
+            solver.run_start(pe, u0, i)
+        assert seen["bounded"] >= 10 and seen["full"] > 0, seen
+        seen.update(bounded=0, full=0)
+        off = ho.BFGS(starts=0, include_x0=False, processes=1, perturbed=0, trial_bounds=False)
+        off.run_start(pe, start_points(prob, 0, 1, "sobol", True)[0], 0)
+        assert seen == {"bounded": 0, "full": 0}
+    finally:
+        del orc.evaluate

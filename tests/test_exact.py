@@ -456,3 +456,95 @@ def test_the_oracle_on_the_states_a_channel_sees_equals_the_full_loop(name, vari
         if checked >= 3:
             break
     assert checked >= 2
+
+
+def _copy_state(orc):
+    return dict(orc._hints), {k: list(v) for k, v in orc._tracked.items()}, orc._key
+
+
+def _set_state(orc, st):
+    orc._hints, orc._tracked, orc._key = dict(st[0]), {k: list(v) for k, v in st[1].items()}, \
+        st[2]
+
+
+def _same_point(a, b):
+    for name in ("f", "g", "c", "J", "max_real", "g_max_real", "stable"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.array_equal(np.asarray(x), np.asarray(y)), name
+    assert a.peaks == b.peaks
+
+
+def _two_term_problem():
+    """Two exact Hinf terms on different channels of an open-loop unstable 3 x 3 SOF plant: an
+    objective with two pieces."""
+    sof = random_sof(5, 9, 3, 3)
+    gp = sof.plant
+    w, z = list(gp.exogenous), list(gp.performance)
+    prob = ho.Problem(gp, [sof.loop], objective=[ho.Hinf(w[:1], z, grid="exact"),
+                                                 ho.Hinf(w[1:], z[:2], grid="exact")],
+                      constraints=[ho.Stable(1e-3)])
+    return sof, prob
+
+
+@pytest.mark.parametrize("which", ["sof_siso", "sof_mimo", "two_terms", "smib", "3m9b"])
+def test_the_cutoff_bound_is_below_the_norm_and_changes_nothing_else(which):
+    """`Oracle.evaluate(cutoff=)`: the lower bound it offers (sigma_max at each piece's last
+    peak frequency) is never above the exact objective, its rows are the full evaluation's bit
+    for bit, it leaves the warm-start state alone, and a cutoff that declines gives the same
+    point as no cutoff, bit for bit.  No bound is offered before any peak is known."""
+    rng = np.random.default_rng(3)
+    if which.startswith("sof") or which == "two_terms":
+        sof, prob = (_sof_problem(0, 4, 1, 1) if which == "sof_siso" else
+                     _sof_problem(5, 9, 3, 3, damping=0.1) if which == "sof_mimo" else
+                     _two_term_problem())
+        U = [prob.to_unit(_theta_of(prob, K)) for K in _gains(sof, rng, 6)]
+    else:
+        name, variant = ("smib", "thesis") if which == "smib" else ("wscc_3m9b", "constrained")
+        prob = cases.load(name).problem(variant).exact()
+        x0 = prob.to_unit(prob.x0)
+        U = [np.clip(x0 + 0.01 * rng.standard_normal(x0.size), 0, 1) for _ in range(10)]
+    orc = oracle(prob)
+    orc.reset()
+    asked = []
+    first = orc.evaluate(U[0], cutoff=lambda low, c: asked.append(low) or True)
+    assert not asked and not first.bounded  # no peak known yet: no bound, the full point
+    checked = 0
+    for u in U[1:]:
+        st = _copy_state(orc)
+        low = orc.evaluate(u, cutoff=lambda lo_, c: True)
+        if not first.stable:
+            continue
+        assert _copy_state(orc) == st  # the bound moves no warm start
+        declined = orc.evaluate(u, cutoff=lambda lo_, c: False)
+        after = _copy_state(orc)
+        _set_state(orc, st)
+        full = orc.evaluate(u)
+        assert _copy_state(orc) == after
+        _same_point(declined, full)
+        if not full.stable:
+            assert not low.bounded
+            continue
+        assert low.bounded and low.g is None and low.J is None
+        assert np.array_equal(low.c, full.c) and low.max_real == full.max_real
+        assert low.f <= full.f, (low.f, full.f)
+        checked += 1
+    assert checked >= 3
+
+
+def test_no_cutoff_where_the_problem_has_norm_bounds():
+    """A norm bound's row needs the exact norm: the cutoff is not asked."""
+    sof = random_sof(1, 6, 2, 2)
+    gp = sof.plant
+    w, z = list(gp.exogenous), list(gp.performance)
+    prob = ho.Problem(gp, [sof.loop], objective=ho.Hinf(w, z, grid="exact"),
+                      constraints=[ho.Stable(1e-3),
+                                   ho.NormBound(ho.Hinf(w[:1], z[:1], grid="exact"), 100.0)])
+    Ks = _gains(sof, np.random.default_rng(0), 3)
+    orc = oracle(prob)
+    orc.reset()
+    asked = []
+    for K in Ks:
+        q = orc.evaluate(prob.to_unit(_theta_of(prob, K)),
+                         cutoff=lambda low, c: asked.append(low) or True)
+        assert not q.bounded
+    assert not asked

@@ -47,8 +47,9 @@ import numpy as np
 
 from .callbacks import BufferedFunction
 from .norms import (channel_norm_gradient, exact_norm, level_set_norm, peak_gradients,
-                    refine_peak)
-from .modes import ModeSpec, eig_left_right, mode_rows_theta, n_mode_rows
+                    refine_peak, sigma_at)
+from .modes import (ModeSpec, eig_left_right, mode_rows_theta, mode_rows_values,
+                    n_mode_rows)
 from .fixed_modes import deflate_modes, pbh_measures
 
 __all__ = ["Oracle", "Point", "oracle", "exact_norm", "channel_norm_gradient"]
@@ -69,6 +70,9 @@ PIECES_PER_TERM = 4
 PIECE_LEVEL = 0.7
 PIECE_SEPARATION = 0.02
 PIECE_STEPS = 2
+# the relative margin below sigma_max at a last peak frequency that `Oracle.evaluate`'s lower
+# bound keeps (ab13dd's value, within NORM_TOL of the norm, is then never below the bound)
+LOW_MARGIN = 1e-8
 
 
 @dataclass
@@ -89,6 +93,9 @@ class Point:
     F: np.ndarray | None = None
     G: np.ndarray | None = None
     keys: tuple = ()
+
+    # True: f is only a lower bound and g, J, g_max_real are None (`Oracle.evaluate`'s cutoff)
+    bounded: bool = False
 
     @property
     def violation(self) -> float:
@@ -456,9 +463,40 @@ class Oracle:
         return A, B, C
 
     # ----- evaluation ------------------------------------------------------------------------
-    def evaluate(self, u, *, objective: bool = True) -> Point:
+    def _lower_bound(self, cl, u, sampled):
+        """A lower bound of the objective at a stable point (see `evaluate`'s ``cutoff``), or
+        None when no exact piece has a last peak frequency yet; +inf where a piece's channel
+        shows a fixed mode that is not stable (its norm is then infinite)."""
+        low, any_hint = -math.inf, False
+        for pc in self.obj_pieces:
+            w8 = pc.term.weight
+            if not getattr(pc.term, "exact", False):
+                low = max(low, float(sampled[0][self._sampled_index[id(pc)]]) * w8)
+                continue
+            h = self._hints.get(id(pc))
+            if h is None:
+                continue
+            any_hint = True
+            A, Bc, Cc, Dc = pc.system(*cl[pc.model])
+            Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc, key=id(pc))
+            if Ad is None:
+                return math.inf
+            s = sigma_at(Ad, Bd, Cd, Dc, h, deriv=False)[0] if Ad.shape[0] else \
+                float(np.linalg.norm(Dc, 2)) if Dc.size else 0.0
+            # the exact norm (ab13dd, to NORM_TOL) is never below this
+            low = max(low, s * (1.0 - LOW_MARGIN) * w8)
+        return low if any_hint else None
+
+    def evaluate(self, u, *, objective: bool = True, cutoff=None) -> Point:
         """Objective, constraint rows and spectral abscissa at ``u`` (see module docstring);
-        ``objective=False`` skips the norms (f = nan) when only the modes are wanted."""
+        ``objective=False`` skips the norms (f = nan) when only the modes are wanted.
+
+        ``cutoff(f_low, c) -> bool``: asked, before any exact norm is computed, with a lower
+        bound of the objective (the largest of sigma_max(T(jw)) at each exact piece's last peak
+        frequency, within 1e-8 below, and each sampled piece's value) and the constraint rows;
+        True returns at once a `Point` with ``bounded=True``, f that lower bound and no
+        gradients (a line search's trial that the bound already rejects).  Not asked where the
+        problem has norm bounds (their rows need the norms) or no piece has a last peak yet."""
         self.evaluations += 1
         u = np.asarray(u, float)
         p = self.p
@@ -467,6 +505,8 @@ class Oracle:
         stable = True
         mo = self._modes(u)
         mo = mo if isinstance(mo, tuple) else (mo,)
+        later = []  # (position in rows, eigen-decomposition, specs, picks, Ja, abscissa row)
+        mr_at = None  # (position in later, row) of the spectral abscissa's row
         for mi, m in enumerate(self.models):
             n = self.n_loop[m.name]
             specs = self.specs[m.name]
@@ -491,21 +531,19 @@ class Oracle:
                              spec.band is None and not spec.ratio), None)
             if abscissa is None:  # the spectral abscissa's row, for max_real
                 sp.append(ModeSpec(0.0, 0.0, None))
-            got = mode_rows_theta(lam, vl, vr, sp, k, Ja)
-            for vals, J in got[:len(specs)]:
-                rows.append(vals)
-                jacs.append(J)
-            vals, J = got[len(specs) if abscissa is None else abscissa]
-            spec = sp[len(specs) if abscissa is None else abscissa]
-            if vals[0] - spec.shift > max_real:  # the first row: spectral abscissa + margin
-                max_real, g_mr = float(vals[0] - spec.shift), J[0]
+            vals, picks = mode_rows_values(lam, sp, k)
+            later.append((len(rows), (lam, vl, vr), sp, k, (vals, picks), Ja, len(specs)))
+            for v in vals[:len(specs)]:
+                rows.append(v)
+                jacs.append(None)  # filled below
+            j = len(specs) if abscissa is None else abscissa
+            if vals[j][0] - sp[j].shift > max_real:  # the first row: spectral abscissa + margin
+                max_real, mr_at = float(vals[j][0] - sp[j].shift), (len(later) - 1, j)
         if max_real >= 0:
             stable = False
         if self._has_ctrl:
             rows.append(mo[-2].ravel())
             jacs.append(mo[-1].reshape(-1, p))
-        f, g, peaks = math.nan, np.zeros(p), []
-        Fs = []  # per objective piece: (piece, value, frequency, gradient)
         cl = {}
         sampled = None
         if stable and (objective or self.bounds):
@@ -515,6 +553,22 @@ class Oracle:
                 cl[m.name] = out[4 * mi:4 * mi + 4]
             if self._sampled_index:
                 sampled = (out[-2].ravel(), out[-1].reshape(-1, p))
+        if cutoff is not None and objective and stable and not self.bounds:
+            low = self._lower_bound(cl, u, sampled)
+            if low is not None:
+                c = np.concatenate(rows) if rows else np.zeros(0)
+                if cutoff(low, c):
+                    return Point(u.copy(), low, None, c, None, max_real, None, [], stable,
+                                 bounded=True)
+        # the rows' derivatives (the same numbers as computing them with the values)
+        for li, (pos, (lam, vl, vr), sp, k, picks, Ja, nspec) in enumerate(later):
+            got = mode_rows_theta(lam, vl, vr, sp, k, Ja, picks=picks)
+            for i, (_, J) in enumerate(got[:nspec]):
+                jacs[pos + i] = J
+            if mr_at is not None and mr_at[0] == li:
+                g_mr = got[mr_at[1]][1][0]
+        f, g, peaks = math.nan, np.zeros(p), []
+        Fs = []  # per objective piece: (piece, value, frequency, gradient)
         if objective:
             if not stable:
                 f = math.inf

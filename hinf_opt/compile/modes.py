@@ -21,8 +21,8 @@ import scipy.linalg
 from ..model.terms import damping_of  # noqa: F401  (used here, and re-exported)
 from .callbacks import JacobianCallback, dm_vector
 
-__all__ = ["damping_of", "ModeSpec", "mode_values",
-           "mode_jacobian", "mode_rows_theta", "n_mode_rows", "ModeBlock", "ModeRows"]
+__all__ = ["damping_of", "ModeSpec", "mode_values", "mode_jacobian", "mode_rows_theta",
+           "mode_rows_values", "n_mode_rows", "ModeBlock", "ModeRows"]
 
 BAND_TOL = 1e-6  # relative widening of a damping band for the solvers' rows (see _rows)
 PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inactive, constant
@@ -116,16 +116,27 @@ def _row_derivative(li, dl, spec: ModeSpec):
     return dl.real + spec.zeta * dmag
 
 
-def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
-    """`mode_jacobian` for several specs at once, chained with ``Ja`` = d vec(A) / d theta
-    (column-major, n*n x p): [(values, d values / d theta)] per spec.  The eigenvalue
-    derivatives d lambda / d theta = v^H (dA/dtheta) u / (v^H u) are formed once for every
-    mode any spec uses (the same numbers as `mode_jacobian(...) @ Ja` to rounding)."""
-    n = lam.size
-    p = Ja.shape[1]
+def mode_rows_values(lam, specs, m: int):
+    """The rows of `mode_rows_theta` without their derivatives: (values, picks) with picks
+    [(g, idx)] per spec, to be given to `mode_rows_theta` for the derivatives at the same
+    point (the same numbers as computing both at once)."""
     mag = np.abs(lam)
     upper = np.flatnonzero(lam.imag >= 0)
     picks = [_rows(lam, spec, m, mag, upper) for spec in specs]
+    vals = [np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
+            for g, idx in picks]
+    return vals, picks
+
+
+def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray, picks=None):
+    """`mode_jacobian` for several specs at once, chained with ``Ja`` = d vec(A) / d theta
+    (column-major, n*n x p): [(values, d values / d theta)] per spec.  The eigenvalue
+    derivatives d lambda / d theta = v^H (dA/dtheta) u / (v^H u) are formed once for every
+    mode any spec uses (the same numbers as `mode_jacobian(...) @ Ja` to rounding).
+    ``picks``: `mode_rows_values`' at this point (computed here when None)."""
+    n = lam.size
+    p = Ja.shape[1]
+    vals, picks = mode_rows_values(lam, specs, m) if picks is None else picks
     every = np.concatenate([idx for _, idx in picks]) if picks else np.zeros(0, int)
     ii = np.unique(every[every >= 0])
     if ii.size:
@@ -138,13 +149,12 @@ def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray):
         where = np.zeros(n, int)
         where[ii] = np.arange(ii.size)
     out = []
-    for spec, (g, idx) in zip(specs, picks):
-        vals = np.where(idx >= 0, g[np.maximum(idx, 0)], PAD) if idx.size else np.zeros(0)
+    for spec, (g, idx), v_ in zip(specs, picks, vals):
         J = np.zeros((m, p))
         sel = np.flatnonzero(idx >= 0)
         if sel.size:
             J[sel] = _row_derivative(lam[idx[sel]], dl[where[idx[sel]]].T, spec).T
-        out.append((vals, J))
+        out.append((v_, J))
     return out
 
 

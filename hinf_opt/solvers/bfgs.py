@@ -120,6 +120,13 @@ class BFGS(Multistart):
     perturb_radius
         the perturbations' standard deviation in BFGS's coordinates (each in [0, 1]; with the
         "log" coordinates 0.15 is about half a decade of a time constant or gain)
+    trial_bounds
+        reject a line-search trial by a lower bound of its objective where that suffices
+        (sigma_max at each piece's last peak frequency: one complex solve instead of the exact
+        norm and the gradients; it rejects nearly every trial the line search rejects); False:
+        every trial's exact norm and gradients.  The same steps either way, except that a
+        trial rejected by the bound does not move the next norm's starting frequency, which
+        changes the norms within their 1e-9 tolerance (and so the path, as any rounding does)
     verbose
         one line per start on stderr
     """
@@ -142,6 +149,7 @@ class BFGS(Multistart):
     continuation: float | None = None
     perturbed: int = 8
     perturb_radius: float = 0.15
+    trial_bounds: bool = True
     verbose: bool = False
 
     name = "bfgs"
@@ -167,6 +175,8 @@ class BFGS(Multistart):
                                          lo_open=True, hi=1)
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
+        if not isinstance(self.trial_bounds, bool):
+            raise ModelError(f"trial_bounds must be True or False, got {self.trial_bounds!r}")
         if not isinstance(self.exact, bool):
             raise ModelError(f"exact must be True or False, got {self.exact!r}")
 
@@ -178,7 +188,8 @@ class BFGS(Multistart):
                 "gradient_sampling": self.gradient_sampling, "exact": self.exact,
                 "stall": self.stall, "reach": self.reach, "pieces": self.pieces,
                 "coordinates": self.coordinates, "continuation": self.continuation,
-                "perturbed": self.perturbed, "perturb_radius": self.perturb_radius}
+                "perturbed": self.perturbed, "perturb_radius": self.perturb_radius,
+                "trial_bounds": self.trial_bounds}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -336,11 +347,31 @@ class BFGS(Multistart):
                 fref = pt.f if pt.f > 0 and math.isfinite(pt.f) else 1.0
 
                 def wrap2(xx, q, fref=fref):
+                    if q.bounded:  # a trial the line search rejects by a lower bound
+                        return nonsmooth.Iterate(xx, q.f / fref, None, q.c * scale, None, q,
+                                                 bounded=True)
                     if q.stable and math.isfinite(q.f) and q.max_violation <= FEAS_TOL and \
                             q.f < best["f"]:
                         best["f"], best["x"] = q.f, xx.copy()
                     return nonsmooth.Iterate(xx, q.f / fref, q.g / fref, q.c * scale,
                                              q.J * scale[:, None], q)
+
+                def cutoff(limit, fref=fref):
+                    """The oracle's cutoff for a trial whose penalty must not exceed
+                    ``limit = (rho, phi_max)``: its lower bound already exceeds it (the same
+                    arithmetic as `nonsmooth.Iterate.phi`), and it cannot be the best
+                    feasible point seen (which `wrap2` records)."""
+                    rho_, phi_max = limit
+
+                    def reject(low, c):
+                        cs = c * scale
+                        viol = float(np.sum(np.maximum(cs, 0.0))) if cs.size else 0.0
+                        if not (rho_ * (low / fref) + viol > phi_max):
+                            return False
+                        feasible = float(np.max(c, initial=-np.inf)) <= FEAS_TOL if c.size \
+                            else True
+                        return not (feasible and low < best["f"])
+                    return reject
 
                 def augment(it, fref=fref):
                     # an accepted point: the objective's local pieces for the next QP
@@ -353,9 +384,14 @@ class BFGS(Multistart):
                 opts = nonsmooth.Options(max_iter=max(1, left[0]), max_evaluations=cap2,
                                          tol=self.tol if tol is None else tol,
                                          stall=self.stall, rho0=rho,
-                                         augment=augment if self.pieces else None)
-                o2 = nonsmooth.minimise(lambda xx: wrap2(xx, orc.evaluate(xx)), x, lo, hi,
-                                        opts, first=first, counter=used)
+                                         augment=augment if self.pieces else None,
+                                         trial_limits=self.trial_bounds)
+
+                def fun2(xx, limit=None):
+                    return wrap2(xx, orc.evaluate(
+                        xx, cutoff=None if limit is None else cutoff(limit)))
+
+                o2 = nonsmooth.minimise(fun2, x, lo, hi, opts, first=first, counter=used)
                 left[0] -= o2.iterations
                 x, pt, rho, stat = o2.x, o2.point.extra, o2.rho, o2.stationarity
                 status = o2.status
@@ -453,6 +489,13 @@ CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage en
 LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
 
 
+def _evaluate(orc, u, objective, cutoff):
+    """``orc.evaluate`` (the cutoff passed only when there is one)."""
+    if cutoff is None:
+        return orc.evaluate(u, objective=objective)
+    return orc.evaluate(u, objective=objective, cutoff=cutoff)
+
+
 class _Identity:
     """The oracle in the solver's coordinates when they are the problem's unit coordinates."""
 
@@ -473,8 +516,8 @@ class _Identity:
     def to_u(self, x):
         return np.asarray(x, float)
 
-    def evaluate(self, x, objective=True):
-        return self.orc.evaluate(x, objective=objective)
+    def evaluate(self, x, objective=True, cutoff=None):
+        return _evaluate(self.orc, x, objective, cutoff)
 
     def pieces_at(self, q):
         return self.orc.pieces_at(q)
@@ -502,8 +545,10 @@ class _LogCoordinates(_Identity):
         x[..., self.idx] = np.log1p(np.clip(x[..., self.idx], 0, 1) * self.em) / self.a
         return x
 
-    def evaluate(self, x, objective=True):
-        q = self.orc.evaluate(self.to_u(x), objective=objective)
+    def evaluate(self, x, objective=True, cutoff=None):
+        q = _evaluate(self.orc, self.to_u(x), objective, cutoff)
+        if getattr(q, "bounded", False):  # no gradients to chain
+            return q
         d = np.ones(x.size)
         d[self.idx] = self.a * np.exp(self.a * x[self.idx]) / self.em
         q.g = q.g * d

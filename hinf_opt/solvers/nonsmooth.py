@@ -72,6 +72,10 @@ class Options:
     stop: object = None        # stop(point) -> True ends the run at once (e.g. stable enough)
     augment: object = None     # augment(point) -> point: at accepted points (and the first),
     #                            e.g. the objective's local pieces for the next QP
+    trial_limits: bool = False  # line-search trials call fun(x, (rho, phi_max)): fun may then
+    #                            return a ``bounded`` Iterate when rho f + violation > phi_max
+    #                            is certain from a cheap lower bound of f (the trial fails
+    #                            Armijo's condition whatever f is)
 
 
 @dataclass
@@ -87,6 +91,9 @@ class Iterate:
     # then models f by max_i F_i + G_i d instead of f + g d
     F: np.ndarray | None = None
     G: np.ndarray | None = None
+    # a line-search trial that ``fun`` rejected by a lower bound (see Options.trial_limits):
+    # f is that bound, g and J are None; never accepted, never a cache point
+    bounded: bool = False
 
     @property
     def n_pieces(self) -> int:
@@ -320,9 +327,11 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
     def spent():  # against max_evaluations: the caller's count when it gives one
         return counter() if counter is not None else evals[0]
 
-    def ev(x):
+    def ev(x, limit=None):
         evals[0] += 1
-        return fun(np.clip(x, lo, hi))
+        if limit is None:
+            return fun(np.clip(x, lo, hi))
+        return fun(np.clip(x, lo, hi), limit)
 
     it = first if first is not None else ev(x0)
     if opts.augment is not None and math.isfinite(it.f):
@@ -410,9 +419,10 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
         t, tlo, thi = 1.0, 0.0, math.inf
         accepted = armijo_pt = None
         for _ in range(opts.max_ls):
-            trial = ev(it.x + t * d)
+            armijo = phi0 - opts.wolfe1 * t * delta
+            trial = ev(it.x + t * d, (rho, armijo) if opts.trial_limits else None)
             ph = trial.phi(rho)
-            if not (ph <= phi0 - opts.wolfe1 * t * delta):
+            if trial.bounded or not (ph <= armijo):
                 thi = t
             else:
                 armijo_pt = (t, trial)
