@@ -281,7 +281,8 @@ PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+ea
              "power_bfgs_cont": "+cont.75", "power_bfgs_cont05": "+cont.5",
              "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75",
              "power_perturbed": "+perturbed", "power_default_perturbed": "+20starts+perturbed",
-             "power8_perturbed": "+perturbed"}
+             "power8_perturbed": "+perturbed",
+             "power_trial_bounds": "+20starts+perturbed+bounds"}
 
 
 def _power_records(machines, files):

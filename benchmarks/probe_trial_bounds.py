@@ -9,7 +9,7 @@ evaluation, starts within 1 % of the best ending of both sides, the best ending.
 sides' paths differ only by rounding (a rejected trial does not move the next norm's starting
 frequency), so their endings are two draws of the same method's distribution.
 
-    python benchmarks/probe_trial_bounds.py [--problems smib,wscc_3m9b,sof8,sof20] [--starts 24]
+    python benchmarks/probe_trial_bounds.py [--problems smib,wscc_3m9b,sof8,sof20,power4] [--starts 24]
 
 One JSON line per problem in ``--out`` (default benchmarks/results/probe_trial_bounds.jsonl).
 """
@@ -27,10 +27,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 def _problem(name):
     import hinf_opt as ho
-    from bench_bfgs import VARIANT, _sof_problem
+    from bench_bfgs import VARIANT, _power_problem, _sof_problem
 
     if name.startswith("sof"):  # sof<n>: random_sof(seed 0, n, 2, 2) of the benchmark suite
         return _sof_problem(0, int(name[3:]))
+    if name.startswith("power"):  # power<m>: the m-machine PSS problem of seed 0, zeta 0.20
+        return _power_problem(int(name[5:]), 0, 0.20)
     return ho.cases.load(name).problem(VARIANT[name])
 
 

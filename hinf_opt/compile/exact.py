@@ -32,6 +32,9 @@ their frequencies).  The solver's QP models f by the max of their linearisations
 of Apkarian and Noll's nonsmooth H-infinity methods, which sees a switch of the peak between
 models or frequencies before the step makes it.  ab13dd is started at the piece's last peak
 frequency (its FPEAK argument), which saves Hamiltonian iterations and gives the same norm.
+`Oracle.evaluate`'s ``cutoff`` lets a line search reject a trial by a lower bound, sigma_max at
+each piece's last peak frequency (one complex solve), before the exact norm and the gradients
+are computed: most rejected trials are rejected that way.
 
 Fixed modes left out on request (``exclude_fixed=True``) are left out here too: they are
 deflated from the loop plant, and from a channel when they are not stable but invisible in it.
@@ -267,6 +270,7 @@ class Oracle:
             lam = complex(*f["eigenvalue"])
             if lam.real >= -1e-9 * max(1.0, abs(lam)):
                 self._unstable_fixed.setdefault(f["model"], []).append(lam)
+        self._vis: dict = {}
         self.labels = self._row_labels()
         self.n_rows = len(self.labels)
         self.row_scale = self._row_scales()
@@ -324,8 +328,7 @@ class Oracle:
             k = self._sampled_index[id(pc)]
             vals, jac = sampled
             return float(vals[k]) * w8, math.nan, jac[k] * w8
-        A, Bc, Cc, Dc = pc.system(*cl[pc.model])
-        Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc, key=id(pc))
+        A, Bc, Cc, Dc, Ad, Bd, Cd = self._channel(pc, cl)
         if Ad is None:
             return math.inf, math.nan, np.zeros(self.p)
         out = None
@@ -352,6 +355,17 @@ class Oracle:
                 return math.inf, w, np.zeros(self.p)
         grad = self._chain(pc, cl, u, GA, GB, GC, GD)
         return val * w8, w, grad * w8
+
+    def _channel(self, pc, cl):
+        """The piece's channel (A, B, C, D) at this evaluation's closed loop ``cl`` and its
+        realisation without the invisible fixed modes (`_visible`), found once per evaluation
+        (the lower bound and the exact norm use the same)."""
+        got = self._vis.get(id(pc))
+        if got is None:
+            A, Bc, Cc, Dc = pc.system(*cl[pc.model])
+            got = (A, Bc, Cc, Dc) + tuple(self._visible(pc.model, A, Bc, Cc, key=id(pc)))
+            self._vis[id(pc)] = got
+        return got
 
     def _chain(self, pc, cl, u, GA, GB, GC, GD):
         """d sigma / d u from its gradients with respect to the channel's A, B, C, D (those of
@@ -477,8 +491,7 @@ class Oracle:
             if h is None:
                 continue
             any_hint = True
-            A, Bc, Cc, Dc = pc.system(*cl[pc.model])
-            Ad, Bd, Cd = self._visible(pc.model, A, Bc, Cc, key=id(pc))
+            _, _, _, Dc, Ad, Bd, Cd = self._channel(pc, cl)
             if Ad is None:
                 return math.inf
             s = sigma_at(Ad, Bd, Cd, Dc, h, deriv=False)[0] if Ad.shape[0] else \
@@ -498,6 +511,7 @@ class Oracle:
         gradients (a line search's trial that the bound already rejects).  Not asked where the
         problem has norm bounds (their rows need the norms) or no piece has a last peak yet."""
         self.evaluations += 1
+        self._vis = {}  # per piece: its channel at this point (`_channel`)
         u = np.asarray(u, float)
         p = self.p
         rows, jacs = [], []
