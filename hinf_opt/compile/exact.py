@@ -477,7 +477,7 @@ class Oracle:
         return A, B, C
 
     # ----- evaluation ------------------------------------------------------------------------
-    def _lower_bound(self, cl, u, sampled):
+    def _lower_bound(self, cl, sampled):
         """A lower bound of the objective at a stable point (see `evaluate`'s ``cutoff``), or
         None when no exact piece has a last peak frequency yet; +inf where a piece's channel
         shows a fixed mode that is not stable (its norm is then infinite)."""
@@ -519,8 +519,10 @@ class Oracle:
         stable = True
         mo = self._modes(u)
         mo = mo if isinstance(mo, tuple) else (mo,)
-        later = []  # (position in rows, eigen-decomposition, specs, picks, Ja, abscissa row)
-        mr_at = None  # (position in later, row) of the spectral abscissa's row
+        # per model with modes: (its first row's position in rows, its eigen-decomposition,
+        # specs, rows per spec, mode_rows_values' (values, picks), Ja, its terms' spec count)
+        later = []
+        mr_at = None  # (index in later, spec) of the spectral abscissa's row, for g_mr
         for mi, m in enumerate(self.models):
             n = self.n_loop[m.name]
             specs = self.specs[m.name]
@@ -568,7 +570,7 @@ class Oracle:
             if self._sampled_index:
                 sampled = (out[-2].ravel(), out[-1].reshape(-1, p))
         if cutoff is not None and objective and stable and not self.bounds:
-            low = self._lower_bound(cl, u, sampled)
+            low = self._lower_bound(cl, sampled)
             if low is not None:
                 c = np.concatenate(rows) if rows else np.zeros(0)
                 if cutoff(low, c):

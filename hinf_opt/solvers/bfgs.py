@@ -123,10 +123,13 @@ class BFGS(Multistart):
     trial_bounds
         reject a line-search trial by a lower bound of its objective where that suffices
         (sigma_max at each piece's last peak frequency: one complex solve instead of the exact
-        norm and the gradients; it rejects nearly every trial the line search rejects); False:
-        every trial's exact norm and gradients.  The same steps either way, except that a
-        trial rejected by the bound does not move the next norm's starting frequency, which
-        changes the norms within their 1e-9 tolerance (and so the path, as any rounding does)
+        norm and the gradients); False: every trial's exact norm and gradients.  On a
+        4-machine PSS problem the bound answers 57 % of the evaluations and an evaluation
+        costs 0.68x; on SMIB 20 % and 0.93x; where the line search seldom rejects (random SOF,
+        3M9B) it changes little (0.99-1.08x, within the measurement's noise).  The same steps
+        either way, except that a trial rejected by the bound does not move the next norm's
+        starting frequency, which changes the norms within their 1e-9 tolerance (and so the
+        path, as any rounding does)
     verbose
         one line per start on stderr
     """

@@ -19,8 +19,8 @@ promise at least ``c_viol`` of the linearised violation reduction that the feasi
 the exact penalty phi = rho f + sum(max(c, 0)) (Armijo on the QP model's predicted reduction,
 the curvature condition on phi's directional derivative), by bisection and doubling, capped at
 the box; with ``trial_limits`` a trial is asked with the penalty it must not exceed, and may be
-answered by a lower bound that already exceeds it (rejected without its exact value).  H is updated by BFGS on the gradients of phi (skipped when s'y <= 0), scaled at the
-first update.  A start ends when the stationarity measure (the smallest norm of a convex
+answered by a lower bound that already exceeds it (rejected without its exact value).  H is
+updated by BFGS on the gradients of phi (skipped when s'y <= 0), scaled at the first update.  A start ends when the stationarity measure (the smallest norm of a convex
 combination of phi's gradients at the last iterates within ``radius`` of x, constraint
 gradients entering with weights in [0, 1] where active, bound normals with weights >= 0 where
 at a bound) is below ``tol`` at a feasible point; when the line search finds no decrease twice
