@@ -197,6 +197,47 @@ def test_bfgs_perturbed_starts_are_drawn_around_the_best_ending_and_resume():
             ho.BFGS(**bad)
 
 
+def test_bfgs_perturbed_rounds_are_around_the_best_so_far_and_resume():
+    """``perturb_rounds=r``: r rounds of ``perturbed`` starts; the first rounds are those of
+    fewer rounds bit for bit (so more rounds never end worse), each round starts around the
+    best ending of all the starts before it, and a run interrupted in a later round resumes to
+    the uninterrupted one."""
+    sof, prob = _sof_problem(1, 6, 2, 2)
+    kw = dict(starts=2, seed=3, processes=1, perturbed=2)
+    one = ho.BFGS(**kw).solve(prob)
+    three = ho.BFGS(**kw, perturb_rounds=3).solve(prob)
+    assert [h["start"] for h in three.history] == list(range(9))
+    assert [h["theta"] for h in three.history[:5]] == [h["theta"] for h in one.history]
+    assert three.objective <= one.objective
+    tiny = ho.BFGS(**kw, perturb_rounds=3, perturb_radius=1e-9).solve(prob)
+    for r, (a, b) in enumerate([(3, 5), (5, 7), (7, 9)]):
+        before = [h for h in tiny.history[:a] if h["feasible"]]
+        best = min(before, key=lambda h: h["objective"])
+        for h in tiny.history[a:b]:
+            assert np.allclose(h["theta0"], best["theta"], rtol=1e-6, atol=1e-9), r
+    # the rounds draw different perturbations
+    wide = ho.BFGS(**kw, perturb_rounds=2, perturb_radius=0.3).solve(prob)
+    steps = [np.asarray(h["theta0"]) for h in wide.history[3:]]
+    assert not np.allclose(steps[0], steps[2]) and not np.allclose(steps[1], steps[3])
+    seen = []
+
+    def ck(build):
+        seen.append(1)
+        if len(seen) == 6:  # in the second perturbed round
+            raise KeyboardInterrupt
+
+    part = ho.BFGS(**kw, perturb_rounds=3).solve(prob, checkpoint=ck)
+    assert part.status == "interrupted" and len(part.history) == 6
+    full = ho.BFGS(**kw, perturb_rounds=3).solve(prob,
+                                                  resume=json.loads(json.dumps(part.checkpoint)))
+    assert [h["theta"] for h in full.history] == [h["theta"] for h in three.history]
+    with pytest.raises(ho.ModelError, match="settings"):
+        ho.BFGS(**kw, perturb_rounds=2).solve(prob, resume=part.checkpoint)
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ho.ModelError):
+            ho.BFGS(perturb_rounds=bad)
+
+
 def test_bfgs_workers_equal_serial():
     sof, prob = _sof_problem(0, 4, 1, 1)
     a = ho.BFGS(starts=3, seed=2, processes=1).solve(prob)

@@ -120,6 +120,10 @@ class BFGS(Multistart):
     perturb_radius
         the perturbations' standard deviation in BFGS's coordinates (each in [0, 1]; with the
         "log" coordinates 0.15 is about half a decade of a time constant or gain)
+    perturb_rounds
+        rounds of ``perturbed`` starts, each around the best ending so far (monotone basin
+        hopping; the result never worse than with fewer rounds, at ``perturbed`` more starts
+        a round)
     trial_bounds
         reject a line-search trial by a lower bound of its objective where that suffices
         (sigma_max at each piece's last peak frequency: one complex solve instead of the exact
@@ -152,6 +156,7 @@ class BFGS(Multistart):
     continuation: float | None = None
     perturbed: int = 8
     perturb_radius: float = 0.15
+    perturb_rounds: int = 1
     trial_bounds: bool = True
     verbose: bool = False
 
@@ -176,6 +181,7 @@ class BFGS(Multistart):
         self.perturbed = check_int("perturbed", self.perturbed, 0, hi=MAX_STARTS)
         self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
                                          lo_open=True, hi=1)
+        self.perturb_rounds = check_int("perturb_rounds", self.perturb_rounds, 1, hi=100)
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.trial_bounds, bool):
@@ -192,7 +198,7 @@ class BFGS(Multistart):
                 "stall": self.stall, "reach": self.reach, "pieces": self.pieces,
                 "coordinates": self.coordinates, "continuation": self.continuation,
                 "perturbed": self.perturbed, "perturb_radius": self.perturb_radius,
-                "trial_bounds": self.trial_bounds}
+                "perturb_rounds": self.perturb_rounds, "trial_bounds": self.trial_bounds}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -203,21 +209,26 @@ class BFGS(Multistart):
         oracle(problem)
 
     def extra_starts(self) -> int:
-        return self.perturbed
+        return self.perturbed * self.perturb_rounds
 
-    def more_starts(self, problem, outcomes):
-        """The perturbed starts: the best ending (as the Result picks it) in BFGS's
-        coordinates plus seeded normal steps of standard deviation ``perturb_radius``, clipped
-        to the box."""
+    def extra_rounds(self) -> int:
+        return self.perturb_rounds
+
+    def more_starts(self, problem, outcomes, round_: int = 0):
+        """The perturbed starts of round ``round_``: the best ending so far (as the Result
+        picks it, over the starts and the earlier rounds) in BFGS's coordinates plus seeded
+        normal steps of standard deviation ``perturb_radius``, clipped to the box."""
         done = [o for o in outcomes if "theta" in o]
-        if not self.perturbed or not done:
+        if not self.perturbed or not done or round_ >= self.perturb_rounds:
             return None
         from ..compile.exact import oracle
 
         best = best_outcome(done)
         cc = _coordinates(problem, oracle(problem), self.coordinates)
         x = cc.to_x(np.clip(problem.to_unit(np.asarray(best["theta"], float)), 0.0, 1.0))
-        seed = [int(self.seed), PERTURB_STREAM] if isinstance(self.seed, int) else self.seed
+        # round 0 draws from Generator([seed, 19]), round r > 0 from Generator([seed, 19, r])
+        seed = ([int(self.seed), PERTURB_STREAM] + ([round_] if round_ else [])
+                if isinstance(self.seed, int) else self.seed)
         rng = np.random.default_rng(seed)
         X = np.clip(x + self.perturb_radius * rng.normal(size=(self.perturbed, x.size)), 0, 1)
         return np.clip(cc.to_u(X), 0.0, 1.0)

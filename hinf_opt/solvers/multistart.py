@@ -212,14 +212,18 @@ class Multistart(Solver):
         stop = died = None
         if phase == "starts":
             stop, died = self._run_all(problem, U0, done, on_outcome)
-            if stop is None and self.extra_starts():
-                # the second round (e.g. BFGS's perturbed starts): drawn from the first
-                # round's outcomes alone, so a resumed run draws the same points
-                U1 = self.more_starts(problem, [done[i] for i in sorted(done) if i < n])
-                if U1 is not None and len(U1):
-                    Uall = np.vstack([U0, np.asarray(U1, float)])
-                    n = Uall.shape[0]
-                    stop, died = self._run_all(problem, Uall, done, on_outcome)
+            Uall = U0
+            for r in range(self.extra_rounds() if self.extra_starts() else 0):
+                if stop is not None:
+                    break
+                # a further round (e.g. BFGS's perturbed starts): drawn from the earlier
+                # rounds' outcomes alone, so a resumed run draws the same points
+                U1 = self.more_starts(problem, [done[i] for i in sorted(done) if i < n], r)
+                if U1 is None or not len(U1):
+                    break
+                Uall = np.vstack([Uall, np.asarray(U1, float)])
+                n = Uall.shape[0]
+                stop, died = self._run_all(problem, Uall, done, on_outcome)
         outcomes = [done[i] for i in sorted(done)]
         if stop is None and outcomes:
             after = self.after_starts(problem, outcomes)
@@ -251,13 +255,18 @@ class Multistart(Solver):
         return outcome.get("status") != "interrupted"
 
     def extra_starts(self) -> int:
-        """How many starts `more_starts` adds after the given ones (0: none; a checkpoint's
-        outcomes may number the given starts plus these)."""
+        """How many starts `more_starts` adds after the given ones, over all its rounds (0:
+        none; a checkpoint's outcomes may number the given starts plus these)."""
         return 0
 
-    def more_starts(self, problem, outcomes):
-        """Unit-coordinate start points of a second round, from the first round's outcomes (in
-        start order); None for none.  Run as starts n, n + 1, ... after the n given ones."""
+    def extra_rounds(self) -> int:
+        """How many times `more_starts` is asked (round 0, 1, ...)."""
+        return 1
+
+    def more_starts(self, problem, outcomes, round_: int = 0):
+        """Unit-coordinate start points of a further round, from the outcomes of the given
+        starts and the earlier rounds (in start order); None for none (no more rounds).  Run
+        as starts n, n + 1, ... after the n starts so far."""
         return None
 
     def after_starts(self, problem, outcomes):

@@ -412,7 +412,8 @@ class PBIL(Solver):
         pe = problem.evaluate(best["theta"])
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
-        k = getattr(ms, "perturbed", 0)  # BFGS: each group's perturbed round
+        # BFGS: each group's perturbed rounds
+        k = getattr(ms, "perturbed", 0) * getattr(ms, "perturb_rounds", 1)
         what = f"{n_c} candidates" + (f" and x0 + {self.polish_starts} starts"
                                       if self.polish_starts else "") + \
             (f" (each group + {k} perturbed)" if k else "")
