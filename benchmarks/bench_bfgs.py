@@ -282,7 +282,9 @@ PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+ea
              "power_portfolio": "+starts", "power_portfolio_cont": "+starts+cont.75",
              "power_perturbed": "+perturbed", "power_default_perturbed": "+20starts+perturbed",
              "power8_perturbed": "+perturbed",
-             "power_trial_bounds": "+20starts+perturbed+bounds"}
+             "power_trial_bounds": "+20starts+perturbed+bounds",
+             "power_rounds2": "+20starts+perturbed+bounds+2rounds",
+             "power_adaptive": "+20starts+rounds"}
 
 
 def _power_records(machines, files):

@@ -198,26 +198,35 @@ def test_bfgs_perturbed_starts_are_drawn_around_the_best_ending_and_resume():
 
 
 def test_bfgs_perturbed_rounds_are_around_the_best_so_far_and_resume():
-    """``perturb_rounds=r``: r rounds of ``perturbed`` starts; the first rounds are those of
-    fewer rounds bit for bit (so more rounds never end worse), each round starts around the
-    best ending of all the starts before it, and a run interrupted in a later round resumes to
-    the uninterrupted one."""
-    sof, prob = _sof_problem(1, 6, 2, 2)
+    """``perturb_rounds=r``: up to r rounds of ``perturbed`` starts, a round after the first
+    only when the one before improved the best ending by ``perturb_gain``; the first rounds are
+    those of fewer rounds bit for bit (so more rounds never end worse), each round starts
+    around the best ending of all the starts before it, and a run interrupted in a later round
+    resumes to the uninterrupted one."""
+    sof, prob = _sof_problem(2, 8, 3, 2)
     kw = dict(starts=2, seed=3, processes=1, perturbed=2)
-    one = ho.BFGS(**kw).solve(prob)
+    one = ho.BFGS(**kw, perturb_rounds=1).solve(prob)
     three = ho.BFGS(**kw, perturb_rounds=3).solve(prob)
-    assert [h["start"] for h in three.history] == list(range(9))
+    assert [h["start"] for h in three.history] == list(range(9))  # every round improved
     assert [h["theta"] for h in three.history[:5]] == [h["theta"] for h in one.history]
     assert three.objective <= one.objective
+    objs = [h["objective"] if h["feasible"] else np.inf for h in three.history]
+    for a in (3, 5, 7):  # each round that ran after the first: the one before improved
+        if a > 3:
+            assert min(objs[:a]) <= (1 - 1e-3) * min(objs[:a - 2])
     tiny = ho.BFGS(**kw, perturb_rounds=3, perturb_radius=1e-9).solve(prob)
-    for r, (a, b) in enumerate([(3, 5), (5, 7), (7, 9)]):
-        before = [h for h in tiny.history[:a] if h["feasible"]]
-        best = min(before, key=lambda h: h["objective"])
-        for h in tiny.history[a:b]:
-            assert np.allclose(h["theta0"], best["theta"], rtol=1e-6, atol=1e-9), r
+    for a in range(3, len(tiny.history), 2):
+        best = min((h for h in tiny.history[:a] if h["feasible"]), key=lambda h: h["objective"])
+        for h in tiny.history[a:a + 2]:  # (a 1e-9 step in BFGS's coordinates, in unit ones)
+            assert np.allclose(prob.to_unit(np.asarray(h["theta0"])),
+                               prob.to_unit(np.asarray(best["theta"])), rtol=0, atol=1e-7), a
+    # a round that finds nothing better ends the rounds
+    short = ho.BFGS(starts=1, seed=0, processes=1, perturbed=2, perturb_rounds=3).solve(prob)
+    objs = [h["objective"] for h in short.history]
+    assert len(objs) == 6 and min(objs[4:]) > (1 - 1e-3) * min(objs[:4]) and \
+        min(objs[2:4]) < (1 - 1e-3) * min(objs[:2])
     # the rounds draw different perturbations
-    wide = ho.BFGS(**kw, perturb_rounds=2, perturb_radius=0.3).solve(prob)
-    steps = [np.asarray(h["theta0"]) for h in wide.history[3:]]
+    steps = [np.asarray(h["theta0"]) for h in three.history[3:7]]
     assert not np.allclose(steps[0], steps[2]) and not np.allclose(steps[1], steps[3])
     seen = []
 
@@ -233,9 +242,11 @@ def test_bfgs_perturbed_rounds_are_around_the_best_so_far_and_resume():
     assert [h["theta"] for h in full.history] == [h["theta"] for h in three.history]
     with pytest.raises(ho.ModelError, match="settings"):
         ho.BFGS(**kw, perturb_rounds=2).solve(prob, resume=part.checkpoint)
-    for bad in (0, -1, 1.5, True):
+    for bad in ({"perturb_rounds": 0}, {"perturb_rounds": -1}, {"perturb_rounds": 1.5},
+                {"perturb_rounds": True}, {"perturb_gain": -0.1}, {"perturb_gain": 2.0},
+                {"perturb_gain": float("nan")}):
         with pytest.raises(ho.ModelError):
-            ho.BFGS(perturb_rounds=bad)
+            ho.BFGS(**bad)
 
 
 def test_bfgs_workers_equal_serial():
@@ -305,11 +316,15 @@ def test_cli_tune_bfgs_and_pbil_bfgs(tmp_path, capsys):
                  "--processes", "1", "--out", str(out3)]) == 0
     err = capsys.readouterr().err  # the polish's groups and starts have progress lines
     r3 = ho.Result.load(out3)
-    k = ho.BFGS().perturbed  # each group's perturbed round after its starts
-    assert "and x0 + 1 starts" in r3.message and len(r3.extra["polish"]) == 3 + 2 * k
+    # each group's perturbed rounds after its starts: 1 to perturb_rounds rounds of k
+    k, rounds = ho.BFGS().perturbed, ho.BFGS().perturb_rounds
+    extra = len(r3.extra["polish"]) - 3
+    assert "and x0 + 1 starts" in r3.message and extra % k == 0 and \
+        2 * k <= extra <= 2 * k * rounds
+    assert f"(each group + {k} to {k * rounds} perturbed)" in r3.message
     assert "[pbil+bfgs] BFGS polish: x0 + 1 starts on the problem" in err
     assert "BFGS polish: 1 candidates of the search" in err
-    assert err.count("[bfgs] start") == 3 + 2 * k
+    assert err.count("[bfgs] start") == 3 + extra
     assert main(["tune", "smib", "--solver", "pbil", "--polish-starts", "2", "--out",
                  str(tmp_path / "y.json")]) == 2
     assert "--polish-starts: not used by --solver pbil" in capsys.readouterr().err
@@ -396,10 +411,22 @@ def test_cli_perturbed_starts(tmp_path, capsys):
     assert main(["tune", "smib", "--solver", "bfgs", "--starts", "1", "--perturbed", "2",
                  "--processes", "1", "--out", str(out), "--quiet"]) == 0
     r = ho.Result.load(out)
-    assert r.settings["solver"]["perturbed"] == 2 and len(r.history) == 4
-    assert main(["tune", "smib", "--solver", "ipopt", "--perturbed", "2",
-                 "--out", str(tmp_path / "x.json"), "--quiet"]) != 0
-    assert "--perturbed" in capsys.readouterr().err
+    # x0 + 1 start, then 1-3 rounds of 2 (a round after the first only where one improved)
+    assert r.settings["solver"]["perturbed"] == 2 and len(r.history) in (4, 6, 8)
+    assert main(["tune", "smib", "--solver", "bfgs", "--starts", "1", "--perturbed", "2",
+                 "--perturb-rounds", "1", "--processes", "1", "--out",
+                 str(tmp_path / "r1.json"), "--quiet"]) == 0
+    r1 = ho.Result.load(tmp_path / "r1.json")
+    assert r1.settings["solver"]["perturb_rounds"] == 1 and len(r1.history) == 4
+    assert [h["theta"] for h in r1.history] == [h["theta"] for h in r.history[:4]]
+    for flag in ("--perturbed", "--perturb-rounds"):
+        assert main(["tune", "smib", "--solver", "ipopt", flag, "2",
+                     "--out", str(tmp_path / "x.json"), "--quiet"]) != 0
+        assert flag in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse: R >= 1
+        main(["tune", "smib", "--solver", "bfgs", "--perturb-rounds", "0",
+              "--out", str(tmp_path / "x.json"), "--quiet"])
+    assert "--perturb-rounds" in capsys.readouterr().err
 
 
 def test_pieces_qp_matches_scipy():
@@ -556,7 +583,7 @@ def test_the_hybrid_also_polishes_from_the_multistart_s_starts():
     assert default.settings["solver"]["polish_starts"] == ho.BFGS().starts
     # the polish is BFGS with its options: each group's perturbed round after its starts
     pert = ho.PBIL.hybrid(polish_starts=2, **{**kw, "polish_options": {
-        **kw["polish_options"], "perturbed": 2}}).solve(p)
+        **kw["polish_options"], "perturbed": 2, "perturb_rounds": 1}}).solve(p)
     assert len(pert.extra["polish"]) == len(more.extra["polish"]) + 2 + 2
 
 
@@ -595,8 +622,12 @@ def test_the_hybrid_ends_no_worse_than_its_local_solver_alone_and_resumes_betwee
     kw = dict(population=8, generations=3, seed=3, polish=2, polish_solver=local,
               progress=False, polish_options=opts, polish_starts=2)
     full = ho.PBIL.hybrid(**kw).solve(p)
-    k = len(ref.history)  # x0 + 2 starts (and with BFGS its perturbed round)
-    assert k == 3 + (ho.BFGS().perturbed if local == "bfgs" else 0)
+    k = len(ref.history)  # x0 + 2 starts (and with BFGS its perturbed rounds)
+    if local == "bfgs":
+        b = ho.BFGS()
+        assert k - 3 in range(b.perturbed, b.perturbed * b.perturb_rounds + 1, b.perturbed)
+    else:
+        assert k == 3
     assert [h["theta"] for h in full.extra["polish"][:k]] == [h["theta"] for h in ref.history]
     assert (full.feasible, -full.objective) >= (ref.feasible, -ref.objective)
     def ck(build):  # Ctrl+C once the first start of the candidates group has finished

@@ -29,7 +29,7 @@ from ..solvers.registry import LOCAL, NAMES as SOLVERS, POLISHED, RESUMABLE
 # what a run is made of (recorded in its checkpoint so that --resume rebuilds the same run)
 SETTINGS = ("case", "variant", "min_damping", "solver", "starts", "seed", "population",
             "generations", "evaluations", "polish", "polish_starts", "processes", "refine",
-            "perturbed")
+            "perturbed", "perturb_rounds")
 DEFAULTS = {"solver": "ipopt", "starts": 20, "seed": 0, "refine": 0}
 # settings that only some solvers use: giving them to another solver is an error
 ONLY_FOR = {"starts": LOCAL,
@@ -39,6 +39,7 @@ ONLY_FOR = {"starts": LOCAL,
             "polish": ("ipopt",) + POLISHED,
             "polish_starts": ("pbil+ipopt", "pbil+bfgs"),
             "perturbed": ("bfgs", "pbil+bfgs"),
+            "perturb_rounds": ("bfgs", "pbil+bfgs"),
             "refine": tuple(n for n in SOLVERS if n != "bfgs")}  # the exact norm: no grid
 
 
@@ -111,6 +112,11 @@ def add_tune_parser(sub):
                    help="bfgs and pbil+bfgs's polish: after the starts, N more starts at random "
                         "perturbations of the best ending (default: BFGS's, %d; 0: none)"
                         % _bfgs_default("perturbed"))
+    s.add_argument("--perturb-rounds", type=_int_arg(1), default=None, metavar="R",
+                   help="bfgs and pbil+bfgs's polish: at most R rounds of perturbed starts, "
+                        "each around the best ending so far, a round after the first only "
+                        "where the one before improved the best by %g (default: BFGS's, %d)"
+                        % (_bfgs_default("perturb_gain"), _bfgs_default("perturb_rounds")))
     s.add_argument("--processes", type=_int_arg(1), default=None, help="multistart worker processes (ipopt, bfgs and the polish)")
     s.add_argument("--refine", type=_int_arg(0), nargs="?", const=3, default=None,
                    metavar="ROUNDS",
@@ -246,7 +252,7 @@ def build_solver(run: dict, case, quiet: bool):
                                polish=run["polish"] if run["polish"] is not None else 0,
                                verbose=not quiet, refine=refine)
     if run["solver"] == "bfgs":  # the exact norm: nothing to refine
-        more = {} if run.get("perturbed") is None else {"perturbed": run["perturbed"]}
+        more = {k: run[k] for k in ("perturbed", "perturb_rounds") if run.get(k) is not None}
         return BFGS(starts=run["starts"], seed=run["seed"], processes=run["processes"],
                     verbose=not quiet, **more)
     pb = thesis_pbil_settings(case, run["variant"])
@@ -264,8 +270,9 @@ def build_solver(run: dict, case, quiet: bool):
         if run["solver"] == "pbil+bfgs":
             kw["polish_solver"] = "bfgs"
         popts = {"processes": run["processes"]}
-        if run["solver"] == "pbil+bfgs" and run.get("perturbed") is not None:
-            popts["perturbed"] = run["perturbed"]
+        if run["solver"] == "pbil+bfgs":
+            popts.update({k: run[k] for k in ("perturbed", "perturb_rounds")
+                          if run.get(k) is not None})
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,
                     progress=progress, polish_options=popts,
                     refine=refine, **kw)

@@ -121,9 +121,14 @@ class BFGS(Multistart):
         the perturbations' standard deviation in BFGS's coordinates (each in [0, 1]; with the
         "log" coordinates 0.15 is about half a decade of a time constant or gain)
     perturb_rounds
-        rounds of ``perturbed`` starts, each around the best ending so far (monotone basin
-        hopping; the result never worse than with fewer rounds, at ``perturbed`` more starts
-        a round)
+        at most this many rounds of ``perturbed`` starts, each around the best ending so far
+        (monotone basin hopping): a round after the first runs only if the one before it
+        improved the best ending by at least ``perturb_gain`` (relative; a first feasible
+        ending counts), so where the perturbed starts find nothing better (the thesis cases,
+        small SOF problems) only one round runs; a run never ends worse than with fewer rounds
+    perturb_gain
+        the relative improvement of the best ending a perturbed round must make for the next
+        one to run
     trial_bounds
         reject a line-search trial by a lower bound of its objective where that suffices
         (sigma_max at each piece's last peak frequency: one complex solve instead of the exact
@@ -156,7 +161,8 @@ class BFGS(Multistart):
     continuation: float | None = None
     perturbed: int = 8
     perturb_radius: float = 0.15
-    perturb_rounds: int = 1
+    perturb_rounds: int = 3
+    perturb_gain: float = 1e-3
     trial_bounds: bool = True
     verbose: bool = False
 
@@ -182,6 +188,7 @@ class BFGS(Multistart):
         self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
                                          lo_open=True, hi=1)
         self.perturb_rounds = check_int("perturb_rounds", self.perturb_rounds, 1, hi=100)
+        self.perturb_gain = check_real("perturb_gain", self.perturb_gain, lo=0, hi=1)
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.trial_bounds, bool):
@@ -198,7 +205,8 @@ class BFGS(Multistart):
                 "stall": self.stall, "reach": self.reach, "pieces": self.pieces,
                 "coordinates": self.coordinates, "continuation": self.continuation,
                 "perturbed": self.perturbed, "perturb_radius": self.perturb_radius,
-                "perturb_rounds": self.perturb_rounds, "trial_bounds": self.trial_bounds}
+                "perturb_rounds": self.perturb_rounds, "perturb_gain": self.perturb_gain,
+                "trial_bounds": self.trial_bounds}
 
     def prepare(self, problem):
         return problem.exact() if self.exact else problem
@@ -221,9 +229,11 @@ class BFGS(Multistart):
         done = [o for o in outcomes if "theta" in o]
         if not self.perturbed or not done or round_ >= self.perturb_rounds:
             return None
+        best = best_outcome(done)
+        if round_ and not _improved(done, best, self.perturbed, self.perturb_gain):
+            return None  # the last round found nothing better: no more rounds
         from ..compile.exact import oracle
 
-        best = best_outcome(done)
         cc = _coordinates(problem, oracle(problem), self.coordinates)
         x = cc.to_x(np.clip(problem.to_unit(np.asarray(best["theta"], float)), 0.0, 1.0))
         # round 0 draws from Generator([seed, 19]), round r > 0 from Generator([seed, 19, r])
@@ -499,6 +509,24 @@ class BFGS(Multistart):
 
 
 PERTURB_STREAM = 19  # the perturbed starts' random stream: numpy Generator([seed, 19])
+
+
+def _improved(done, best, k, gain) -> bool:
+    """Whether the last ``k`` starts of ``done`` (in start order: the last perturbed round)
+    improved the best ending of those before them by at least ``gain`` (relative), or gave the
+    first feasible one."""
+    cut = max(o["start"] for o in done) + 1 - k
+    before = [o for o in done if o["start"] < cut]
+    if not before:
+        return True
+    old = best_outcome(before)
+    if best is old:
+        return False
+    if best["feasible"] and not old["feasible"]:
+        return True
+    if not best["feasible"]:
+        return False
+    return old["objective"] - best["objective"] >= gain * max(abs(old["objective"]), 1e-300)
 CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage ends
 LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
 

@@ -412,11 +412,12 @@ class PBIL(Solver):
         pe = problem.evaluate(best["theta"])
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
-        # BFGS: each group's perturbed rounds
-        k = getattr(ms, "perturbed", 0) * getattr(ms, "perturb_rounds", 1)
+        # BFGS: each group's perturbed rounds (a round after the first where one improved)
+        k, rounds = getattr(ms, "perturbed", 0), getattr(ms, "perturb_rounds", 1)
         what = f"{n_c} candidates" + (f" and x0 + {self.polish_starts} starts"
                                       if self.polish_starts else "") + \
-            (f" (each group + {k} perturbed)" if k else "")
+            ((f" (each group + {k} perturbed)" if rounds == 1 else
+              f" (each group + {k} to {k * rounds} perturbed)") if k else "")
         if (pe.feasible, -pe.objective) > (be.feasible, -be.objective):
             u_best = problem.to_unit(np.asarray(best["theta"]))
             more = f"; {self.polish_solver.upper()} polish of {what} -> {pe.objective:.6g}"
