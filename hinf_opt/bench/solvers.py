@@ -180,7 +180,7 @@ def _ipopt(problem, seed, budget, clock, local="ipopt"):
 
 
 def _one_round(local) -> dict:
-    """The budgeted runs draw and count their own starts: BFGS without its perturbed round."""
+    """The budgeted runs draw and count their own starts: BFGS without its perturbed rounds."""
     return {"perturbed": 0} if local == "bfgs" else {}
 
 
