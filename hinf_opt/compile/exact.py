@@ -569,6 +569,7 @@ class Oracle:
                 cl[m.name] = out[4 * mi:4 * mi + 4]
             if self._sampled_index:
                 sampled = (out[-2].ravel(), out[-1].reshape(-1, p))
+        c = None  # the rows' values, when the cutoff needed them (no norm-bound rows follow)
         if cutoff is not None and objective and stable and not self.bounds:
             low = self._lower_bound(cl, sampled)
             if low is not None:
@@ -577,8 +578,8 @@ class Oracle:
                     return Point(u.copy(), low, None, c, None, max_real, None, [], stable,
                                  bounded=True)
         # the rows' derivatives (the same numbers as computing them with the values)
-        for li, (pos, (lam, vl, vr), sp, k, picks, Ja, nspec) in enumerate(later):
-            got = mode_rows_theta(lam, vl, vr, sp, k, Ja, picks=picks)
+        for li, (pos, (lam, vl, vr), sp, k, values, Ja, nspec) in enumerate(later):
+            got = mode_rows_theta(lam, vl, vr, sp, k, Ja, values=values)
             for i, (_, J) in enumerate(got[:nspec]):
                 jacs[pos + i] = J
             if mr_at is not None and mr_at[0] == li:
@@ -615,7 +616,8 @@ class Oracle:
             else:  # max >= lower: lower - max <= 0
                 rows.append(np.array([(nb.lower - best) / max(nb.lower, 1e-300)]))
                 jacs.append((-gb / max(nb.lower, 1e-300))[None, :])
-        c = np.concatenate(rows) if rows else np.zeros(0)
+        if c is None:
+            c = np.concatenate(rows) if rows else np.zeros(0)
         J = np.vstack(jacs) if jacs else np.zeros((0, p))
         pt = Point(u.copy(), f, g, c, J, max_real, g_mr, peaks, stable)
         if Fs:

@@ -128,15 +128,15 @@ def mode_rows_values(lam, specs, m: int):
     return vals, picks
 
 
-def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray, picks=None):
+def mode_rows_theta(lam, vl, vr, specs, m: int, Ja: np.ndarray, values=None):
     """`mode_jacobian` for several specs at once, chained with ``Ja`` = d vec(A) / d theta
     (column-major, n*n x p): [(values, d values / d theta)] per spec.  The eigenvalue
     derivatives d lambda / d theta = v^H (dA/dtheta) u / (v^H u) are formed once for every
     mode any spec uses (the same numbers as `mode_jacobian(...) @ Ja` to rounding).
-    ``picks``: `mode_rows_values`' at this point (computed here when None)."""
+    ``values``: `mode_rows_values`' (values, picks) at this point (computed here when None)."""
     n = lam.size
     p = Ja.shape[1]
-    vals, picks = mode_rows_values(lam, specs, m) if picks is None else picks
+    vals, picks = mode_rows_values(lam, specs, m) if values is None else values
     every = np.concatenate([idx for _, idx in picks]) if picks else np.zeros(0, int)
     ii = np.unique(every[every >= 0])
     if ii.size:

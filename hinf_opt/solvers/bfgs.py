@@ -392,8 +392,7 @@ class BFGS(Multistart):
                         viol = float(np.sum(np.maximum(cs, 0.0))) if cs.size else 0.0
                         if not (rho_ * (low / fref) + viol > phi_max):
                             return False
-                        feasible = float(np.max(c, initial=-np.inf)) <= FEAS_TOL if c.size \
-                            else True
+                        feasible = np.max(c, initial=-np.inf) <= FEAS_TOL  # (Point.max_violation)
                         return not (feasible and low < best["f"])
                     return reject
 
