@@ -9,7 +9,12 @@ evaluation, starts within 1 % of the best ending of both sides, the best ending.
 sides' paths differ only by rounding (a rejected trial does not move the next norm's starting
 frequency), so their endings are two draws of the same method's distribution.
 
-    python benchmarks/probe_trial_bounds.py [--problems smib,wscc_3m9b,sof8,sof20,power4] [--starts 24]
+``--toggle noise`` compares instead the line search's noise floor (both sides with the trial
+bounds): ``nonsmooth.Options.noise`` 0 (bisection to 2^-40 or a 1e-14 bracket) against the 2
+NORM_TOL BFGS gives it (the bracket ends once its predicted change is below the norm's error).
+
+    python benchmarks/probe_trial_bounds.py [--problems smib,wscc_3m9b,sof8,sof20,power4]
+        [--starts 24] [--toggle bounds|noise]
 
 One JSON line per problem in ``--out`` (default benchmarks/results/probe_trial_bounds.jsonl).
 """
@@ -38,7 +43,8 @@ def _problem(name):
 
 def main(argv=None):
     import hinf_opt as ho
-    from hinf_opt.compile.exact import oracle
+    from hinf_opt.compile.exact import NORM_TOL, oracle
+    from hinf_opt.solvers import bfgs as bfgs_module
     from hinf_opt.solvers.multistart import start_points
 
     ap = argparse.ArgumentParser(description=__doc__,
@@ -47,13 +53,15 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=24)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--toggle", choices=("bounds", "noise"), default="bounds")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" /
                                          "probe_trial_bounds.jsonl"))
     args = ap.parse_args(argv)
     for name in args.problems.split(","):
         p = _problem(name)
+        noise = args.toggle == "noise"
         sides = {k: ho.BFGS(starts=0, include_x0=False, processes=1, perturbed=0,
-                            trial_bounds=k) for k in (False, True)}
+                            trial_bounds=k or noise) for k in (False, True)}
         pe = sides[True].prepare(p)
         orc = oracle(pe)
         plain = orc.evaluate
@@ -70,6 +78,8 @@ def main(argv=None):
         for i, u0 in enumerate(U0):
             for k, s in sides.items():
                 ts = []
+                if noise:  # BFGS's line-search noise floor is 2 NORM_TOL (0: none)
+                    bfgs_module.NORM_TOL = NORM_TOL if k else 0.0
                 for _ in range(args.repeat):
                     bounded[0] = 0
                     t = time.process_time()
@@ -81,12 +91,15 @@ def main(argv=None):
                 r["evaluations"] += o["evaluations"]
                 r["bounded"] += bounded[0]
         del orc.evaluate
+        bfgs_module.NORM_TOL = NORM_TOL
         best = min(min(r["ends"]) for r in rec.values())
-        out = {"problem": name, "starts": len(U0), "seed": args.seed, "repeat": args.repeat,
+        on = "noise" if noise else "bounds"
+        out = {"problem": name, "toggle": args.toggle, "starts": len(U0), "seed": args.seed,
+               "repeat": args.repeat,
                "load": os.getloadavg()[0], "date": time.strftime("%Y-%m-%d")}
         print(f"{name} (best of both {best:.6g}):")
         for k, r in rec.items():
-            side = "bounds" if k else "plain"
+            side = on if k else "plain"
             cpu = float(np.sum(r["cpu"]))
             out[side] = {**r, "median_cpu": float(np.median(r["cpu"])),
                          "cpu_per_evaluation": cpu / r["evaluations"],
@@ -95,11 +108,12 @@ def main(argv=None):
                   f"{r['evaluations']} evaluations ({r['bounded']} by the bound), "
                   f"{1e3 * out[side]['cpu_per_evaluation']:.3f} ms CPU per evaluation, "
                   f"within 1 % {out[side]['within_1pct']}/{len(U0)}, best {min(r['ends']):.6g}")
-        ratio = out["bounds"]["cpu_per_evaluation"] / out["plain"]["cpu_per_evaluation"]
+        ratio = out[on]["cpu_per_evaluation"] / out["plain"]["cpu_per_evaluation"]
         out["ratio_cpu_per_evaluation"] = ratio
-        out["ratio_median_cpu"] = out["bounds"]["median_cpu"] / out["plain"]["median_cpu"]
-        print(f"  bounds / plain: CPU per evaluation {ratio:.2f}x, median CPU per start "
-              f"{out['ratio_median_cpu']:.2f}x", flush=True)
+        out["ratio_median_cpu"] = out[on]["median_cpu"] / out["plain"]["median_cpu"]
+        out["ratio_cpu"] = float(np.sum(out[on]["cpu"]) / np.sum(out["plain"]["cpu"]))
+        print(f"  {on} / plain: CPU per evaluation {ratio:.2f}x, median CPU per start "
+              f"{out['ratio_median_cpu']:.2f}x, CPU in sum {out['ratio_cpu']:.2f}x", flush=True)
         os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
         with open(args.out, "a") as fh:
             fh.write(json.dumps(out) + "\n")

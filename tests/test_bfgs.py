@@ -70,6 +70,38 @@ def test_trial_limits_with_an_exact_bound_take_the_same_steps():
     assert a.evaluations == b.evaluations and a.stationarity == b.stationarity
 
 
+def test_the_line_search_stops_bisecting_at_the_values_noise():
+    """`Options.noise`: at a jump of phi just past the iterate (a mode entering a damping band)
+    every trial fails; without a noise floor the bisection goes on to the 1e-14 bracket, with one
+    it ends once the bracket's predicted change (width x the model decrease) is below noise
+    |phi|, at the same ending.  Where no bracket gets that short (a kink the line search brackets
+    in a few trials) the run is bit for bit the same."""
+    def jump(x):  # f = -x1 + x2^2, plus 1 once x1 > 0.5: the start sits on the jump
+        f = -x[0] + x[1] ** 2 + (1.0 if x[0] > 0.5 else 0.0)
+        return _it(x, f, [-1.0, 2 * x[1]], [], np.zeros((0, 2)))
+
+    lo, hi = np.zeros(2), np.ones(2)
+    x0 = np.array([0.5, 0.0])
+    runs = {nz: nonsmooth.minimise(jump, x0, lo, hi, nonsmooth.Options(max_iter=50, noise=nz))
+            for nz in (0.0, 1e-9)}
+    for o in runs.values():
+        assert o.status in ("converged", "line_search_failed") and o.iterations == 0
+        assert np.array_equal(o.x, x0)
+    # one line search (H is fresh: no reset) bisects [0, 1] max_ls = 40 times without the
+    # floor; with it until the width w has w x delta <= 1e-9 x |phi| (delta = 0.1, the first
+    # step's length: w <= 5e-9, 28 halvings)
+    assert runs[0.0].evaluations == 1 + 40
+    assert 1 + 27 <= runs[1e-9].evaluations <= 1 + 30
+    # a smooth function's line searches never get near the floor: the same run bit for bit
+    def smooth(x):
+        a, b = x[0] - 0.3, x[1] - 0.6
+        return _it(x, abs(a) + 2 * b * b, [np.sign(a), 4 * b], [], np.zeros((0, 2)))
+
+    a, b = (nonsmooth.minimise(smooth, np.array([0.9, 0.1]), lo, hi,
+                               nonsmooth.Options(max_iter=200, noise=nz)) for nz in (0.0, 1e-9))
+    assert a.history == b.history and np.array_equal(a.x, b.x) and a.evaluations == b.evaluations
+
+
 def test_bfgs_sqp_meets_a_nonsmooth_constraint():
     # min (x1 - 0.9)^2 + (x2 - 0.8)^2  s.t.  max(x1, x2) <= 0.5: the solution (0.5, 0.5) sits on
     # the constraint's kink

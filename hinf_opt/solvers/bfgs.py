@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..blas import blas_threads_limited
+from ..compile.exact import NORM_TOL
 from ..model.terms import FEAS_TOL
 from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
@@ -408,7 +409,8 @@ class BFGS(Multistart):
                                          tol=self.tol if tol is None else tol,
                                          stall=self.stall, rho0=rho,
                                          augment=augment if self.pieces else None,
-                                         trial_limits=self.trial_bounds)
+                                         trial_limits=self.trial_bounds,
+                                         noise=2 * NORM_TOL)
 
                 def fun2(xx, limit=None):
                     return wrap2(xx, orc.evaluate(

@@ -18,9 +18,12 @@ promise at least ``c_viol`` of the linearised violation reduction that the feasi
 0) promises; rho shrinks by ``c_rho`` until it does.  The step is a weak Wolfe line search on
 the exact penalty phi = rho f + sum(max(c, 0)) (Armijo on the QP model's predicted reduction,
 the curvature condition on phi's directional derivative), by bisection and doubling, capped at
-the box; with ``trial_limits`` a trial is asked with the penalty it must not exceed, and may be
-answered by a lower bound that already exceeds it (rejected without its exact value).  H is
-updated by BFGS on the gradients of phi (skipped when s'y <= 0), scaled at the first update.  A start ends when the stationarity measure (the smallest norm of a convex
+the box, and ended once the bracket left is too short for a decrease to exceed the values'
+error (``noise``: at a jump of phi, e.g. a mode entering a damping band, the bisection would
+otherwise go on to t = 2^-40); with ``trial_limits`` a trial is asked with the penalty it must
+not exceed, and may be answered by a lower bound that already exceeds it (rejected without its
+exact value).  H is updated by BFGS on the gradients of phi (skipped when s'y <= 0), scaled at
+the first update.  A start ends when the stationarity measure (the smallest norm of a convex
 combination of phi's gradients at the last iterates within ``radius`` of x, constraint
 gradients entering with weights in [0, 1] where active, bound normals with weights >= 0 where
 at a bound) is below ``tol`` at a feasible point; when the line search finds no decrease twice
@@ -73,6 +76,10 @@ class Options:
     stop: object = None        # stop(point) -> True ends the run at once (e.g. stable enough)
     augment: object = None     # augment(point) -> point: at accepted points (and the first),
     #                            e.g. the objective's local pieces for the next QP
+    noise: float = 0.0         # relative accuracy of phi's values: the line search ends
+    #                            once its bracket's predicted change of phi (width x the
+    #                            model's decrease) is below noise |phi| (it could not tell
+    #                            a decrease there from the values' error)
     trial_limits: bool = False  # line-search trials call fun(x, (rho, phi_max)): fun may then
     #                            return a ``bounded`` Iterate when rho f + violation > phi_max
     #                            is certain from a cheap lower bound of f (the trial fails
@@ -435,8 +442,9 @@ def minimise(fun, x0, lo, hi, opts: Options, *, first: Iterate | None = None,
             if opts.max_evaluations is not None and spent() >= opts.max_evaluations:
                 break
             t = 0.5 * (tlo + thi) if math.isfinite(thi) else min(2.0 * t, tmax)
-            if math.isfinite(thi) and thi - tlo < 1e-14 * max(1.0, thi):
-                break
+            if math.isfinite(thi) and (thi - tlo < 1e-14 * max(1.0, thi) or
+                                       (thi - tlo) * delta <= opts.noise * abs(phi0)):
+                break  # nothing left to resolve: the bracket's predicted change is noise
         if accepted is None and armijo_pt is not None:
             accepted = armijo_pt
         if accepted is None:
