@@ -284,7 +284,8 @@ PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+ea
              "power8_perturbed": "+perturbed",
              "power_trial_bounds": "+20starts+perturbed+bounds",
              "power_rounds2": "+20starts+perturbed+bounds+2rounds",
-             "power_adaptive": "+20starts+rounds"}
+             "power_adaptive": "+20starts+rounds", "power8_shipped": "+rounds",
+             "power_noise": "+20starts+rounds+noise", "power8_noise": "+rounds+noise"}
 
 
 def _power_records(machines, files):
