@@ -25,9 +25,24 @@ def _blas_libs(rescan: bool = False):
     if _BLAS["libs"] is None or (rescan and n_modules != _BLAS["modules"]):
         from threadpoolctl import ThreadpoolController
 
+        if _BLAS["libs"] is None:
+            _load_lazy_blas()
+
         _BLAS["libs"] = ThreadpoolController().select(user_api="blas").lib_controllers
         _BLAS["modules"] = len(sys.modules)
     return _BLAS["libs"]
+
+
+def _load_lazy_blas() -> None:
+    """Load the extensions hinf_opt imports lazily that bring their own BLAS (slycot's
+    OpenBLAS, loaded by the first exact norm), so that the first limit already covers them: a
+    library loaded inside a limit keeps its own thread count until the next entry, and the
+    first BFGS start of a process (all of it inside one limit) ran slycot's ab13dd on two
+    threads (8 machines: 113 s of CPU against 34 s for the same start again)."""
+    try:
+        import slycot  # noqa: F401  (about 0.15 s, once per process)
+    except Exception:  # noqa: BLE001 - no slycot: nothing to cap (its users report that)
+        pass
 
 
 class blas_threads_limited:

@@ -586,3 +586,32 @@ def test_blas_threads_limited_covers_a_blas_loaded_later():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=env, check=True).stdout.split()
     assert out[2] == "True", out
+
+
+def test_blas_threads_limited_covers_slycot_first_loaded_inside_the_limit():
+    """The first exact norm loads slycot (and its own OpenBLAS) inside BFGS's per-start limit:
+    the limit covers it from its first entry (the first start of every process ran ab13dd on
+    the default thread count before), and the count is restored on exit."""
+    code = (
+        "import numpy as np, sys\n"
+        "from threadpoolctl import threadpool_info\n"
+        "from hinf_opt.blas import blas_threads_limited\n"
+        "from hinf_opt.compile.norms import exact_norm\n"
+        "c = lambda: {d['filepath']: d['num_threads'] for d in threadpool_info() "
+        "if d['user_api'] == 'blas'}\n"
+        "assert 'slycot' not in sys.modules\n"
+        "with blas_threads_limited(1):\n"
+        "    exact_norm(-np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.zeros((1, 1)))\n"
+        "    inside = c()\n"
+        "after = c()\n"
+        "sly = [f for f in inside if 'slycot' in f]\n"
+        "print(len(sly), all(k == 1 for k in inside.values()), [after[f] for f in sly])\n")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="2")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env)
+    assert out.returncode == 0, out.stderr
+    n, capped, restored = out.stdout.strip().split(" ", 2)
+    if n == "0":
+        pytest.skip("this slycot brings no BLAS of its own")
+    assert capped == "True", out.stdout
+    assert restored == "[2]", out.stdout
