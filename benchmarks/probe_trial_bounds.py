@@ -3,7 +3,8 @@ the norm instead of the exact norm and the gradients), side by side in one proce
 
 For each problem the same start points (x0 + ``--starts`` Sobol points of seed ``--seed``) are
 run by BFGS with ``trial_bounds`` False and True alternately, each start ``--repeat`` times
-(its CPU the least of them; the runs are deterministic), one round (``perturbed=0``).  Per side:
+(its CPU the least of them; the runs are deterministic), one round (``perturbed=0``), after
+one uncounted warm-up start.  Per side:
 median CPU seconds per start, evaluations, the oracle calls the bound answered, CPU per
 evaluation, starts within 1 % of the best ending of both sides, the best ending.  The two
 sides' paths differ only by rounding (a rejected trial does not move the next norm's starting
@@ -74,6 +75,9 @@ def main(argv=None):
 
         orc.evaluate = counted
         U0 = start_points(p, args.starts, args.seed, "sobol", True)
+        # a warm-up start, not counted: the first start of a process is slower (first calls,
+        # caches), which would count against whichever side runs first
+        sides[True].run_start(pe, U0[-1], len(U0) - 1)
         rec = {k: {"cpu": [], "ends": [], "evaluations": 0, "bounded": 0} for k in sides}
         for i, u0 in enumerate(U0):
             for k, s in sides.items():

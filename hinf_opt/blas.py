@@ -4,6 +4,7 @@ starts), where they would compete with those threads for the cores."""
 
 from __future__ import annotations
 
+import importlib
 import sys
 import threading
 
@@ -40,7 +41,7 @@ def _load_lazy_blas() -> None:
     first BFGS start of a process (all of it inside one limit) ran slycot's ab13dd on two
     threads (8 machines: 113 s of CPU against 34 s for the same start again)."""
     try:
-        import slycot  # noqa: F401  (about 0.15 s, once per process)
+        importlib.import_module("slycot")  # (about 0.15 s, once per process)
     except Exception:  # noqa: BLE001 - no slycot: nothing to cap (its users report that)
         pass
 
