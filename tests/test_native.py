@@ -568,23 +568,30 @@ def test_the_wheel_builds_and_works_without_a_compiler(tmp_path):
     assert lines[2] == "True"
 
 
+def _blas_script(body: str) -> str:
+    """Run ``body`` in a fresh Python with OpenBLAS defaulting to 2 threads; ``counts()`` there
+    maps each loaded BLAS library's path to its thread count.  Its stdout."""
+    code = ("import numpy as np, sys\n"
+            "from threadpoolctl import threadpool_info\n"
+            "counts = lambda: {d['filepath']: d['num_threads'] for d in threadpool_info() "
+            "if d['user_api'] == 'blas'}\n" + body)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=dict(os.environ, OPENBLAS_NUM_THREADS="2"))
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
 def test_blas_threads_limited_covers_a_blas_loaded_later():
     """A BLAS library loaded after the first limit (slycot brings its own OpenBLAS, loaded
     when exact norms are first computed) is limited too."""
-    code = (
-        "import numpy as np, hinf_opt.compile.native as nat\n"
-        "from threadpoolctl import threadpool_info\n"
-        "c = lambda: [(d['filepath'], d['num_threads']) for d in threadpool_info() "
-        "if d['user_api'] == 'blas']\n"
+    out = _blas_script(
+        "import hinf_opt.compile.native as nat\n"
         "with nat.blas_threads_limited(1): pass\n"
-        "n0 = len(c())\n"
+        "n0 = len(counts())\n"
         "import slycot\n"
         "with nat.blas_threads_limited(1):\n"
-        "    inside = c()\n"
-        "print(n0, len(inside), all(k == 1 for _, k in inside))\n")
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="2")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, check=True).stdout.split()
+        "    inside = counts()\n"
+        "print(n0, len(inside), all(k == 1 for k in inside.values()))\n").split()
     assert out[2] == "True", out
 
 
@@ -592,26 +599,18 @@ def test_blas_threads_limited_covers_slycot_first_loaded_inside_the_limit():
     """The first exact norm loads slycot (and its own OpenBLAS) inside BFGS's per-start limit:
     the limit covers it from its first entry (the first start of every process ran ab13dd on
     the default thread count before), and the count is restored on exit."""
-    code = (
-        "import numpy as np, sys\n"
-        "from threadpoolctl import threadpool_info\n"
+    out = _blas_script(
         "from hinf_opt.blas import blas_threads_limited\n"
         "from hinf_opt.compile.norms import exact_norm\n"
-        "c = lambda: {d['filepath']: d['num_threads'] for d in threadpool_info() "
-        "if d['user_api'] == 'blas'}\n"
         "assert 'slycot' not in sys.modules\n"
         "with blas_threads_limited(1):\n"
         "    exact_norm(-np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.zeros((1, 1)))\n"
-        "    inside = c()\n"
-        "after = c()\n"
+        "    inside = counts()\n"
+        "after = counts()\n"
         "sly = [f for f in inside if 'slycot' in f]\n"
         "print(len(sly), all(k == 1 for k in inside.values()), [after[f] for f in sly])\n")
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="2")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env)
-    assert out.returncode == 0, out.stderr
-    n, capped, restored = out.stdout.strip().split(" ", 2)
+    n, capped, restored = out.strip().split(" ", 2)
     if n == "0":
         pytest.skip("this slycot brings no BLAS of its own")
-    assert capped == "True", out.stdout
-    assert restored == "[2]", out.stdout
+    assert capped == "True", out
+    assert restored == "[2]", out

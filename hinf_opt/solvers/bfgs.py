@@ -134,9 +134,10 @@ class BFGS(Multistart):
         reject a line-search trial by a lower bound of its objective where that suffices
         (sigma_max at each piece's last peak frequency: one complex solve instead of the exact
         norm and the gradients); False: every trial's exact norm and gradients.  On a
-        4-machine PSS problem the bound answers 57 % of the evaluations and an evaluation
-        costs 0.68x; on SMIB 20 % and 0.93x; where the line search seldom rejects (random SOF,
-        3M9B) it changes little (0.99-1.08x, within the measurement's noise).  The same steps
+        4-machine PSS problem the bound answers about half of the evaluations and an
+        evaluation costs 0.78x; on SMIB 20 % and 0.93x; on 8 machines and where the line
+        search seldom rejects (random SOF, 3M9B) it changes little (0.99-1.08x, within the
+        measurement's noise).  The same steps
         either way, except that a trial rejected by the bound does not move the next norm's
         starting frequency, which changes the norms within their 1e-9 tolerance (and so the
         path, as any rounding does)
@@ -510,6 +511,8 @@ class BFGS(Multistart):
 
 
 PERTURB_STREAM = 19  # the perturbed starts' random stream: numpy Generator([seed, 19])
+CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage ends
+LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
 
 
 def _improved(done, best, k, gain) -> bool:
@@ -528,8 +531,6 @@ def _improved(done, best, k, gain) -> bool:
     if not best["feasible"]:
         return False
     return old["objective"] - best["objective"] >= gain * max(abs(old["objective"]), 1e-300)
-CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage ends
-LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
 
 
 def _evaluate(orc, u, objective, cutoff):
