@@ -13,13 +13,17 @@ frequency), so their endings are two draws of the same method's distribution.
 ``--toggle noise`` compares instead the line search's noise floor (both sides with the trial
 bounds): ``nonsmooth.Options.noise`` 0 (bisection to 2^-40 or a 1e-14 bracket) against the 2
 NORM_TOL BFGS gives it (the bracket ends once its predicted change is below the norm's error).
+``--toggle band`` compares the damping rows of a band: discrete (g for the in-band modes
+only, which jumps when a mode crosses the band's edge) against the continuous form the oracle
+uses (``ModeSpec.continuous``: min(g, depth in the band) for every mode).
 
     python benchmarks/probe_trial_bounds.py [--problems smib,wscc_3m9b,sof8,sof20,power4]
-        [--starts 24] [--toggle bounds|noise]
+        [--starts 24] [--toggle bounds|noise|band]
 
 One JSON line per problem in ``--out`` (default benchmarks/results/probe_trial_bounds.jsonl).
 """
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -54,15 +58,16 @@ def main(argv=None):
     ap.add_argument("--starts", type=int, default=24)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--toggle", choices=("bounds", "noise"), default="bounds")
+    ap.add_argument("--toggle", choices=("bounds", "noise", "band"), default="bounds")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" /
                                          "probe_trial_bounds.jsonl"))
     args = ap.parse_args(argv)
     for name in args.problems.split(","):
         p = _problem(name)
         noise = args.toggle == "noise"
+        band = args.toggle == "band"
         sides = {k: ho.BFGS(starts=0, include_x0=False, processes=1, perturbed=0,
-                            trial_bounds=k or noise) for k in (False, True)}
+                            trial_bounds=k or noise or band) for k in (False, True)}
         pe = sides[True].prepare(p)
         orc = oracle(pe)
         plain = orc.evaluate
@@ -74,6 +79,14 @@ def main(argv=None):
             return q
 
         orc.evaluate = counted
+        full = dict(orc._specs_full)
+
+        def band_rows(continuous):  # the oracle's damping rows, discrete or continuous
+            orc._specs_full = {name: [(dataclasses.replace(sp, continuous=continuous and
+                                                           sp.band is not None), d)
+                                      for sp, d in specs] for name, specs in full.items()}
+            orc.relax(orc.relaxation)
+
         U0 = start_points(p, args.starts, args.seed, "sobol", True)
         # a warm-up start, not counted: the first start of a process is slower (first calls,
         # caches), which would count against whichever side runs first
@@ -84,6 +97,8 @@ def main(argv=None):
                 ts = []
                 if noise:  # BFGS's line-search noise floor is 2 NORM_TOL (0: none)
                     bfgs_module.NORM_TOL = NORM_TOL if k else 0.0
+                if band:
+                    band_rows(k)
                 for _ in range(args.repeat):
                     bounded[0] = 0
                     t = time.process_time()
@@ -96,8 +111,10 @@ def main(argv=None):
                 r["bounded"] += bounded[0]
         del orc.evaluate
         bfgs_module.NORM_TOL = NORM_TOL
+        orc._specs_full = full
+        orc.relax(orc.relaxation)
         best = min(min(r["ends"]) for r in rec.values())
-        on = "noise" if noise else "bounds"
+        on = args.toggle
         out = {"problem": name, "toggle": args.toggle, "starts": len(U0), "seed": args.seed,
                "repeat": args.repeat,
                "load": os.getloadavg()[0], "date": time.strftime("%Y-%m-%d")}

@@ -110,3 +110,165 @@ def test_a_mode_on_the_band_edge_is_in_the_solvers_rows():
     for f, counted in ((1 - 0.5 * BAND_TOL, True), (1 - 1e-4, False)):
         lam = np.array([-0.05 + 0.6j * f, -0.05 - 0.6j * f])
         assert (mode_values(lam, spec, 1)[0] > 0) == counted
+
+
+def _pieces(lam, zeta, band, ratio=False):
+    """Independent: per mode with Im >= 0, (g = Re + zeta |l|, depth in the widened band +
+    FEAS_TOL, which edge is nearer: -1 the low one, +1 the top) (numpy only); ``ratio``: g
+    and depth divided by |l|."""
+    from hinf_opt.compile.modes import BAND_TOL
+    from hinf_opt.model.terms import FEAS_TOL
+
+    lo, hi = band[0] * (1 - BAND_TOL), band[1] * (1 + BAND_TOL)
+    up = lam[lam.imag >= 0]
+    a = np.abs(up.imag)
+    d_lo = a - lo if lo > 0 else np.full(a.shape, np.inf)
+    s = np.abs(up) if ratio else 1.0
+    return (up.real + zeta * np.abs(up)) / s, (np.minimum(d_lo, hi - a) + FEAS_TOL) / s, \
+        np.where(d_lo <= hi - a, -1, 1)
+
+
+def _continuous_reference(lam, zeta, band):
+    """The continuous rows, independently: min(g, depth) per mode, the largest first."""
+    g, depth, _ = _pieces(lam, zeta, band)
+    return np.sort(np.minimum(g, depth))[::-1]
+
+
+def test_the_continuous_band_row_does_not_jump_at_the_edge_and_keeps_the_feasible_set():
+    """The nonsmooth solver's band rows (`ModeSpec(continuous=True)`): min(g, depth) for every
+    mode.  A poorly damped mode moved across the band's top edge: the discrete row jumps by g
+    (about 2.2 rad/s here), the continuous one changes by at most the move; and on random
+    spectra the two forms agree on feasibility (row <= FEAS_TOL) wherever no mode sits exactly
+    on the widened edge, with the continuous values equal to an independent numpy reference."""
+    from hinf_opt.compile.modes import ModeSpec, mode_values
+    from hinf_opt.model.terms import FEAS_TOL
+
+    band = (0.6, 16.0)
+    cont, disc = ModeSpec(0.2, 0.0, band, continuous=True), ModeSpec(0.2, 0.0, band)
+    good = -5.0 + 5.0j
+    ims = np.linspace(15.9, 16.1, 2001)
+    step = ims[1] - ims[0]
+    rows = {}
+    for name, spec in (("cont", cont), ("disc", disc)):
+        rows[name] = np.array([mode_values(np.array([-1 + 1j * im, -1 - 1j * im, good,
+                                                     np.conj(good)]), spec, 2)[0]
+                               for im in ims])
+    assert np.max(np.abs(np.diff(rows["cont"]))) <= 1.0001 * step
+    assert np.max(np.abs(np.diff(rows["disc"]))) > 2.0  # the jump the continuous form removes
+    assert np.all((rows["cont"] <= FEAS_TOL) == (rows["disc"] <= FEAS_TOL))
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(2, 12))
+        A = rng.standard_normal((n, n)) * rng.uniform(0.5, 20) - rng.uniform(0, 6) * np.eye(n)
+        lam = np.linalg.eigvals(A)
+        zeta = float(rng.uniform(0.05, 0.5))
+        b = (float(rng.choice([0.0, rng.uniform(0.1, 2)])), float(rng.uniform(2, 30)))
+        m = (n + 1) // 2
+        c = mode_values(lam, ModeSpec(zeta, 0.0, b, continuous=True), m)
+        d = mode_values(lam, ModeSpec(zeta, 0.0, b), m)
+        ref = _continuous_reference(lam, zeta, b)[:m]
+        assert np.allclose(c, ref, rtol=1e-12, atol=1e-12 * np.max(np.abs(lam)))
+        assert (c[0] <= FEAS_TOL) == (d[0] <= FEAS_TOL)
+
+
+@pytest.mark.parametrize("seed,ratio", [(0, False), (1, False), (2, True), (3, True)])
+def test_the_continuous_band_rows_derivatives_match_finite_differences(seed, ratio):
+    """d(row)/d vec(A) of the continuous band rows, every piece (the damping g, the depth at
+    the low and at the top edge), in rad/s and in the ratio form, against central differences
+    of the rows of numpy's eigenvalues; the band's edges are put next to modes so that depth
+    pieces are active."""
+    from hinf_opt.compile.modes import ModeSpec, eig_left_right, mode_jacobian, mode_values
+
+    rng = np.random.default_rng(seed)
+    n = 8
+    active = {"g": 0, -1: 0, 1: 0}  # rows checked per active piece
+    for _ in range(40):
+        A = rng.standard_normal((n, n)) * 3
+        lam = np.linalg.eigvals(A)
+        ims = np.sort(np.abs(lam.imag[lam.imag > 1e-3]))
+        if ims.size < 2:
+            continue
+        band = (float(ims[0]) * (1 - 2e-3), float(ims[-1]) * (1 + 2e-3))
+        spec = ModeSpec(0.3, 0.0, band, ratio=ratio, continuous=True)
+        lam, vl, vr = eig_left_right(A)
+        vals, J = mode_jacobian(lam, vl, vr, spec)
+        g, depth, edge = _pieces(lam, 0.3, band, ratio)
+        assert np.allclose(vals, np.sort(np.minimum(g, depth))[::-1][:vals.size], rtol=1e-12,
+                           atol=1e-12 * np.max(np.abs(lam)))
+        rows = np.minimum(g, depth)
+        ks = [int(np.argmin(np.abs(rows - v))) for v in vals]  # each row's mode
+        tie = 1e-3 / (np.max(np.abs(lam)) if ratio else 1.0)
+        if np.min(np.abs(g[ks] - depth[ks])) < tie or \
+                np.min(np.abs(np.diff(np.sort(vals)))) < tie:
+            continue  # a row at its own kink (g = depth) or tied with another: not smooth
+        for k in ks:
+            active["g" if g[k] <= depth[k] else int(edge[k])] += 1
+        h = 1e-6
+        fd = np.zeros_like(J)
+        for k in range(n * n):
+            E = np.zeros(n * n)
+            E[k] = h
+            Ep = E.reshape(n, n, order="F")
+            fd[:, k] = (mode_values(np.linalg.eigvals(A + Ep), spec) -
+                        mode_values(np.linalg.eigvals(A - Ep), spec)) / (2 * h)
+        assert np.linalg.norm(J - fd) <= 1e-6 * np.linalg.norm(fd)
+    assert min(active.values()) >= 1, active  # every piece was checked
+
+
+def test_the_oracles_band_rows_are_the_continuous_rows_of_python_controls_loop():
+    """The nonsmooth solver's oracle gives a band floor its continuous rows: on the plant above
+    (a mode outside the band), over the gain's range, the rows equal the independent
+    min(g, depth) of python-control's closed-loop poles (relative 1e-9 of the largest mode),
+    and their gradient in the unit coordinate equals central differences of the rows."""
+    from hinf_opt.compile.exact import oracle
+
+    gp, loop, prob = _problem()
+    orc = oracle(prob)
+    labels = orc.labels
+    rows = [i for i, s in enumerate(labels) if s.startswith("damping >= 0.15")]
+    checked = 0
+    for k in np.linspace(-1.95, -0.05, 9):
+        u = prob.to_unit([k])
+        pt = orc.evaluate(u, objective=False)
+        lam = poles(closed_loop(gp, [loop], [np.array([[k]])]))
+        ref = _continuous_reference(lam, 0.15, (0.6, 16.0))[:len(rows)]
+        assert np.allclose(pt.c[rows], ref, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
+        h = 1e-6
+        fd = (orc.evaluate(u + h, objective=False).c[rows] -
+              orc.evaluate(u - h, objective=False).c[rows]) / (2 * h)
+        smooth = np.min(np.abs(np.diff(ref))) > 1e-4 if ref.size > 1 else True
+        checked += smooth
+        if smooth:
+            assert np.allclose(pt.J[rows, 0], fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
+    assert checked >= 5
+
+
+def test_a_mode_parked_just_outside_the_band_is_flagged():
+    """A design can meet a band-limited floor by leaving an under-damped mode just outside the
+    band; the result lists such modes (within 1 % of an edge, below the floor) per row and the
+    summary says so; a mode far outside (the slow one) and the modes inside are not listed;
+    the flag survives saving and loading."""
+    gp, loop, prob = _problem()
+    theta = [-0.6]
+    lam = poles(closed_loop(gp, [loop], [np.array([[theta[0]]])]))
+    fast = lam[np.argmax(np.abs(lam.imag))]  # the 2 rad/s mode, damping well below 0.5
+    zf = -fast.real / abs(fast)
+    assert zf < 0.5
+    hi = abs(fast.imag) / 1.002  # the band ends 0.2 % below it
+    tight = ho.Problem(gp, [loop], objective=prob.objective_terms[0],
+                       constraints=[ho.Damping(0.5, band=(0.6, hi)), ho.Stable(1e-6)])
+    r = tight.make_result(theta, solver="given", status="given", message="", evaluations=0,
+                          wall_time_s=0.0)
+    (row,) = r.damping
+    assert len(row["edge_modes"]) == 1
+    re_, im, z = row["edge_modes"][0]
+    assert re_ == pytest.approx(fast.real, rel=1e-9) and im == pytest.approx(abs(fast.imag),
+                                                                          rel=1e-9)
+    assert z == pytest.approx(zf, rel=1e-9)
+    s = r.summary()
+    assert "just outside the band" in s and "0.2 % above" in s
+    assert ho.Result.from_dict(r.to_dict()).damping[0]["edge_modes"] == row["edge_modes"]
+    # the problem above: no mode near its band's edges, nothing flagged
+    r0 = prob.make_result(theta, solver="given", status="given", message="", evaluations=0,
+                          wall_time_s=0.0)
+    assert r0.damping[0]["edge_modes"] == [] and "just outside" not in r0.summary()

@@ -12,13 +12,14 @@ modes: `fixed_modes`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from ..model.terms import damping_of  # noqa: F401  (used here, and re-exported)
+from ..model.terms import FEAS_TOL, damping_of  # noqa: F401  (damping_of: re-exported)
 from .callbacks import JacobianCallback, dm_vector
 
 __all__ = ["damping_of", "ModeSpec", "mode_values", "mode_jacobian", "mode_rows_theta",
@@ -35,12 +36,21 @@ PAD = -1.0  # value of an unused row (a band holds fewer modes than rows): inact
 @dataclass(frozen=True)
 class ModeSpec:
     """``Re(l) + zeta |l| + shift <= 0`` for the modes with |Im l| in ``band`` (None: all);
-    ``ratio``: the scale-free form ``(Re(l) + shift)/|l| + zeta``."""
+    ``ratio``: the scale-free form ``(Re(l) + shift)/|l| + zeta``.
+
+    ``continuous`` (with a band): every mode gets the row ``min(g, depth)``, with ``depth``
+    the distance of |Im l| inside the band (negative outside it) plus FEAS_TOL, in rad/s as g
+    (divided by |l| in the ``ratio`` form), instead of g for the in-band modes only.  The same feasible set (to FEAS_TOL, the
+    band widened by BAND_TOL as the discrete rows), but a row that does not jump when a mode
+    crosses the band's edge: a mode just outside the band is a near-active row, so a
+    solver's linear model sees it before a step brings it in (the nonsmooth solver's rows;
+    the discrete form jumps by g there and stalls its line search)."""
 
     zeta: float = 0.0
     shift: float = 0.0
     band: tuple | None = None
     ratio: bool = False
+    continuous: bool = False
 
 
 def n_mode_rows(n: int) -> int:
@@ -56,20 +66,54 @@ def _g(lam, spec: ModeSpec, mag=None):
     return lam.real + spec.zeta * mag + spec.shift
 
 
+def _widened(band):
+    """The band as the rows see it: widened by BAND_TOL (relative) at each finite edge."""
+    lo, hi = band
+    return lo * (1 - BAND_TOL), hi * (1 + BAND_TOL)
+
+
+def _depth(li, spec: ModeSpec):
+    """(depth, edge) of the modes ``li`` in a continuous spec's band: depth = min(|Im| - lo,
+    hi - |Im|) + FEAS_TOL against the widened band (a zero lower edge and an infinite upper
+    edge bound nothing), edge = -1 where the lower edge is the nearer, +1 the upper, 0 none."""
+    lo, hi = _widened(spec.band)
+    a = np.abs(li.imag)
+    d_lo = a - lo if lo > 0 else np.full(a.shape, np.inf)
+    d_hi = hi - a if math.isfinite(hi) else np.full(a.shape, np.inf)
+    edge = np.where(d_lo <= d_hi, -1, 1)
+    d = np.minimum(d_lo, d_hi)
+    edge = np.where(np.isfinite(d), edge, 0)
+    return d + FEAS_TOL, edge
+
+
+def _continuous(spec: ModeSpec) -> bool:
+    return spec.continuous and spec.band is not None
+
+
+def _depth_row(li, spec: ModeSpec, mag):
+    """The depth piece of a continuous row in the spec's units: `_depth` (rad/s), divided by
+    |l| in the ratio form."""
+    depth = _depth(li, spec)[0]
+    return depth / np.maximum(mag, 1e-12) if spec.ratio else depth
+
+
 def _rows(lam, spec: ModeSpec, m: int, mag=None, upper=None):
-    """Indices of the modes that fill the ``m`` rows (descending g), -1 for padding.  ``mag``,
-    ``upper``: |lam| and the indices with Im >= 0, when the caller has them."""
+    """Row values per mode and the indices of the modes that fill the ``m`` rows (descending
+    value), -1 for padding.  ``mag``, ``upper``: |lam| and the indices with Im >= 0, when the
+    caller has them."""
     n = lam.size
     g = _g(lam, spec, mag)
     upper = np.flatnonzero(lam.imag >= 0) if upper is None else upper
     cand = upper if upper.size >= m else np.arange(n)
-    if spec.band is not None:
+    if _continuous(spec):  # every mode a row: min(g, depth in the band)
+        g = np.minimum(g, _depth_row(lam, spec, np.abs(lam) if mag is None else mag))
+    elif spec.band is not None:
         # a mode on the band's edge (to BAND_TOL, relative) counts as in the band: the rows
         # the solvers meet are then never weaker than the verdict's test (hinf_opt.compile.batch),
         # which a mode pushed onto the edge would otherwise pass or fail by rounding
-        lo, hi = spec.band
+        lo, hi = _widened(spec.band)
         a = np.abs(lam.imag[cand])
-        cand = cand[(a >= lo * (1 - BAND_TOL)) & (a <= hi * (1 + BAND_TOL))]
+        cand = cand[(a >= lo) & (a <= hi)]
     order = cand[np.argsort(-g[cand], kind="stable")][:m]
     return g, np.concatenate([order, -np.ones(m - order.size, int)])
 
@@ -111,9 +155,18 @@ def _row_derivative(li, dl, spec: ModeSpec):
     with np.errstate(invalid="ignore", divide="ignore"):
         dmag = np.where(mi > 0, (np.conj(li) * dl).real / np.where(mi > 0, mi, 1.0), 0.0)
     if spec.ratio:
-        mi = np.maximum(mi, 1e-12)
-        return dl.real / mi - (li.real + spec.shift) * dmag / mi ** 2
-    return dl.real + spec.zeta * dmag
+        m_ = np.maximum(mi, 1e-12)
+        dg = dl.real / m_ - (li.real + spec.shift) * dmag / m_ ** 2
+    else:
+        dg = dl.real + spec.zeta * dmag
+    if _continuous(spec):  # where the depth is the smaller: d|Im l| (times -1 at the top)
+        depth, edge = _depth(li, spec)
+        dd = -edge * np.sign(li.imag) * dl.imag
+        if spec.ratio:
+            dd = dd / m_ - depth * dmag / m_ ** 2
+            depth = depth / m_
+        dg = np.where(depth < _g(li, spec, mi), dd, dg)
+    return dg
 
 
 def mode_rows_values(lam, specs, m: int):

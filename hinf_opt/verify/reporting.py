@@ -320,20 +320,35 @@ def report(problem, theta, *, certify_tol: float = CERTIFY_TOL) -> dict:
                               "terms": norms, "reason": "; ".join(reasons)}}
 
 
+EDGE_NEAR = 0.01  # a mode this close (relative) outside a band's edge is "at the edge"
+
+
 def damping_rows(problem, theta) -> list[dict]:
     """Per damping constraint and model, the damping it constrains: the smallest damping ratio
     of the loop modes it sees (those with |Im| in its band; fixed modes it excludes left out),
     ``{"constraint", "model", "floor", "band", "min_damping" (None: no mode in the band),
-    "mode" ([re, im] of that mode), "met"}``.  `report`'s ``min_damping_all_modes`` is the
-    smallest over every loop mode, whatever the constraints."""
+    "mode" ([re, im] of that mode), "met", "edge_modes"}``.  ``edge_modes``: the modes below
+    the floor that lie outside the band but within `EDGE_NEAR` (relative) of an edge, as
+    [re, |im|, damping] (the floor does not hold them, and a design can meet it by parking a
+    mode there; a small change of the model or of the band's edge brings it in).
+    `report`'s ``min_damping_all_modes`` is the smallest over every loop mode, whatever the
+    constraints."""
     rows = []
     for c in problem.constraints.damping:
         for m in problem.models:
             if c.models is not None and m.name not in c.models:
                 continue
             lam = problem.loop_eigenvalues(theta, m.name)
+            edge = []
             if c.band is not None:
-                lam = lam[(np.abs(lam.imag) >= c.band[0]) & (np.abs(lam.imag) <= c.band[1])]
+                a = np.abs(lam.imag)
+                inside = (a >= c.band[0]) & (a <= c.band[1])
+                near = ~inside & (a >= c.band[0] * (1 - EDGE_NEAR)) & \
+                    (a <= c.band[1] * (1 + EDGE_NEAR)) & (lam.imag >= 0)
+                zn = damping_of(lam[near]) if near.any() else np.zeros(0)
+                edge = [[float(e.real), abs(float(e.imag)), float(z)]
+                        for e, z in zip(lam[near], zn) if z < c.zeta - 1e-6]
+                lam = lam[inside]
             z = damping_of(lam) if lam.size else np.zeros(0)
             ok = np.isfinite(z)
             i = int(np.argmin(np.where(ok, z, np.inf))) if ok.any() else None
@@ -343,7 +358,8 @@ def damping_rows(problem, theta) -> list[dict]:
                          "min_damping": zmin,
                          "mode": None if i is None else [float(lam[i].real),
                                                          abs(float(lam[i].imag))],
-                         "met": bool(zmin is None or zmin >= c.zeta - 1e-6)})
+                         "met": bool(zmin is None or zmin >= c.zeta - 1e-6),
+                         "edge_modes": edge})
     return rows
 
 

@@ -94,7 +94,9 @@ class Result:
     fixed_modes: list = field(default_factory=list)
     checkpoint: dict | None = None
     #: per damping constraint and model, the damping it constrains (the loop modes in its
-    #: band): ``{"constraint", "model", "floor", "band", "min_damping", "mode", "met"}``
+    #: band): ``{"constraint", "model", "floor", "band", "min_damping", "mode", "met",
+    #: "edge_modes"}`` (edge_modes: modes below the floor just outside the band, see
+    #: `hinf_opt.verify.reporting.damping_rows`)
     damping: list = field(default_factory=list)
     #: the smallest damping ratio over every loop mode (plant + controller states), whatever
     #: the constraints' bands; ``min_damping`` is the same number (its older name)
@@ -194,6 +196,14 @@ class Result:
             lines.append(f"  {c['loop']}: {c.get('text', c.get('structure'))}")
         for u in self.unmet:
             lines.append(f"  unmet: {u}")
+        for d in self.damping:
+            for re_, im, z in d.get("edge_modes") or []:
+                lo, hi = d["band"]
+                where = f"{100 * (im / hi - 1):.2g} % above {hi:g}" if im > hi else \
+                    f"{100 * (1 - im / lo):.2g} % below {lo:g}"
+                lines.append(f"  note: on {d['model']} the mode {re_:.4g}{im:+.6g}j has damping "
+                             f"{z:.4f} < {d['floor']:g} but sits {where} rad/s, just outside "
+                             "the band, so the floor does not hold it")
         if self.certified is False and self.feasible:
             lines.append("  NOT CERTIFIED: " + str(self.certification.get("reason", "")))
         elif self.certified:
