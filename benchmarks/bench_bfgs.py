@@ -148,6 +148,26 @@ def _ending(pe, res, t):
             "feasible": bool(ev.feasible), "seconds": t, "evaluations": int(res.evaluations)}
 
 
+def _first_round(pe, solver, res):
+    """An IPOPT run with perturbed rounds: its first round's ending (the best of the given
+    starts, as the Result picks it: the run without the rounds, bit for bit), exact norm and
+    theta; None for other runs."""
+    from hinf_opt.solvers.ipopt import IpoptMultistart
+    from hinf_opt.solvers.multistart import best_outcome
+
+    if not isinstance(solver, IpoptMultistart) or not solver.perturbed:
+        return None
+    n0 = solver.starts + bool(solver.include_x0)
+    given = [h for h in res.history if h["start"] < n0 and "theta" in h]
+    if not given:
+        return None
+    best = best_outcome(given)
+    ev = pe.evaluate(np.asarray(best["theta"], float))
+    return {"exact": float(ev.objective) if ev.feasible else float("inf"),
+            "feasible": bool(ev.feasible), "theta": [float(x) for x in best["theta"]],
+            "starts": len(given)}
+
+
 def sof(args):
     import hinf_opt as ho
 
@@ -224,12 +244,15 @@ def power(args):
                        "date": time.strftime("%Y-%m-%d")}
                 if args.bfgs_options != "{}":
                     rec["bfgs_options"] = json.loads(args.bfgs_options)
+                if args.ipopt_options != "{}":
+                    rec["ipopt_options"] = json.loads(args.ipopt_options)
                 rec["pbil_options"] = {"polish_starts": args.starts, **pbil_options}
                 for name, solver in (
                         ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
                                          **json.loads(args.bfgs_options))),
                         ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
-                                                     processes=1)),
+                                                     processes=1,
+                                                     **json.loads(args.ipopt_options))),
                         # the hybrids' default rule at this run's start count: the polish
                         # also starts from x0 and the --starts points of the local solver
                         ("pbil+bfgs", ho.PBIL.hybrid(**{
@@ -248,6 +271,9 @@ def power(args):
                         res = solver.solve(p)
                         rec[name] = _ending(pe, res, time.perf_counter() - t)
                         rec[name]["theta"] = [float(x) for x in res.theta]
+                        first = _first_round(pe, solver, res)
+                        if first is not None:
+                            rec[name]["first_round"] = first
                     except Exception as exc:
                         rec[name] = {"exact": float("inf"), "feasible": False,
                                      "seconds": time.perf_counter() - t,
@@ -285,7 +311,9 @@ PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+ea
              "power_trial_bounds": "+20starts+perturbed+bounds",
              "power_rounds2": "+20starts+perturbed+bounds+2rounds",
              "power_adaptive": "+20starts+rounds", "power8_shipped": "+rounds",
-             "power_noise": "+20starts+rounds+noise", "power8_noise": "+rounds+noise"}
+             "power_noise": "+20starts+rounds+noise", "power8_noise": "+rounds+noise",
+             "power_band": "+20starts+rounds+noise+band", "power8_band": "+rounds+noise+band",
+             "power_ipopt_perturbed": "+20starts+perturbed"}
 
 
 def _power_records(machines, files):
@@ -387,6 +415,8 @@ def main(argv=None):
                     help="power: which of " + ",".join(METHODS_POWER))
     ap.add_argument("--bfgs-options", default="{}",
                     help='power: BFGS options as JSON, e.g. \'{"continuation": 0.75}\'')
+    ap.add_argument("--ipopt-options", default="{}",
+                    help='power: IPOPT options as JSON, e.g. \'{"perturbed": 8}\'')
     ap.add_argument("--pbil-options", default="{}",
                     help="power: JSON of further PBIL.hybrid options for pbil+bfgs "
                          '(e.g. \'{"polish_starts": 0}\': the candidates only)')

@@ -435,8 +435,8 @@ def test_cli_bfgs_interrupted_and_resumed(tmp_path, capsys, monkeypatch):
 
 
 def test_cli_perturbed_starts(tmp_path, capsys):
-    """``--perturbed N`` reaches BFGS (and is recorded in the result); a solver that has no
-    perturbed starts refuses it."""
+    """``--perturbed N`` reaches BFGS and IPOPT (and is recorded in the result); a solver that
+    has no perturbed starts refuses it."""
     from hinf_opt.cli import main
 
     out = tmp_path / "r.json"
@@ -451,8 +451,13 @@ def test_cli_perturbed_starts(tmp_path, capsys):
     r1 = ho.Result.load(tmp_path / "r1.json")
     assert r1.settings["solver"]["perturb_rounds"] == 1 and len(r1.history) == 4
     assert [h["theta"] for h in r1.history] == [h["theta"] for h in r.history[:4]]
+    assert main(["tune", "smib", "--solver", "ipopt", "--starts", "1", "--perturbed", "1",
+                 "--perturb-rounds", "1", "--processes", "1", "--out",
+                 str(tmp_path / "ri.json"), "--quiet"]) == 0
+    ri = ho.Result.load(tmp_path / "ri.json")
+    assert ri.settings["solver"]["perturbed"] == 1 and len(ri.history) == 3
     for flag in ("--perturbed", "--perturb-rounds"):
-        assert main(["tune", "smib", "--solver", "ipopt", flag, "2",
+        assert main(["tune", "smib", "--solver", "cmaes", flag, "2",
                      "--out", str(tmp_path / "x.json"), "--quiet"]) != 0
         assert flag in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: R >= 1

@@ -164,3 +164,56 @@ def test_the_polish_solves_the_best_endings_again():
     h = marked[0]
     if "polished_from" in h:  # the polished ending replaced the start's: no worse
         assert h["objective"] <= h["polished_from"] * (1 + 1e-9)
+
+
+def _sof_sampled(seed=0, n=4):
+    from hinf_opt.cases.families import random_sof
+
+    sof = random_sof(seed, n, 1, 1)
+    gp = sof.plant
+    return ho.Problem(gp, [sof.loop], objective=ho.Hinf(gp.exogenous, gp.performance,
+                                                       grid=np.logspace(-2, 2, 40)),
+                      constraints=[ho.Stable(1e-3)])
+
+
+def test_ipopt_perturbed_starts_are_bfgs_rule_around_the_best_ending_and_resume():
+    """``IpoptMultistart(perturbed=k)``: k more starts per round after the given ones, drawn
+    as `multistart.perturbed_starts` draws them (the seeded stream, BFGS's default
+    coordinates) around the best ending so far; the first round is the run without them bit
+    for bit (so it never ends worse); deterministic; interrupted in the second round, it
+    resumes to the uninterrupted run; without them the settings are those of the versions
+    before (old checkpoints still resume)."""
+    from hinf_opt.solvers.bfgs import spread_coordinates
+    from hinf_opt.solvers.multistart import perturbed_starts
+
+    prob = _sof_sampled()
+    kw = dict(starts=3, seed=5, processes=1, perturbed=2, perturb_rounds=2, perturb_gain=0.0)
+    a = IpoptMultistart(**kw).solve(prob)
+    first = IpoptMultistart(starts=3, seed=5, processes=1).solve(prob)
+    assert "perturbed" not in IpoptMultistart(starts=3).settings()
+    n0 = len(first.history)
+    assert [h["theta"] for h in a.history[:n0]] == [h["theta"] for h in first.history]
+    assert a.objective <= first.objective
+    assert n0 < len(a.history) <= n0 + 4
+    # the second round's start points: the shared rule from the first round's outcomes
+    U = perturbed_starts(prob, first.history, 0, k=2, radius=0.15, rounds=2, gain=0.0,
+                         seed=5, coords=spread_coordinates(prob))
+    for h, u in zip(a.history[n0:n0 + 2], U):
+        assert np.allclose(h["theta0"], prob.from_unit(u), rtol=1e-12, atol=1e-12)
+    assert [h["theta"] for h in IpoptMultistart(**kw).solve(prob).history] == \
+        [h["theta"] for h in a.history]
+    seen = []
+
+    def ck(build):
+        seen.append(1)
+        if len(seen) == n0 + 1:
+            raise KeyboardInterrupt
+
+    part = IpoptMultistart(**kw).solve(prob, checkpoint=ck)
+    assert part.status == "interrupted" and len(part.history) == n0 + 1
+    full = IpoptMultistart(**kw).solve(prob, resume=part.checkpoint)
+    assert [h["theta"] for h in full.history] == [h["theta"] for h in a.history]
+    for bad in ({"perturbed": -1}, {"perturb_radius": 0.0}, {"perturb_rounds": 0},
+                {"perturb_gain": float("nan")}):
+        with pytest.raises(ho.ModelError):
+            IpoptMultistart(**bad)

@@ -38,8 +38,8 @@ ONLY_FOR = {"starts": LOCAL,
             "evaluations": ("cmaes", "de"),
             "polish": ("ipopt",) + POLISHED,
             "polish_starts": ("pbil+ipopt", "pbil+bfgs"),
-            "perturbed": ("bfgs", "pbil+bfgs"),
-            "perturb_rounds": ("bfgs", "pbil+bfgs"),
+            "perturbed": ("bfgs", "pbil+bfgs", "ipopt", "pbil+ipopt"),
+            "perturb_rounds": ("bfgs", "pbil+bfgs", "ipopt", "pbil+ipopt"),
             "refine": tuple(n for n in SOLVERS if n != "bfgs")}  # the exact norm: no grid
 
 
@@ -109,11 +109,11 @@ def add_tune_parser(sub):
                         "--solver ipopt/bfgs --starts N would use (default: their default "
                         "number of starts, 20; 0: PBIL's candidates only)")
     s.add_argument("--perturbed", type=_int_arg(0), default=None, metavar="N",
-                   help="bfgs and pbil+bfgs's polish: after the starts, N more starts at random "
-                        "perturbations of the best ending (default: BFGS's, %d; 0: none)"
-                        % _bfgs_default("perturbed"))
+                   help="bfgs, ipopt and the polish of pbil+bfgs / pbil+ipopt: after the "
+                        "starts, N more starts at random perturbations of the best ending "
+                        "(default: BFGS's %d, IPOPT's 0; 0: none)" % _bfgs_default("perturbed"))
     s.add_argument("--perturb-rounds", type=_int_arg(1), default=None, metavar="R",
-                   help="bfgs and pbil+bfgs's polish: at most R rounds of perturbed starts, "
+                   help="with --perturbed: at most R rounds of perturbed starts, "
                         "each around the best ending so far, a round after the first only "
                         "where the one before improved the best by %g (default: BFGS's, %d)"
                         % (_bfgs_default("perturb_gain"), _bfgs_default("perturb_rounds")))
@@ -247,10 +247,11 @@ def build_solver(run: dict, case, quiet: bool):
     progress = not quiet  # on stderr: starts done / generation, best so far
     refine = run.get("refine") or 0
     if run["solver"] == "ipopt":
+        more = {k: run[k] for k in ("perturbed", "perturb_rounds") if run.get(k) is not None}
         return IpoptMultistart(starts=run["starts"], seed=run["seed"],
                                processes=run["processes"],
                                polish=run["polish"] if run["polish"] is not None else 0,
-                               verbose=not quiet, refine=refine)
+                               verbose=not quiet, refine=refine, **more)
     if run["solver"] == "bfgs":  # the exact norm: nothing to refine
         more = {k: run[k] for k in ("perturbed", "perturb_rounds") if run.get(k) is not None}
         return BFGS(starts=run["starts"], seed=run["seed"], processes=run["processes"],
@@ -270,7 +271,7 @@ def build_solver(run: dict, case, quiet: bool):
         if run["solver"] == "pbil+bfgs":
             kw["polish_solver"] = "bfgs"
         popts = {"processes": run["processes"]}
-        if run["solver"] == "pbil+bfgs":
+        if run["solver"] != "pbil":
             popts.update({k: run[k] for k in ("perturbed", "perturb_rounds")
                           if run.get(k) is not None})
         return PBIL(population=pop, generations=gens, seed=run["seed"], polish=polish,

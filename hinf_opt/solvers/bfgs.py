@@ -42,7 +42,7 @@ from ..compile.exact import NORM_TOL
 from ..model.terms import FEAS_TOL
 from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
-from .multistart import MAX_STARTS, Multistart, best_outcome
+from .multistart import MAX_STARTS, Multistart, perturbed_starts
 
 __all__ = ["BFGS"]
 
@@ -225,25 +225,16 @@ class BFGS(Multistart):
         return self.perturb_rounds
 
     def more_starts(self, problem, outcomes, round_: int = 0):
-        """The perturbed starts of round ``round_``: the best ending so far (as the Result
-        picks it, over the starts and the earlier rounds) in BFGS's coordinates plus seeded
-        normal steps of standard deviation ``perturb_radius``, clipped to the box."""
-        done = [o for o in outcomes if "theta" in o]
-        if not self.perturbed or not done or round_ >= self.perturb_rounds:
+        """The perturbed starts of round ``round_`` (`multistart.perturbed_starts`, in BFGS's
+        coordinates)."""
+        if not self.perturbed or round_ >= self.perturb_rounds:
             return None
-        best = best_outcome(done)
-        if round_ and not _improved(done, best, self.perturbed, self.perturb_gain):
-            return None  # the last round found nothing better: no more rounds
         from ..compile.exact import oracle
 
-        cc = _coordinates(problem, oracle(problem), self.coordinates)
-        x = cc.to_x(np.clip(problem.to_unit(np.asarray(best["theta"], float)), 0.0, 1.0))
-        # round 0 draws from Generator([seed, 19]), round r > 0 from Generator([seed, 19, r])
-        seed = ([int(self.seed), PERTURB_STREAM] + ([round_] if round_ else [])
-                if isinstance(self.seed, int) else self.seed)
-        rng = np.random.default_rng(seed)
-        X = np.clip(x + self.perturb_radius * rng.normal(size=(self.perturbed, x.size)), 0, 1)
-        return np.clip(cc.to_u(X), 0.0, 1.0)
+        return perturbed_starts(problem, outcomes, round_, k=self.perturbed,
+                                radius=self.perturb_radius, rounds=self.perturb_rounds,
+                                gain=self.perturb_gain, seed=self.seed,
+                                coords=_coordinates(problem, oracle(problem), self.coordinates))
 
     # ---------------------------------------------------------------------------------------
     def run_start(self, problem, u0, index: int) -> dict:
@@ -510,27 +501,8 @@ class BFGS(Multistart):
                                            "stationarity": float(measure)}
 
 
-PERTURB_STREAM = 19  # the perturbed starts' random stream: numpy Generator([seed, 19])
 CONTINUATION_TOL = 1e-2  # stationarity at which a continuation's first stage ends
 LOG_DECADES = 3.0  # the "log" coordinates' range: u from 10^-3 to 1 over most of [0, 1]
-
-
-def _improved(done, best, k, gain) -> bool:
-    """Whether the last ``k`` starts of ``done`` (in start order: the last perturbed round)
-    improved the best ending of those before them by at least ``gain`` (relative), or gave the
-    first feasible one."""
-    cut = max(o["start"] for o in done) + 1 - k
-    before = [o for o in done if o["start"] < cut]
-    if not before:
-        return True
-    old = best_outcome(before)
-    if best is old:
-        return False
-    if best["feasible"] and not old["feasible"]:
-        return True
-    if not best["feasible"]:
-        return False
-    return old["objective"] - best["objective"] >= gain * max(abs(old["objective"]), 1e-300)
 
 
 def _evaluate(orc, u, objective, cutoff):
@@ -545,7 +517,7 @@ class _Identity:
 
     def __init__(self, orc):
         self.orc = orc
-        self.row_scale = orc.row_scale
+        self.row_scale = None if orc is None else orc.row_scale  # (None: a map alone)
 
     @property
     def evaluations(self):
@@ -615,6 +587,12 @@ class _LogCoordinates(_Identity):
 def _log_decades(lo, hi):
     """Each log coordinate's range in decades (the "log" coordinates)."""
     return np.full(lo.shape, LOG_DECADES)
+
+
+def spread_coordinates(problem):
+    """BFGS's default ("log") coordinates as a map alone (``to_x``, ``to_u`` from/to unit
+    coordinates; no oracle): where IPOPT draws its perturbed starts."""
+    return _coordinates(problem, None, "log")
 
 
 def _coordinates(problem, orc, kind):

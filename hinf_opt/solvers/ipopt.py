@@ -29,9 +29,8 @@ from ..libwarn import casadi_warnings, merge_counts
 from ..io.validation import check_choice, check_int, check_real
 from ..compile.callbacks import BufferedFunction, JacobianCallback, dm_vector
 from .refine import refinable
-from .multistart import Multistart, WorkerDiedError
+from .multistart import MAX_STARTS, Multistart, WorkerDiedError, perturbed_starts
 
-MAX_STARTS = 100_000  # a million IPOPT solves is weeks of CPU: surely a typo
 
 __all__ = ["IpoptMultistart", "WorkerDiedError"]
 
@@ -92,6 +91,12 @@ class IpoptMultistart(Multistart):
     refine
         rounds of grid refinement (each adds the peaks found between and outside the
         grid points and solves again; True: 3)
+    perturbed, perturb_radius, perturb_rounds, perturb_gain
+        after the starts, rounds of ``perturbed`` more starts at seeded perturbations of the
+        best ending so far, as `BFGS`'s (the same rule and random stream, in the same
+        coordinates: nonnegative linearly scaled parameters spread over their decades); a
+        round after the first runs only if the one before improved the best ending by
+        ``perturb_gain`` (relative).  Default 0: none (BFGS's default is 8)
     verbose
         print one line per start on stderr
     """
@@ -113,6 +118,10 @@ class IpoptMultistart(Multistart):
     verbose: bool = False
     ipopt_options: dict = field(default_factory=dict)
     refine: int | bool = 0
+    perturbed: int = 0
+    perturb_radius: float = 0.15
+    perturb_rounds: int = 3
+    perturb_gain: float = 1e-3
 
     name = "ipopt"
     label = "IPOPT"
@@ -128,7 +137,12 @@ class IpoptMultistart(Multistart):
                 "polish": self.polish, "stall_iterations": self.stall_iterations,
                 "active_rows": self.active_rows,
                 "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options),
-                "refine": self.refine}
+                "refine": self.refine,
+                # (only when used: a run without them keeps the settings, and the
+                # checkpoints, of the versions before them)
+                **({"perturbed": self.perturbed, "perturb_radius": self.perturb_radius,
+                    "perturb_rounds": self.perturb_rounds, "perturb_gain": self.perturb_gain}
+                   if self.perturbed else {})}
 
     def check(self):  # (run when the solver is made: `Solver.__post_init__`)
         self.starts = check_int("starts", self.starts, 0, hi=MAX_STARTS)
@@ -145,6 +159,11 @@ class IpoptMultistart(Multistart):
         check_choice("sampler", self.sampler, ("sobol", "lhs", "uniform"))
         check_choice("hessian", self.hessian, ("limited-memory", "exact"))
         check_choice("damping_form", self.damping_form, ("linear", "ratio"))
+        self.perturbed = check_int("perturbed", self.perturbed, 0, hi=MAX_STARTS)
+        self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
+                                         lo_open=True, hi=1)
+        self.perturb_rounds = check_int("perturb_rounds", self.perturb_rounds, 1, hi=100)
+        self.perturb_gain = check_real("perturb_gain", self.perturb_gain, lo=0, hi=1)
         if isinstance(self.seed, (numbers.Real, bool)):
             self.seed = check_int("seed", self.seed, 0)
 
@@ -162,6 +181,24 @@ class IpoptMultistart(Multistart):
         if key not in _SOLVER_CACHE:
             _SOLVER_CACHE[key] = _Solver(problem, self)
         return _SOLVER_CACHE[key].run(u0, index)
+
+    def extra_starts(self) -> int:
+        return self.perturbed * self.perturb_rounds
+
+    def extra_rounds(self) -> int:
+        return self.perturb_rounds
+
+    def more_starts(self, problem, outcomes, round_: int = 0):
+        """The perturbed starts of round ``round_`` (`multistart.perturbed_starts`, in the
+        coordinates BFGS perturbs in by default)."""
+        if not self.perturbed or round_ >= self.perturb_rounds:
+            return None
+        from .bfgs import spread_coordinates
+
+        return perturbed_starts(problem, outcomes, round_, k=self.perturbed,
+                                radius=self.perturb_radius, rounds=self.perturb_rounds,
+                                gain=self.perturb_gain, seed=self.seed,
+                                coords=spread_coordinates(problem))
 
     def status_of(self, best) -> str:
         return best["status"] if best["status"] in self.converged_statuses else \

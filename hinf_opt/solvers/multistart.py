@@ -431,6 +431,50 @@ class Multistart(Solver):
         return r
 
 
+PERTURB_STREAM = 19  # the perturbed starts' random stream: numpy Generator([seed, 19])
+
+
+def perturbed_starts(problem, outcomes, round_: int, *, k: int, radius: float, rounds: int,
+                     gain: float, seed, coords):
+    """The perturbed starts of round ``round_`` (a solver's ``more_starts``; monotone basin
+    hopping): the best ending so far (as the Result picks it, over the starts and the earlier
+    rounds) in the coordinates ``coords`` (``to_x``/``to_u`` from/to unit coordinates) plus
+    ``k`` seeded normal steps of standard deviation ``radius``, clipped to the box; None when
+    there are no more rounds (``rounds`` reached, or the last round improved the best ending
+    by less than ``gain``, relative).  Round 0 draws from Generator([seed, 19]), round r > 0
+    from Generator([seed, 19, r])."""
+    done = [o for o in outcomes if "theta" in o]
+    if not k or not done or round_ >= rounds:
+        return None
+    best = best_outcome(done)
+    if round_ and not improved_by_last(done, best, k, gain):
+        return None  # the last round found nothing better: no more rounds
+    x = coords.to_x(np.clip(problem.to_unit(np.asarray(best["theta"], float)), 0.0, 1.0))
+    seed = ([int(seed), PERTURB_STREAM] + ([round_] if round_ else [])
+            if isinstance(seed, int) else seed)
+    rng = np.random.default_rng(seed)
+    X = np.clip(x + radius * rng.normal(size=(k, x.size)), 0, 1)
+    return np.clip(coords.to_u(X), 0.0, 1.0)
+
+
+def improved_by_last(done, best, k, gain) -> bool:
+    """Whether the last ``k`` starts of ``done`` (in start order: the last perturbed round)
+    improved the best ending of those before them by at least ``gain`` (relative), or gave the
+    first feasible one."""
+    cut = max(o["start"] for o in done) + 1 - k
+    before = [o for o in done if o["start"] < cut]
+    if not before:
+        return True
+    old = best_outcome(before)
+    if best is old:
+        return False
+    if best["feasible"] and not old["feasible"]:
+        return True
+    if not best["feasible"]:
+        return False
+    return old["objective"] - best["objective"] >= gain * max(abs(old["objective"]), 1e-300)
+
+
 def best_outcome(done):
     """The ending a Result reports: the feasible one of least objective, else the one of least
     violation (then objective); first in start order on ties."""
