@@ -15,7 +15,7 @@ bounds): ``nonsmooth.Options.noise`` 0 (bisection to 2^-40 or a 1e-14 bracket) a
 NORM_TOL BFGS gives it (the bracket ends once its predicted change is below the norm's error).
 ``--toggle band`` compares the damping rows of a band: discrete (g for the in-band modes
 only, which jumps when a mode crosses the band's edge) against the continuous form the oracle
-uses (``ModeSpec.continuous``: min(g, depth in the band) for every mode).
+can use (``Oracle.band_rows(True)``: min(g, depth in the band) for every mode).
 
     python benchmarks/probe_trial_bounds.py [--problems smib,wscc_3m9b,sof8,sof20,power4]
         [--starts 24] [--toggle bounds|noise|band]
@@ -23,7 +23,6 @@ uses (``ModeSpec.continuous``: min(g, depth in the band) for every mode).
 One JSON line per problem in ``--out`` (default benchmarks/results/probe_trial_bounds.jsonl).
 """
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -79,14 +78,6 @@ def main(argv=None):
             return q
 
         orc.evaluate = counted
-        full = dict(orc._specs_full)
-
-        def band_rows(continuous):  # the oracle's damping rows, discrete or continuous
-            orc._specs_full = {name: [(dataclasses.replace(sp, continuous=continuous and
-                                                           sp.band is not None), d)
-                                      for sp, d in specs] for name, specs in full.items()}
-            orc.relax(orc.relaxation)
-
         U0 = start_points(p, args.starts, args.seed, "sobol", True)
         # a warm-up start, not counted: the first start of a process is slower (first calls,
         # caches), which would count against whichever side runs first
@@ -98,7 +89,7 @@ def main(argv=None):
                 if noise:  # BFGS's line-search noise floor is 2 NORM_TOL (0: none)
                     bfgs_module.NORM_TOL = NORM_TOL if k else 0.0
                 if band:
-                    band_rows(k)
+                    orc.band_rows(k)
                 for _ in range(args.repeat):
                     bounded[0] = 0
                     t = time.process_time()
@@ -111,8 +102,7 @@ def main(argv=None):
                 r["bounded"] += bounded[0]
         del orc.evaluate
         bfgs_module.NORM_TOL = NORM_TOL
-        orc._specs_full = full
-        orc.relax(orc.relaxation)
+        orc.band_rows(False)
         best = min(min(r["ends"]) for r in rec.values())
         on = args.toggle
         out = {"problem": name, "toggle": args.toggle, "starts": len(U0), "seed": args.seed,

@@ -215,15 +215,30 @@ def test_the_continuous_band_rows_derivatives_match_finite_differences(seed, rat
     assert min(active.values()) >= 1, active  # every piece was checked
 
 
-def test_the_oracles_band_rows_are_the_continuous_rows_of_python_controls_loop():
-    """The nonsmooth solver's oracle gives a band floor its continuous rows: on the plant above
-    (a mode outside the band), over the gain's range, the rows equal the independent
-    min(g, depth) of python-control's closed-loop poles (relative 1e-9 of the largest mode),
-    and their gradient in the unit coordinate equals central differences of the rows."""
+def test_the_oracles_band_rows_in_either_form_are_those_of_python_controls_loop():
+    """The nonsmooth solver's oracle with a band's rows in the continuous form
+    (`Oracle.band_rows(True)`): on the plant above (a mode outside the band), over the gain's
+    range, the rows equal the independent min(g, depth) of python-control's closed-loop poles
+    (relative 1e-9 of the largest mode), and their gradient in the unit coordinate equals
+    central differences of the rows; by default (and after band_rows(False)) the rows are g of
+    the in-band modes, padded with -1."""
     from hinf_opt.compile.exact import oracle
 
     gp, loop, prob = _problem()
     orc = oracle(prob)
+    rows0 = [i for i, s in enumerate(orc.labels) if s.startswith("damping >= 0.15")]
+    for flip in (None, False):
+        if flip is not None:
+            orc.band_rows(True)
+            orc.band_rows(flip)
+        u = prob.to_unit([-0.6])
+        lam = poles(closed_loop(gp, [loop], [np.array([[-0.6]])]))
+        up = lam[(lam.imag >= 0) & (np.abs(lam.imag) >= 0.6) & (np.abs(lam.imag) <= 16.0)]
+        ref = np.sort(up.real + 0.15 * np.abs(up))[::-1]
+        ref = np.concatenate([ref, -np.ones(len(rows0) - ref.size)])[:len(rows0)]
+        c = orc.evaluate(u, objective=False).c[rows0]
+        assert np.allclose(c, ref, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
+    orc.band_rows(True)
     labels = orc.labels
     rows = [i for i, s in enumerate(labels) if s.startswith("damping >= 0.15")]
     checked = 0

@@ -17,11 +17,10 @@ At a point ``u`` (unit coordinates) `Oracle.evaluate` gives
   chained to ``u`` through the compiled CasADi closed loop (one reverse-mode product); a peak at
   w = 0 or w = inf (a D term) uses the same formulas (T(inf) = D);
 * ``c``, ``J``: constraint rows ``c <= 0`` with their Jacobian: per model and per `Damping` or
-  `Stable` term the largest values of ``Re(l) + zeta |l| + margin`` over the loop modes (sorted,
-  so several near-active modes are seen at once: the damping abscissa and the spectral abscissa
-  are the first rows; with a band, each mode's value is the smaller of that and its depth in the
-  band, `ModeSpec`'s continuous form, so a row does not jump when a mode crosses the band's
-  edge), each with the gradient of its eigenvalue,
+  `Stable` term the largest values of ``Re(l) + zeta |l| + margin`` over the loop modes (in the
+  term's band; sorted, so several near-active modes are seen at once: the damping abscissa and
+  the spectral abscissa are the first rows; `Oracle.band_rows` switches a band's rows to the
+  continuous form, see `ModeSpec`), each with the gradient of its eigenvalue,
   ``dl = v^H dA u / (v^H u)`` (right and left eigenvectors u, v); the controllers' pole
   conditions; norm bounds ``Hinf(...) <= gamma`` (exact or sampled as their terms say);
 * ``max_real``: the spectral abscissa of the loop modes (every model), and its gradient.
@@ -252,8 +251,7 @@ class Oracle:
             a = fun(u)
             mode_outs += [ca.densify(a), ca.densify(ca.jacobian(a, u))]
             d_terms, s_terms = pr._terms_on(m.name)
-            specs = [(ModeSpec(c.zeta, 0.0, c.band, continuous=True), c.describe())
-                     for c in d_terms]
+            specs = [(ModeSpec(c.zeta, 0.0, c.band), c.describe()) for c in d_terms]
             specs += [(ModeSpec(0.0, c.margin, None), c.describe()) for c in s_terms]
             self.specs[m.name] = specs
         self._specs_full = dict(self.specs)
@@ -287,6 +285,19 @@ class Oracle:
         self.relaxation = float(factor)
         self.specs = {name: [(dataclasses.replace(sp, zeta=sp.zeta * factor), d)
                              for sp, d in specs] for name, specs in self._specs_full.items()}
+
+    def band_rows(self, continuous: bool):
+        """The damping rows of a band in `ModeSpec`'s continuous form (min(g, depth in the
+        band) for every mode: no jump when a mode crosses the band's edge) or, False, the
+        discrete one (g of the in-band modes: the default).  Measured on the 4- and 8-machine
+        PSS problems (benchmarks/RESULTS.md, "A continuous band row"): no better endings, and
+        fewer line-search trials rejected by the cheap bound, so the discrete form stays."""
+        import dataclasses
+
+        self._specs_full = {name: [(dataclasses.replace(sp, continuous=bool(continuous)), d)
+                                   for sp, d in specs]
+                            for name, specs in self._specs_full.items()}
+        self.relax(self.relaxation)
 
     def reset(self):
         """Forget the warm-start peak frequencies (each start begins from the same state, so a
