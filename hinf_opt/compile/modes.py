@@ -40,12 +40,12 @@ class ModeSpec:
 
     ``continuous`` (with a band): every mode gets the row ``min(g, depth)``, with ``depth``
     the distance of |Im l| inside the band (negative outside it) plus FEAS_TOL, in rad/s as g
-    (divided by |l| in the ``ratio`` form), instead of g for the in-band modes only.  The same feasible set (to FEAS_TOL, the
-    band widened by BAND_TOL as the discrete rows), but a row that does not jump when a mode
-    crosses the band's edge: a mode just outside the band is a near-active row, so a
-    solver's linear model sees it before a step brings it in (the discrete form jumps by g
-    there, which can stall a line search; `Oracle.band_rows` switches the nonsmooth solver's
-    rows to this form, not its default: see its docstring)."""
+    (divided by |l| in the ``ratio`` form), instead of g for the in-band modes only.  The same
+    feasible set (to FEAS_TOL, the band widened by BAND_TOL as the discrete rows), but a row
+    that does not jump when a mode crosses the band's edge: a mode just outside the band is a
+    near-active row, so a solver's linear model sees it before a step brings it in (the
+    discrete form jumps by g there, which can stall a line search; `Oracle.band_rows` switches
+    the nonsmooth solver's rows to this form, not its default: see its docstring)."""
 
     zeta: float = 0.0
     shift: float = 0.0

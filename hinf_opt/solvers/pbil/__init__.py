@@ -412,7 +412,8 @@ class PBIL(Solver):
         pe = problem.evaluate(best["theta"])
         be = problem.evaluate(problem.from_unit(u_best))
         n_c = len(pool.items)
-        # BFGS: each group's perturbed rounds (a round after the first where one improved)
+        # the polish solver's perturbed rounds per group (BFGS's by default; IPOPT's with
+        # perturbed=): a round after the first where one improved
         k, rounds = getattr(ms, "perturbed", 0), getattr(ms, "perturb_rounds", 1)
         what = f"{n_c} candidates" + (f" and x0 + {self.polish_starts} starts"
                                       if self.polish_starts else "") + \
