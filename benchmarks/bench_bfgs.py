@@ -261,9 +261,14 @@ def power(args):
                             "polish_starts": args.starts, **pbil_options,
                             "polish_options": {"processes": 1,
                                                **pbil_options.get("polish_options", {})}})),
-                        ("pbil+ipopt", ho.PBIL.hybrid(population=30, generations=60, seed=seed,
-                                                      progress=False, polish_starts=args.starts,
-                                                      polish_options={"processes": 1}))):
+                        # --ipopt-options reach its polish too (refine: the hybrid's own)
+                        ("pbil+ipopt", ho.PBIL.hybrid(
+                            population=30, generations=60, seed=seed, progress=False,
+                            polish_starts=args.starts,
+                            refine=json.loads(args.ipopt_options).get("refine", 0),
+                            polish_options={"processes": 1, **{
+                                k: v for k, v in json.loads(args.ipopt_options).items()
+                                if k != "refine"}}))):
                     if name not in args.methods.split(","):
                         continue
                     t = time.perf_counter()
@@ -416,7 +421,8 @@ def main(argv=None):
     ap.add_argument("--bfgs-options", default="{}",
                     help='power: BFGS options as JSON, e.g. \'{"continuation": 0.75}\'')
     ap.add_argument("--ipopt-options", default="{}",
-                    help='power: IPOPT options as JSON, e.g. \'{"perturbed": 8}\'')
+                    help='power: IPOPT options as JSON for ipopt and pbil+ipopt\'s polish (refine: '
+                         'the hybrid\'s), e.g. \'{"perturbed": 8}\'')
     ap.add_argument("--pbil-options", default="{}",
                     help="power: JSON of further PBIL.hybrid options for pbil+bfgs "
                          '(e.g. \'{"polish_starts": 0}\': the candidates only)')
