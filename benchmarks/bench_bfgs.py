@@ -234,6 +234,7 @@ def power(args):
 
     print(load())
     pbil_options = json.loads(args.pbil_options)
+    ipopt_options = json.loads(args.ipopt_options)
     for machines in [int(x) for x in args.machines.split(",")]:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             for zeta in [float(z) for z in args.floors.split(",")]:
@@ -244,15 +245,14 @@ def power(args):
                        "date": time.strftime("%Y-%m-%d")}
                 if args.bfgs_options != "{}":
                     rec["bfgs_options"] = json.loads(args.bfgs_options)
-                if args.ipopt_options != "{}":
-                    rec["ipopt_options"] = json.loads(args.ipopt_options)
+                if ipopt_options:
+                    rec["ipopt_options"] = ipopt_options
                 rec["pbil_options"] = {"polish_starts": args.starts, **pbil_options}
                 for name, solver in (
                         ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
                                          **json.loads(args.bfgs_options))),
                         ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
-                                                     processes=1,
-                                                     **json.loads(args.ipopt_options))),
+                                                     processes=1, **ipopt_options)),
                         # the hybrids' default rule at this run's start count: the polish
                         # also starts from x0 and the --starts points of the local solver
                         ("pbil+bfgs", ho.PBIL.hybrid(**{
@@ -265,10 +265,9 @@ def power(args):
                         ("pbil+ipopt", ho.PBIL.hybrid(
                             population=30, generations=60, seed=seed, progress=False,
                             polish_starts=args.starts,
-                            refine=json.loads(args.ipopt_options).get("refine", 0),
+                            refine=ipopt_options.get("refine", 0),
                             polish_options={"processes": 1, **{
-                                k: v for k, v in json.loads(args.ipopt_options).items()
-                                if k != "refine"}}))):
+                                k: v for k, v in ipopt_options.items() if k != "refine"}}))):
                     if name not in args.methods.split(","):
                         continue
                     t = time.perf_counter()

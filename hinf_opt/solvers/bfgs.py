@@ -42,14 +42,14 @@ from ..compile.exact import NORM_TOL
 from ..model.terms import FEAS_TOL
 from ..io.validation import check_choice, check_int, check_real
 from . import nonsmooth
-from .multistart import MAX_STARTS, Multistart, perturbed_starts
+from .multistart import Multistart, PerturbedRounds
 
 __all__ = ["BFGS"]
 
 _NO_RESTART = ("converged", "iteration_limit", "evaluation_limit", "interrupted")
 
 @dataclass
-class BFGS(Multistart):
+class BFGS(PerturbedRounds, Multistart):
     """Multistart BFGS / BFGS-SQP on the exact norm (see the module docstring).
 
     Parameters
@@ -186,11 +186,7 @@ class BFGS(Multistart):
         if self.continuation is not None:
             self.continuation = check_real("continuation", self.continuation, lo=0, hi=1,
                                            hi_open=True)
-        self.perturbed = check_int("perturbed", self.perturbed, 0, hi=MAX_STARTS)
-        self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
-                                         lo_open=True, hi=1)
-        self.perturb_rounds = check_int("perturb_rounds", self.perturb_rounds, 1, hi=100)
-        self.perturb_gain = check_real("perturb_gain", self.perturb_gain, lo=0, hi=1)
+        self.check_perturbed()
         if not isinstance(self.pieces, bool):
             raise ModelError(f"pieces must be True or False, got {self.pieces!r}")
         if not isinstance(self.trial_bounds, bool):
@@ -218,23 +214,11 @@ class BFGS(Multistart):
 
         oracle(problem)
 
-    def extra_starts(self) -> int:
-        return self.perturbed * self.perturb_rounds
-
-    def extra_rounds(self) -> int:
-        return self.perturb_rounds
-
-    def more_starts(self, problem, outcomes, round_: int = 0):
-        """The perturbed starts of round ``round_`` (`multistart.perturbed_starts`, in BFGS's
-        coordinates)."""
-        if not self.perturbed or round_ >= self.perturb_rounds:
-            return None
+    def perturb_coordinates(self, problem):
+        """The perturbed starts are drawn in BFGS's coordinates."""
         from ..compile.exact import oracle
 
-        return perturbed_starts(problem, outcomes, round_, k=self.perturbed,
-                                radius=self.perturb_radius, rounds=self.perturb_rounds,
-                                gain=self.perturb_gain, seed=self.seed,
-                                coords=_coordinates(problem, oracle(problem), self.coordinates))
+        return _coordinates(problem, oracle(problem), self.coordinates)
 
     # ---------------------------------------------------------------------------------------
     def run_start(self, problem, u0, index: int) -> dict:

@@ -29,7 +29,7 @@ from ..libwarn import casadi_warnings, merge_counts
 from ..io.validation import check_choice, check_int, check_real
 from ..compile.callbacks import BufferedFunction, JacobianCallback, dm_vector
 from .refine import refinable
-from .multistart import MAX_STARTS, Multistart, WorkerDiedError, perturbed_starts
+from .multistart import MAX_STARTS, Multistart, PerturbedRounds, WorkerDiedError
 
 
 __all__ = ["IpoptMultistart", "WorkerDiedError"]
@@ -47,7 +47,7 @@ STATUS = {"Solve_Succeeded": "success", "Solved_To_Acceptable_Level": "acceptabl
 
 @refinable
 @dataclass
-class IpoptMultistart(Multistart):
+class IpoptMultistart(PerturbedRounds, Multistart):
     """Multistart IPOPT.
 
     Parameters
@@ -159,11 +159,7 @@ class IpoptMultistart(Multistart):
         check_choice("sampler", self.sampler, ("sobol", "lhs", "uniform"))
         check_choice("hessian", self.hessian, ("limited-memory", "exact"))
         check_choice("damping_form", self.damping_form, ("linear", "ratio"))
-        self.perturbed = check_int("perturbed", self.perturbed, 0, hi=MAX_STARTS)
-        self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
-                                         lo_open=True, hi=1)
-        self.perturb_rounds = check_int("perturb_rounds", self.perturb_rounds, 1, hi=100)
-        self.perturb_gain = check_real("perturb_gain", self.perturb_gain, lo=0, hi=1)
+        self.check_perturbed()
         if isinstance(self.seed, (numbers.Real, bool)):
             self.seed = check_int("seed", self.seed, 0)
 
@@ -182,23 +178,11 @@ class IpoptMultistart(Multistart):
             _SOLVER_CACHE[key] = _Solver(problem, self)
         return _SOLVER_CACHE[key].run(u0, index)
 
-    def extra_starts(self) -> int:
-        return self.perturbed * self.perturb_rounds
-
-    def extra_rounds(self) -> int:
-        return self.perturb_rounds
-
-    def more_starts(self, problem, outcomes, round_: int = 0):
-        """The perturbed starts of round ``round_`` (`multistart.perturbed_starts`, in the
-        coordinates BFGS perturbs in by default)."""
-        if not self.perturbed or round_ >= self.perturb_rounds:
-            return None
+    def perturb_coordinates(self, problem):
+        """The perturbed starts are drawn in the coordinates BFGS perturbs in by default."""
         from .bfgs import spread_coordinates
 
-        return perturbed_starts(problem, outcomes, round_, k=self.perturbed,
-                                radius=self.perturb_radius, rounds=self.perturb_rounds,
-                                gain=self.perturb_gain, seed=self.seed,
-                                coords=spread_coordinates(problem))
+        return spread_coordinates(problem)
 
     def status_of(self, best) -> str:
         return best["status"] if best["status"] in self.converged_statuses else \

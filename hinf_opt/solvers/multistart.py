@@ -23,7 +23,7 @@ from .. import interrupts
 from ..errors import HinfOptError, ModelError
 from .base import Solver
 from ..io.safeio import close_inherited_locks
-from ..io.validation import check_choice, check_int
+from ..io.validation import check_choice, check_int, check_real
 from ..libwarn import merge_counts
 
 __all__ = ["Multistart", "WorkerDiedError", "start_points", "init_worker"]
@@ -432,6 +432,42 @@ class Multistart(Solver):
 
 
 PERTURB_STREAM = 19  # the perturbed starts' random stream: numpy Generator([seed, 19])
+
+
+class PerturbedRounds:
+    """The multistart hooks of the perturbed rounds (`perturbed_starts`) for a solver with the
+    fields ``perturbed``, ``perturb_radius``, ``perturb_rounds``, ``perturb_gain`` and
+    ``seed``; it says in which coordinates to perturb (`perturb_coordinates`).  Listed before
+    `Multistart` among the bases (its hooks replace the driver's defaults)."""
+
+    def check_perturbed(self):
+        """Check the four fields (from the solver's ``check``)."""
+        self.perturbed = check_int("perturbed", self.perturbed, 0, hi=MAX_STARTS)
+        self.perturb_radius = check_real("perturb_radius", self.perturb_radius, lo=0,
+                                         lo_open=True, hi=1)
+        self.perturb_rounds = check_int("perturb_rounds", self.perturb_rounds, 1, hi=100)
+        self.perturb_gain = check_real("perturb_gain", self.perturb_gain, lo=0, hi=1)
+
+    def perturb_coordinates(self, problem):
+        """The coordinates (``to_x``/``to_u`` from/to unit coordinates) to perturb in."""
+        raise NotImplementedError
+
+    def extra_starts(self) -> int:
+        return self.perturbed * self.perturb_rounds
+
+    def extra_rounds(self) -> int:
+        return self.perturb_rounds
+
+    def more_starts(self, problem, outcomes, round_: int = 0):
+        """The perturbed starts of round ``round_`` (`perturbed_starts`)."""
+        if not self.perturbed or round_ >= self.perturb_rounds:
+            return None
+        return perturbed_starts(problem, outcomes, round_, k=self.perturbed,
+                                radius=self.perturb_radius, rounds=self.perturb_rounds,
+                                gain=self.perturb_gain, seed=self.seed,
+                                coords=self.perturb_coordinates(problem))
+
+
 
 
 def perturbed_starts(problem, outcomes, round_: int, *, k: int, radius: float, rounds: int,
