@@ -287,3 +287,57 @@ def test_a_mode_parked_just_outside_the_band_is_flagged():
     r0 = prob.make_result(theta, solver="given", status="given", message="", evaluations=0,
                           wall_time_s=0.0)
     assert r0.damping[0]["edge_modes"] == [] and "just outside" not in r0.summary()
+
+
+def test_ipopts_band_rows_in_the_continuous_form_are_those_of_python_controls_loop():
+    """IPOPT's NLP with ``band_rows="continuous"`` (``Problem.nlp(continuous=True)``): on the
+    plant above, over the gain's range, its mode rows equal the independent min(g, depth) of
+    python-control's closed-loop poles (relative 1e-9 of the largest mode) and their Jacobian
+    equals central differences where the rows are apart; the default NLP keeps the in-band
+    modes' g only.  A run with the option ends feasible and at the default's objective (the
+    optimum is not at the band's edge), and its settings name the option only when it is used
+    (older checkpoints keep their settings)."""
+    import casadi as ca
+
+    gp, loop, prob = _problem()
+    u = ca.MX.sym("u", 1)
+    funs = {}
+    for cont in (False, True):
+        parts = prob.nlp(u, continuous=cont)
+        (expr, label, _), = [c for c in parts.constraints if c[1].startswith("modes of")]
+        funs[cont] = (ca.Function("g", [u], [expr]), ca.Function("J", [u], [ca.jacobian(expr, u)]),
+                      parts)
+    checked = 0
+    for k in np.linspace(-1.95, -0.05, 9):
+        x = prob.to_unit([k])
+        lam = poles(closed_loop(gp, [loop], [np.array([[k]])]))
+        g_c = np.asarray(funs[True][0](x)).ravel()
+        m = g_c.size // 2  # the damping rows, then the stability margin's (the band covers
+        g_c = g_c[:m]      # not every mode)
+        ref = _continuous_reference(lam, 0.15, (0.6, 16.0))[:g_c.size]
+        assert np.allclose(g_c, ref, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
+        up = lam[(lam.imag >= 0) & (np.abs(lam.imag) >= 0.6) & (np.abs(lam.imag) <= 16.0)]
+        g_d = np.asarray(funs[False][0](x)).ravel()[:m]
+        ref_d = np.sort(up.real + 0.15 * np.abs(up))[::-1]
+        ref_d = np.concatenate([ref_d, -np.ones(g_d.size)])[:g_d.size]
+        assert np.allclose(g_d, ref_d, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
+        h = 1e-6
+        fd = (np.asarray(funs[True][0](x + h)).ravel()[:m] -
+              np.asarray(funs[True][0](x - h)).ravel()[:m]) / (2 * h)
+        if np.min(np.abs(np.diff(ref[:m + 1]))) > 1e-4:
+            checked += 1
+            J = np.asarray(funs[True][1](x)).ravel()[:m]
+            assert np.allclose(J, fd, rtol=1e-5, atol=1e-7 * np.max(np.abs(fd)))
+    assert checked >= 5
+    base = ho.IpoptMultistart(starts=2, seed=0, processes=1)
+    assert "band_rows" not in base.settings()
+    cont = ho.IpoptMultistart(starts=2, seed=0, processes=1, band_rows="continuous")
+    assert cont.settings()["band_rows"] == "continuous"
+    r0, r1 = base.solve(prob), cont.solve(prob)
+    assert r0.feasible and r1.feasible
+    assert r1.objective == pytest.approx(r0.objective, rel=1e-6)
+    from hinf_opt.solvers.refine import _ipopt_options  # the refinement re-solves alike
+
+    assert _ipopt_options(cont, ho.IpoptMultistart)["band_rows"] == "continuous"
+    with pytest.raises(ho.ModelError):
+        ho.IpoptMultistart(band_rows="smooth")

@@ -165,12 +165,14 @@ class CompiledProblem:
         mask = mask_of(self, model)
         return MaskedSpecs(specs, mask) if mask else specs
 
-    def mode_specs_nlp(self, model: str, *, ratio: bool = False) -> list[ModeSpec]:
+    def mode_specs_nlp(self, model: str, *, ratio: bool = False,
+                       continuous: bool = False) -> list[ModeSpec]:
         """The mode constraints IPOPT sees for a model.  Stability margins are left out where a
         damping floor > 0 on every mode already implies Re(l) <= -zeta |l| (they can only bind
-        within margin/zeta of the origin, and the final verdict checks them exactly)."""
+        within margin/zeta of the origin, and the final verdict checks them exactly).
+        ``continuous``: a band's rows in `ModeSpec`'s continuous form."""
         d_terms, s_terms = self._terms_on(model)
-        specs = [ModeSpec(c.zeta, 0.0, c.band, ratio) for c in d_terms]
+        specs = [ModeSpec(c.zeta, 0.0, c.band, ratio, continuous) for c in d_terms]
         covered = any(c.band is None and c.zeta > 0 for c in d_terms)
         if not covered:
             specs += [ModeSpec(0.0, c.margin, None, False) for c in s_terms]
@@ -274,13 +276,15 @@ class CompiledProblem:
         return Evaluation(f, float(r["min_damping"][0]), float(r["controller_max_real"][0]), v,
                           feasible, worst, maxre, ill, wm)
 
-    def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True) -> NLPParts:
+    def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True,
+            continuous: bool = False) -> NLPParts:
         """Squared objective rows and constraints ``g(u) <= 0`` as expressions of ``u`` (MX):
         mode blocks per model (damping floors, stability margins; exact eigenvector
-        derivatives), norm constraints, the controllers' pole conditions."""
+        derivatives), norm constraints, the controllers' pole conditions.  ``continuous``:
+        band-limited damping rows in `ModeSpec`'s continuous form."""
         parts = NLPParts(rows=ca.vec(self.sigma2(u)))
         for m in self.models:
-            specs = self.mode_specs_nlp(m.name, ratio=ratio)
+            specs = self.mode_specs_nlp(m.name, ratio=ratio, continuous=continuous)
             if not specs:
                 continue
             fun = self.a_loop[m.name]

@@ -55,7 +55,8 @@ class SolverProblem(Protocol):
     def evaluate_unit_batch(self, U) -> Mapping[str, np.ndarray]: ...
 
     # the NLP
-    def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True) -> Any: ...
+    def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True,
+            continuous: bool = False) -> Any: ...
     sigma2: Any
     symbolic: Any
 

@@ -469,11 +469,14 @@ class Problem:
         return self.compiled_form.evaluate(theta)
 
     # ----- the NLP (IPOPT) --------------------------------------------------------------------
-    def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True) -> NLPParts:
+    def nlp(self, u, *, ratio: bool = False, fd_hessian: bool = True,
+            continuous: bool = False) -> NLPParts:
         """Squared objective rows and constraints ``g(u) <= 0`` as expressions of ``u`` (MX):
         mode blocks per model (damping floors, stability margins; exact eigenvector
-        derivatives), norm constraints, the controllers' pole conditions."""
-        return self.compiled_form.nlp(u, ratio=ratio, fd_hessian=fd_hessian)
+        derivatives), norm constraints, the controllers' pole conditions (``continuous``: a
+        damping band's rows in `ModeSpec`'s continuous form)."""
+        return self.compiled_form.nlp(u, ratio=ratio, fd_hessian=fd_hessian,
+                                      continuous=continuous)
 
     def controller_conditions_fn(self):
         """(CasADi function u -> rows c <= 0, labels) of the conditions on the controllers: the

@@ -86,6 +86,10 @@ class IpoptMultistart(PerturbedRounds, Multistart):
     damping_form
         "linear" (zeta |lambda| + Re lambda <= 0) or "ratio" (-Re lambda / |lambda| >= zeta)
         for the damping rows
+    band_rows
+        "discrete" (default: a damping band's rows are its in-band modes' only) or
+        "continuous" (`ModeSpec`'s continuous form: every mode gets min(g, its depth in the
+        band), the same feasible set without a jump where a mode crosses the band's edge)
     ipopt_options
         further IPOPT options, passed as given
     refine
@@ -115,6 +119,7 @@ class IpoptMultistart(PerturbedRounds, Multistart):
     stall_iterations: int | None = 60
     active_rows: bool = True
     damping_form: str = "linear"
+    band_rows: str = "discrete"
     verbose: bool = False
     ipopt_options: dict = field(default_factory=dict)
     refine: int | bool = 0
@@ -138,6 +143,7 @@ class IpoptMultistart(PerturbedRounds, Multistart):
                 "active_rows": self.active_rows,
                 "damping_form": self.damping_form, "ipopt_options": dict(self.ipopt_options),
                 "refine": self.refine,
+                **({"band_rows": self.band_rows} if self.band_rows != "discrete" else {}),
                 # (only when used: a run without them keeps the settings, and the
                 # checkpoints, of the versions before them)
                 **({"perturbed": self.perturbed, "perturb_radius": self.perturb_radius,
@@ -159,6 +165,7 @@ class IpoptMultistart(PerturbedRounds, Multistart):
         check_choice("sampler", self.sampler, ("sobol", "lhs", "uniform"))
         check_choice("hessian", self.hessian, ("limited-memory", "exact"))
         check_choice("damping_form", self.damping_form, ("linear", "ratio"))
+        check_choice("band_rows", self.band_rows, ("discrete", "continuous"))
         self.check_perturbed()
         if isinstance(self.seed, (numbers.Real, bool)):
             self.seed = check_int("seed", self.seed, 0)
@@ -330,7 +337,8 @@ class _Solver:
         self.u = ca.MX.sym("u", p)
         self.s = ca.MX.sym("s")
         exact = opts.hessian == "exact"
-        parts = problem.nlp(self.u, ratio=opts.damping_form == "ratio", fd_hessian=exact)
+        parts = problem.nlp(self.u, ratio=opts.damping_form == "ratio", fd_hessian=exact,
+                            continuous=opts.band_rows == "continuous")
         self._callbacks = list(parts.callbacks)  # CasADi callbacks must outlive the solver
         self.parts = parts
         self.n_all = int(parts.rows.numel())

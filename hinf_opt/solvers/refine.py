@@ -169,7 +169,7 @@ def _designs(problem, result, n: int = 4, pool: int = 32):
 
 def _ipopt_options(solver, resolver) -> dict:
     keep = ("max_iter", "tol", "constr_viol_tol", "hessian", "stall_iterations",
-            "damping_form", "processes", "ipopt_options")
+            "damping_form", "band_rows", "processes", "ipopt_options")
     if isinstance(solver, resolver):
         opts = {k: getattr(solver, k) for k in keep if hasattr(solver, k)}
     else:
