@@ -25,7 +25,9 @@ method found, and the median wall seconds (one process) of each method's whole r
 ``bfgs`` and ``ipopt`` (same starts) and ``pbil+bfgs`` / ``pbil+ipopt`` (PBIL.hybrid, 30 x 60,
 the polish from PBIL's 3 candidates and from x0 + ``--starts`` points, as the hybrid's default
 does with the local solver's default count; records before 2026-12-25 without
-``polish_starts`` in their ``pbil_options`` polished the candidates only).
+``polish_starts`` in their ``pbil_options`` polished the candidates only).  IPOPT and PBIL +
+IPOPT refine their grids (``--ipopt-options`` default ``{"refine": 3}``, as the ``sof``
+comparison; records without ``ipopt_options`` ran unrefined).
 
 Results are appended as JSON lines to ``--out`` (default benchmarks/results/bfgs_<part>.jsonl)
 and summarised on stdout; ``--summary-only`` re-prints a summary from that file.
@@ -420,9 +422,10 @@ def main(argv=None):
                     help="power: which of " + ",".join(METHODS_POWER))
     ap.add_argument("--bfgs-options", default="{}",
                     help='power: BFGS options as JSON, e.g. \'{"continuation": 0.75}\'')
-    ap.add_argument("--ipopt-options", default="{}",
+    ap.add_argument("--ipopt-options", default='{"refine": 3}',
                     help='power: IPOPT options as JSON for ipopt and pbil+ipopt\'s polish (refine: '
-                         'the hybrid\'s), e.g. \'{"perturbed": 8}\'')
+                         'the hybrid\'s; default {"refine": 3}; give {} for none), e.g. '
+                         '\'{"refine": 3, "perturbed": 8}\'')
     ap.add_argument("--pbil-options", default="{}",
                     help="power: JSON of further PBIL.hybrid options for pbil+bfgs "
                          '(e.g. \'{"polish_starts": 0}\': the candidates only)')
