@@ -91,7 +91,8 @@ class IpoptMultistart(PerturbedRounds, Multistart):
         "continuous" (`ModeSpec`'s continuous form: every mode gets min(g, its depth in the
         band), the same feasible set without a jump where a mode crosses the band's edge;
         measured on the 4-machine PSS problems, refined: within 1 % of the best known design
-        on 7 of 10 seeds either way, other seeds failing, in 0.7x the wall time)
+        on 7 of 10 seeds either way, other seeds failing; 1435 s against 2038 s in sum, the
+        two at different machine loads)
     ipopt_options
         further IPOPT options, passed as given
     refine
