@@ -7,6 +7,7 @@ double precision on well-conditioned random systems; anything larger would be a 
 
 import control
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
 import hinf_opt as ho
@@ -96,6 +97,8 @@ def test_two_siso_loops_match_control_with_block_diagonal_controller(seed, n, nk
     assert close(cl.frequency_response_lft(OMEGA, (gp.exogenous, gp.performance)), Href)
 
 
+# python-control's augw builds its reference with its own deprecated connect()
+@pytest.mark.filterwarnings("ignore:connect\\(\\) is deprecated:FutureWarning")
 def test_augment_matches_control_augw():
     rng = np.random.default_rng(0)
     A, B, C, D = random_stable(rng, 4, 2, 2)
