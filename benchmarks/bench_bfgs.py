@@ -321,7 +321,8 @@ PART_TAGS = {"power_hybrid_default": "", "power": "+earlier", "power_bfgs": "+ea
              "power_band": "+20starts+rounds+noise+band", "power8_band": "+rounds+noise+band",
              "power_ipopt_perturbed": "+20starts+perturbed", "power_ipopt_refine": "+refine",
              "power_ipopt_refine_band": "+refine+band",
-             "power_ipopt_resolve": "+refine+resolve"}
+             "power_ipopt_resolve": "+refine+resolve",
+             "power_ipopt_refine_band2": "+refine+band+resolves"}
 
 
 def _power_records(machines, files):

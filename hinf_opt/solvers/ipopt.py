@@ -91,8 +91,9 @@ class IpoptMultistart(PerturbedRounds, Multistart):
         "continuous" (`ModeSpec`'s continuous form: every mode gets min(g, its depth in the
         band), the same feasible set without a jump where a mode crosses the band's edge;
         measured on the 4-machine PSS problems, refined: within 1 % of the best known design
-        on 7 of 10 seeds either way, other seeds failing; 1435 s against 2038 s in sum, the
-        two at different machine loads)
+        on 8 of 10 seeds against 7 of 10, but one seed then ends on a design that is not
+        certified, exact norm 358 against 0.0227; 1532 s against 2038 s in sum, at different
+        machine loads)
     ipopt_options
         further IPOPT options, passed as given
     refine
