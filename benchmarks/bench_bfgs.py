@@ -237,6 +237,7 @@ def power(args):
     print(load())
     pbil_options = json.loads(args.pbil_options)
     ipopt_options = json.loads(args.ipopt_options)
+    bfgs_options = json.loads(args.bfgs_options)
     for machines in [int(x) for x in args.machines.split(",")]:
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             for zeta in [float(z) for z in args.floors.split(",")]:
@@ -245,14 +246,14 @@ def power(args):
                 rec = {"part": args.record_part, "machines": machines, "seed": seed,
                        "zeta": zeta, "starts": args.starts, "load": os.getloadavg()[0],
                        "date": time.strftime("%Y-%m-%d")}
-                if args.bfgs_options != "{}":
-                    rec["bfgs_options"] = json.loads(args.bfgs_options)
+                if bfgs_options:
+                    rec["bfgs_options"] = bfgs_options
                 if ipopt_options:
                     rec["ipopt_options"] = ipopt_options
                 rec["pbil_options"] = {"polish_starts": args.starts, **pbil_options}
                 for name, solver in (
                         ("bfgs", ho.BFGS(starts=args.starts, seed=seed, processes=1,
-                                         **json.loads(args.bfgs_options))),
+                                         **bfgs_options)),
                         ("ipopt", ho.IpoptMultistart(starts=args.starts, seed=seed,
                                                      processes=1, **ipopt_options)),
                         # the hybrids' default rule at this run's start count: the polish

@@ -128,6 +128,14 @@ def _pieces(lam, zeta, band, ratio=False):
         np.where(d_lo <= hi - a, -1, 1)
 
 
+def _discrete_reference(lam, zeta, band, m):
+    """The discrete rows, independently: g of the in-band modes (Im >= 0), the largest first,
+    padded with -1 to ``m`` rows."""
+    up = lam[(lam.imag >= 0) & (np.abs(lam.imag) >= band[0]) & (np.abs(lam.imag) <= band[1])]
+    ref = np.sort(up.real + zeta * np.abs(up))[::-1]
+    return np.concatenate([ref, -np.ones(m)])[:m]
+
+
 def _continuous_reference(lam, zeta, band):
     """The continuous rows, independently: min(g, depth) per mode, the largest first."""
     g, depth, _ = _pieces(lam, zeta, band)
@@ -233,9 +241,7 @@ def test_the_oracles_band_rows_in_either_form_are_those_of_python_controls_loop(
             orc.band_rows(flip)
         u = prob.to_unit([-0.6])
         lam = poles(closed_loop(gp, [loop], [np.array([[-0.6]])]))
-        up = lam[(lam.imag >= 0) & (np.abs(lam.imag) >= 0.6) & (np.abs(lam.imag) <= 16.0)]
-        ref = np.sort(up.real + 0.15 * np.abs(up))[::-1]
-        ref = np.concatenate([ref, -np.ones(len(rows0) - ref.size)])[:len(rows0)]
+        ref = _discrete_reference(lam, 0.15, (0.6, 16.0), len(rows0))
         c = orc.evaluate(u, objective=False).c[rows0]
         assert np.allclose(c, ref, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
     orc.band_rows(True)
@@ -304,7 +310,8 @@ def test_ipopts_band_rows_in_the_continuous_form_are_those_of_python_controls_lo
     funs = {}
     for cont in (False, True):
         parts = prob.nlp(u, continuous=cont)
-        (expr, label, _), = [c for c in parts.constraints if c[1].startswith("modes of")]
+        (expr, _, _), = [c for c in parts.constraints if c[1].startswith("modes of")]
+        # (parts kept: its CasADi callbacks must outlive the functions built on them)
         funs[cont] = (ca.Function("g", [u], [expr]), ca.Function("J", [u], [ca.jacobian(expr, u)]),
                       parts)
     checked = 0
@@ -316,10 +323,8 @@ def test_ipopts_band_rows_in_the_continuous_form_are_those_of_python_controls_lo
         g_c = g_c[:m]      # not every mode)
         ref = _continuous_reference(lam, 0.15, (0.6, 16.0))[:g_c.size]
         assert np.allclose(g_c, ref, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
-        up = lam[(lam.imag >= 0) & (np.abs(lam.imag) >= 0.6) & (np.abs(lam.imag) <= 16.0)]
         g_d = np.asarray(funs[False][0](x)).ravel()[:m]
-        ref_d = np.sort(up.real + 0.15 * np.abs(up))[::-1]
-        ref_d = np.concatenate([ref_d, -np.ones(g_d.size)])[:g_d.size]
+        ref_d = _discrete_reference(lam, 0.15, (0.6, 16.0), m)
         assert np.allclose(g_d, ref_d, rtol=0, atol=1e-9 * np.max(np.abs(lam)))
         h = 1e-6
         fd = (np.asarray(funs[True][0](x + h)).ravel()[:m] -

@@ -468,8 +468,6 @@ class PerturbedRounds:
                                 coords=self.perturb_coordinates(problem))
 
 
-
-
 def perturbed_starts(problem, outcomes, round_: int, *, k: int, radius: float, rounds: int,
                      gain: float, seed, coords):
     """The perturbed starts of round ``round_`` (a solver's ``more_starts``; monotone basin
